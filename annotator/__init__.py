@@ -19,3 +19,7 @@ __all__ = [
     "depth_to_points_world", "gravity_aligned_box", "load_labels", "load_scene", "object_points",
     "save_labels", "transform_points", "write_scene",
 ]
+
+from .validation import Problem, find_scenes, validate_folder, validate_scene  # noqa: E402
+
+__all__ += ["Problem", "find_scenes", "validate_folder", "validate_scene"]

@@ -59,7 +59,7 @@ def read_instances(path: Path, camera: Camera) -> np.ndarray:
 def png_bytes(arr: np.ndarray) -> bytes:
     """Encode uint8 RGB or uint16 single-channel arrays losslessly as PNG."""
     if arr.dtype == np.uint16:
-        img = Image.fromarray(arr.astype(np.uint16), mode="I;16")
+        img = Image.fromarray(np.ascontiguousarray(arr, dtype=np.uint16))  # mode I;16
     else:
         img = Image.fromarray(np.ascontiguousarray(arr, dtype=np.uint8))
     buf = io.BytesIO()
