@@ -1,0 +1,43 @@
+#!/usr/bin/env bash
+# Installs StackLens into ./.venv: system libraries, the pinned torch build, the package.
+#   bash scripts/setup.sh          # to run the app
+#   bash scripts/setup.sh --dev    # also test tools and Debian's chromium for the browser test
+# Safe to run again: every step is skipped or quick when already done.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+dev=0
+[ "${1:-}" = "--dev" ] && dev=1
+
+need_apt=()
+# open3d loads libusb at import time.
+[ -e /usr/lib/x86_64-linux-gnu/libusb-1.0.so.0 ] || [ -e /usr/lib/aarch64-linux-gnu/libusb-1.0.so.0 ] \
+  || need_apt+=(libusb-1.0-0)
+[ "$dev" = 1 ] && ! command -v chromium >/dev/null && need_apt+=(chromium)
+if [ ${#need_apt[@]} -gt 0 ]; then
+  sudo=""
+  [ "$(id -u)" = 0 ] || sudo="sudo"
+  echo "setup: installing system packages: ${need_apt[*]}"
+  $sudo apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "${need_apt[@]}" >/dev/null
+fi
+
+python=${PYTHON:-python3}
+[ -x .venv/bin/python ] || "$python" -m venv .venv
+pip=(.venv/bin/python -m pip --disable-pip-version-check -q)
+# torch first, pinned to the build on this machine's disk, so nothing later pulls a newer one.
+if ! .venv/bin/python -c "import torch, torchvision" 2>/dev/null; then
+  echo "setup: installing torch 2.14.1 / torchvision 0.29.1 (a few minutes)"
+  "${pip[@]}" install torch==2.14.1 torchvision==0.29.1
+fi
+extra=""
+[ "$dev" = 1 ] && extra="[dev]"
+echo "setup: installing stacklens${extra}"
+if ! "${pip[@]}" install -e ".${extra}" > .venv/setup.log 2>&1; then
+  grep -v "is ignored: it is neither" .venv/setup.log >&2
+  echo "setup: pip failed (full log: .venv/setup.log)" >&2
+  exit 1
+fi
+.venv/bin/python -c "import annotator, models, sim, app, viser, open3d, pybullet, torch" \
+  || { echo "setup: the installation is incomplete (see the messages above)" >&2; exit 1; }
+echo "setup: done — .venv/bin/stacklens is ready"
