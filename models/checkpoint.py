@@ -1,0 +1,79 @@
+"""Checkpoints: a state dict, the config that rebuilds the module, and metadata.
+
+Loaded with ``torch.load(weights_only=True)``: a checkpoint file is data, never code.
+"""
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+FORMAT = "stacklens.checkpoint/1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is unreadable, of another kind, or does not fit the model."""
+
+
+@dataclass
+class Checkpoint:
+    kind: str  # "detector" or "relations"
+    config: dict[str, Any]
+    state_dict: dict[str, torch.Tensor]
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+
+def save_checkpoint(path: Path, ckpt: Checkpoint, half: bool = True) -> None:
+    """Write atomically; floating tensors are stored as float16 when ``half`` (bundled
+    checkpoints stay small) and restored to float32 on load."""
+    state = {k: (v.detach().half() if half and v.is_floating_point() else v.detach()).cpu()
+             for k, v in ckpt.state_dict.items()}
+    payload = {"format": FORMAT, "kind": ckpt.kind, "config": ckpt.config, "state_dict": state,
+               "metadata": ckpt.metadata}
+    buf = io.BytesIO()
+    torch.save(payload, buf)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(buf.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_checkpoint(path: Path, kind: str | None = None) -> Checkpoint:
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for corrupt or unsafe files
+        raise CheckpointError(f"{path}: not a readable StackLens checkpoint ({exc.__class__.__name__}: "
+                              f"{str(exc).splitlines()[0][:200]})") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: format: expected {FORMAT!r} (a file saved by stacklens train)")
+    if kind is not None and payload.get("kind") != kind:
+        raise CheckpointError(f"{path}: kind: expected a {kind} checkpoint, got {payload.get('kind')!r}")
+    state = {k: (v.float() if v.is_floating_point() else v) for k, v in payload["state_dict"].items()}
+    return Checkpoint(payload["kind"], payload["config"], state, payload.get("metadata", {}))
+
+
+def load_state_strict(module: torch.nn.Module, ckpt: Checkpoint, path: Path | str) -> None:
+    """Load weights, turning a shape or key mismatch into a clear message."""
+    try:
+        module.load_state_dict(ckpt.state_dict, strict=True)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()
+        detail = "; ".join(line.strip() for line in first[1:4]) or first[0]
+        raise CheckpointError(f"{path}: weights do not fit the model built from its config ({detail})"
+                              ) from None

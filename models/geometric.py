@@ -1,0 +1,96 @@
+"""Geometric relation baseline: support relations from the RGB-D point cloud alone, no learning.
+
+For each pair of objects (a, b): a rests on b when their points touch (closest points within
+``contact_m``), a's lowest visible point is off the table (it must be resting on something), and
+a lies above b where their footprints overlap (or is higher overall when they do not overlap,
+i.e. it leans). This is the bar every learned head must beat.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from annotator import Scene, depth_to_points_world
+
+_F, _C, _N = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class GeometricConfig:
+    contact_m: float = 0.012
+    off_table_m: float = 0.012
+    cell_m: float = 0.005
+    stride: int = 2
+    confident: float = 0.9
+
+
+def points_per_box(scene: Scene, boxes: np.ndarray, instance_ids: list[int | None] | None = None,
+                   stride: int = 2) -> list[np.ndarray]:
+    """World points of each object. With instance ids (GT objects), the instance mask; else the
+    box pixels above the table, a pixel inside several boxes going to the smallest box."""
+    depth = scene.depth_m()
+    pts, flat = depth_to_points_world(depth, scene.camera, stride)
+    inst = scene.instances()
+    if instance_ids is not None and inst is not None and all(i is not None for i in instance_ids):
+        values = inst.reshape(-1)[flat]
+        return [pts[values == i] for i in instance_ids]
+    W = scene.camera.width
+    u, v = flat % W, flat // W
+    above = pts[:, 2] > 0.004
+    owner = np.full(len(flat), -1)
+    best_area = np.full(len(flat), np.inf)
+    for k, (x1, y1, x2, y2) in enumerate(np.asarray(boxes, dtype=float)):
+        inside = above & (u >= x1) & (u < x2) & (v >= y1) & (v < y2)
+        area = (x2 - x1) * (y2 - y1)
+        take = inside & (area < best_area)
+        owner[take] = k
+        best_area[take] = area
+    return [pts[owner == k] for k in range(len(boxes))]
+
+
+def _footprint(points: np.ndarray, cell: float) -> dict[tuple[int, int], float]:
+    """xy cell → highest z seen in it."""
+    cells: dict[tuple[int, int], float] = {}
+    keys = np.floor(points[:, :2] / cell).astype(np.int64)
+    for (cx, cy), z in zip(map(tuple, keys), points[:, 2]):
+        if z > cells.get((cx, cy), -np.inf):
+            cells[(cx, cy)] = float(z)
+    return cells
+
+
+def rests_on(a: np.ndarray, b: np.ndarray, tree_b: cKDTree, fa: dict, fb: dict,
+             cfg: GeometricConfig) -> bool:
+    if len(a) < 5 or len(b) < 5:
+        return False
+    if np.quantile(a[:, 2], 0.02) < cfg.off_table_m:
+        return False  # a reaches the table: nothing needs to hold it up
+    dist, _ = tree_b.query(a, k=1, distance_upper_bound=cfg.contact_m)
+    if not np.any(np.isfinite(dist)):
+        return False
+    shared = fa.keys() & fb.keys()
+    if shared:
+        above = sum(fa[c] > fb[c] for c in shared)
+        return above > len(shared) / 2
+    return np.median(a[:, 2]) > np.median(b[:, 2])
+
+
+def geometric_pair_probabilities(points: list[np.ndarray], cfg: GeometricConfig = GeometricConfig()
+                                 ) -> np.ndarray:
+    """(n, n, 3) probabilities over [FATHER, CHILD, NOREL] of i with respect to j."""
+    n = len(points)
+    probs = np.zeros((n, n, 3))
+    probs[..., _N] = 1.0
+    trees = [cKDTree(p) if len(p) else None for p in points]
+    feet = [_footprint(p, cfg.cell_m) for p in points]
+    low = (1 - cfg.confident) / 2
+    for i in range(n):
+        for j in range(n):
+            if i == j or trees[j] is None:
+                continue
+            if rests_on(points[i], points[j], trees[j], feet[i], feet[j], cfg):
+                # i rests on j: from i's side CHILD, from j's side FATHER
+                probs[i, j] = [low, cfg.confident, low]
+                probs[j, i] = [cfg.confident, low, low]
+    return probs

@@ -1,0 +1,77 @@
+"""Object Pairing Pooling Layer (OP2L, VMRN): pooled features of every object and of the
+union box of every ordered pair, plus a spatial encoding of each pair, from shared feature maps.
+
+One forward pass pools all pairs of an image as a mini-batch; gradients from the relation
+head flow back through RoIAlign into the feature maps.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+from torchvision.ops import MultiScaleRoIAlign
+
+
+def ordered_pairs(n: int, device=None) -> Tensor:
+    """(n·(n−1), 2) indices (i, j), i ≠ j, row-major."""
+    idx = torch.arange(n, device=device)
+    i, j = torch.meshgrid(idx, idx, indexing="ij")
+    keep = i != j
+    return torch.stack([i[keep], j[keep]], dim=1)
+
+
+def union_boxes(boxes: Tensor, pairs: Tensor) -> Tensor:
+    a, b = boxes[pairs[:, 0]], boxes[pairs[:, 1]]
+    return torch.cat([torch.minimum(a[:, :2], b[:, :2]), torch.maximum(a[:, 2:], b[:, 2:])], dim=1)
+
+
+GEOMETRY_DIM = 13
+
+
+def pair_geometry(boxes: Tensor, pairs: Tensor, image_size: tuple[int, int]) -> Tensor:
+    """Spatial descriptor of each ordered pair (P, 13): both boxes normalised by the image size,
+    the object's centre offset and log size ratio relative to the subject, and their IoU."""
+    h, w = image_size
+    scale = boxes.new_tensor([w, h, w, h])
+    s, o = boxes[pairs[:, 0]], boxes[pairs[:, 1]]
+    sw, sh = (s[:, 2] - s[:, 0]).clamp(min=1), (s[:, 3] - s[:, 1]).clamp(min=1)
+    ow, oh = (o[:, 2] - o[:, 0]).clamp(min=1), (o[:, 3] - o[:, 1]).clamp(min=1)
+    dx = ((o[:, 0] + o[:, 2]) - (s[:, 0] + s[:, 2])) / 2 / sw
+    dy = ((o[:, 1] + o[:, 3]) - (s[:, 1] + s[:, 3])) / 2 / sh
+    ix = (torch.minimum(s[:, 2], o[:, 2]) - torch.maximum(s[:, 0], o[:, 0])).clamp(min=0)
+    iy = (torch.minimum(s[:, 3], o[:, 3]) - torch.maximum(s[:, 1], o[:, 1])).clamp(min=0)
+    inter = ix * iy
+    iou = inter / (sw * sh + ow * oh - inter)
+    rel = torch.stack([dx.clamp(-5, 5), dy.clamp(-5, 5), torch.log(ow / sw), torch.log(oh / sh),
+                       iou], dim=1)
+    return torch.cat([s / scale, o / scale, rel], dim=1)
+
+
+@dataclass
+class PooledPairs:
+    """OP2L output for one image with n boxes and P = n(n−1) ordered pairs."""
+
+    objects: Tensor  # (n, C, S, S)
+    unions: Tensor  # (P, C, S, S)
+    pairs: Tensor  # (P, 2)
+    geometry: Tensor  # (P, G)
+
+
+class ObjectPairPooling(nn.Module):
+    def __init__(self, feature_names: list[str], output_size: int = 7, sampling_ratio: int = 2):
+        super().__init__()
+        self.roi_align = MultiScaleRoIAlign(feature_names, output_size, sampling_ratio)
+
+    def forward(self, features: dict[str, Tensor], boxes: list[Tensor],
+                image_sizes: list[tuple[int, int]]) -> list[PooledPairs]:
+        pairs = [ordered_pairs(len(b), b.device) for b in boxes]
+        rois = [torch.cat([b, union_boxes(b, p)]) for b, p in zip(boxes, pairs)]
+        pooled = self.roi_align(features, rois, image_sizes)
+        out, start = [], 0
+        for b, p, size in zip(boxes, pairs, image_sizes):
+            n, m = len(b), len(p)
+            chunk = pooled[start:start + n + m]
+            start += n + m
+            out.append(PooledPairs(chunk[:n], chunk[n:], p, pair_geometry(b, p, size)))
+        return out

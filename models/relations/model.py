@@ -1,0 +1,81 @@
+"""RelationNet: OP2L → shared pair features → one of the relation heads, built by a factory."""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+from torch import Tensor, nn
+
+from ..op2l import ObjectPairPooling
+from .features import PairFeatures
+from .gsaged import GSAGEDHead
+from .gvmrn import GVMRNHead
+from .vmrn import VMRNHead
+
+ARCHS = ("vmrn", "gvmrn", "gsaged")
+
+
+@dataclass
+class RelationConfig:
+    arch: str = "vmrn"
+    in_channels: int = 128  # channels of the shared feature maps (the detector's FPN)
+    feature_names: list[str] = field(default_factory=lambda: ["0", "1", "2"])
+    pooled_size: int = 7
+    dim: int = 256
+    use_geometry: bool = True
+    filter_delta: float = 0.05  # GVMRN relation filtering
+    samples: list[int] = field(default_factory=lambda: [8, 4])  # GSAGED neighbours per layer
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def build_head(config: RelationConfig) -> nn.Module:
+    if config.arch == "vmrn":
+        return VMRNHead(config.dim)
+    if config.arch == "gvmrn":
+        return GVMRNHead(config.dim, config.filter_delta)
+    if config.arch == "gsaged":
+        return GSAGEDHead(config.dim, tuple(config.samples))
+    raise ValueError(f"relation arch must be one of {', '.join(ARCHS)}, got {config.arch!r}")
+
+
+@dataclass
+class PairOutput:
+    pairs: Tensor  # (P, 2) ordered pairs (i, j)
+    logits: Tensor  # (P, 3) over [FATHER, CHILD, NOREL] of i with respect to j
+    scored: Tensor  # (P,) False for pairs a filter decided without the network
+
+
+class RelationNet(nn.Module):
+    def __init__(self, config: RelationConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.op2l = ObjectPairPooling(config.feature_names, config.pooled_size)
+        self.features = PairFeatures(config.in_channels, config.dim, config.use_geometry)
+        self.head = build_head(config)
+
+    def forward(self, features: dict[str, Tensor], boxes: list[Tensor],
+                image_sizes: list[tuple[int, int]]) -> list[PairOutput]:
+        out = []
+        for pooled, b, size in zip(self.op2l(features, boxes, image_sizes), boxes, image_sizes):
+            out.append(self.forward_pooled(pooled, b, size))
+        return out
+
+    def forward_pooled(self, pooled, boxes: Tensor, image_size: tuple[int, int]) -> PairOutput:
+        if len(boxes) < 2:
+            empty = boxes.new_zeros(0, 3)
+            return PairOutput(pooled.pairs, empty, empty.new_zeros(0, dtype=torch.bool))
+        objects, pair_feats = self.features(pooled)
+        logits, scored = self.head(objects, pair_feats, pooled, boxes, image_size)
+        return PairOutput(pooled.pairs, logits, scored)
+
+
+def pair_probabilities(output: PairOutput, n: int) -> Tensor:
+    """(n, n, 3) softmax probabilities of every ordered pair (diagonal: no relation)."""
+    probs = torch.zeros(n, n, 3, dtype=torch.float32)
+    probs[..., 2] = 1.0
+    if len(output.pairs):
+        p = torch.softmax(output.logits.detach().float(), dim=1).cpu()
+        probs[output.pairs[:, 0].cpu(), output.pairs[:, 1].cpu()] = p
+    return probs

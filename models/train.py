@@ -1,0 +1,281 @@
+"""Training commands: the detector, then relation heads on its (frozen) feature maps.
+
+Deterministic given the seed (single process, fixed thread count), resumable (a training-state
+file next to the output is written every epoch and picked up again), tqdm progress, and
+``torchrun``-compatible: with WORLD_SIZE > 1 the epoch is sharded and gradients are averaged.
+"""
+from __future__ import annotations
+
+import random
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from annotator import Store
+
+from . import distributed
+from .checkpoint import Checkpoint, save_checkpoint
+from .data import SceneSample, load_sample, scan_categories
+from .detector import DetectorConfig, build_detector
+from .loading import load_detector
+from .metrics import match_detections
+from .op2l import ObjectPairPooling, PooledPairs
+from .relations import RelationConfig, RelationNet
+
+
+def seed_everything(seed: int) -> torch.Generator:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    return torch.Generator().manual_seed(seed)
+
+
+def _state_path(out: Path) -> Path:
+    return out.with_name(out.name + ".train-state")
+
+
+def _load_state(out: Path):
+    path = _state_path(out)
+    if not path.exists():
+        return None
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def _save_state(out: Path, state: dict) -> None:
+    tmp = _state_path(out).with_suffix(".tmp")
+    torch.save(state, tmp)
+    tmp.replace(_state_path(out))
+
+
+@dataclass
+class TrainReport:
+    out: Path
+    epochs: int
+    seconds: float
+    final_loss: float
+    history: list[float] = field(default_factory=list)
+
+
+def _load_samples(data: Path, categories: list[str], input_kind: str, desc: str
+                  ) -> list[SceneSample]:
+    store = Store(data)
+    keys = store.keys()
+    return [load_sample(store, k, categories, input_kind)
+            for k in tqdm(keys, desc=f"load {desc}", unit="scene", file=sys.stderr)]
+
+
+def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int = 10,
+                   seed: int = 0, batch_size: int = 4, lr: float = 0.02,
+                   command: str = "", limit_minutes: float | None = None) -> TrainReport:
+    """Faster R-CNN from scratch with SGD + warm-up + cosine decay, horizontal-flip augmentation."""
+    rank, size = distributed.world()
+    gen = seed_everything(seed)
+    categories = scan_categories(Store(data))
+    config = DetectorConfig(categories=categories, input=input_kind)
+    model = build_detector(config)
+    samples = _load_samples(data, categories, input_kind, "train")
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.SGD(params, lr=lr, momentum=0.9, weight_decay=1e-4)
+    steps_per_epoch = max(1, len(samples) // (batch_size * size))
+    total = steps_per_epoch * epochs
+    warmup = min(300, total // 10)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: min(1.0, (s + 1) / max(1, warmup)) * 0.5 * (1 + np.cos(np.pi * min(s, total) / total)))
+    start_epoch, history = 0, []
+    state = _load_state(out)
+    if state is not None:
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        gen.set_state(state["generator"])
+        start_epoch, history = state["epoch"], list(state["history"])
+    ddp = distributed.wrap(model)
+    t0 = time.perf_counter()
+    for epoch in range(start_epoch, epochs):
+        ddp.train()
+        order = distributed.shard(torch.randperm(len(samples), generator=gen).tolist(), rank, size)
+        bar = tqdm(range(steps_per_epoch), desc=f"detector epoch {epoch + 1}/{epochs}",
+                   file=sys.stderr, disable=rank != 0)
+        running = []
+        for step in bar:
+            batch = [samples[i] for i in order[step * batch_size:(step + 1) * batch_size]]
+            flips = torch.rand(len(batch), generator=gen) < 0.5
+            images, targets = [], []
+            for s, flip in zip(batch, flips):
+                img, boxes = s.image, s.boxes.clone()
+                if flip:
+                    w = img.shape[-1]
+                    img = img.flip(-1)
+                    boxes[:, [0, 2]] = w - boxes[:, [2, 0]]
+                images.append(img)
+                targets.append({"boxes": boxes, "labels": s.labels})
+            losses = ddp(images, targets)
+            loss = sum(losses.values())
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, 10.0)
+            opt.step()
+            sched.step()
+            running.append(float(loss))
+            bar.set_postfix(loss=f"{np.mean(running[-20:]):.3f}")
+        history.append(float(np.mean(running)))
+        if rank == 0:
+            _save_state(out, {"model": distributed.unwrap(ddp).state_dict(),
+                              "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                              "generator": gen.get_state(), "epoch": epoch + 1, "history": history})
+            _save_final(out, "detector", config.to_dict(), model, data, command, seed, history,
+                        time.perf_counter() - t0, epoch + 1)
+        if limit_minutes and (time.perf_counter() - t0) / 60 > limit_minutes:
+            print(f"stopping after epoch {epoch + 1}: time limit of {limit_minutes} min reached",
+                  file=sys.stderr)
+            break
+    distributed.barrier()
+    _finish(out, rank, len(history), epochs)
+    return TrainReport(out, len(history), time.perf_counter() - t0, history[-1] if history else 0.0,
+                       history)
+
+
+def _finish(out: Path, rank: int, done: int, epochs: int) -> None:
+    """A finished run needs no resume state; an interrupted one keeps it."""
+    if rank == 0 and done >= epochs:
+        _state_path(out).unlink(missing_ok=True)
+
+
+def _save_final(out: Path, kind: str, config: dict, model: torch.nn.Module, data: Path,
+                command: str, seed: int, history: list[float], seconds: float, epochs: int,
+                extra: dict | None = None) -> None:
+    import platform
+
+    meta = {"data": str(data), "command": command, "seed": seed, "epochs": epochs,
+            "loss_history": [round(h, 5) for h in history], "train_seconds": round(seconds, 1),
+            "machine": f"{platform.machine()} {platform.processor() or ''} "
+                       f"{torch.get_num_threads()} threads, torch {torch.__version__}".strip(),
+            **(extra or {})}
+    save_checkpoint(out, Checkpoint(kind, config, distributed.unwrap(model).state_dict(), meta))
+
+
+# -- relations -----------------------------------------------------------------------------
+@dataclass
+class PairExample:
+    """Cached OP2L output of one image's boxes (GT = offline, or matched detections = online)."""
+
+    pooled: PooledPairs
+    boxes: torch.Tensor
+    image_size: tuple[int, int]
+    targets: torch.Tensor  # (P,) class index 0..2 (label − 1)
+    online: bool
+
+
+@torch.no_grad()
+def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorConfig,
+                        relation_config: RelationConfig, online: bool = True) -> list[PairExample]:
+    """Pool every image's pairs once from the frozen detector's feature maps (offline: GT boxes;
+    online: detections above 0.5 matched to GT, labelled by their GT match, as in VMRN)."""
+    pool = ObjectPairPooling(relation_config.feature_names, relation_config.pooled_size)
+    out: list[PairExample] = []
+    for s in tqdm(samples, desc="pool pair features", unit="scene", file=sys.stderr):
+        images, _ = detector.transform([s.image])
+        feats = detector.backbone(images.tensors)
+        size = tuple(images.image_sizes[0])
+        scale = size[0] / s.image.shape[1]
+        box_sets = [(s.boxes, np.arange(len(s.boxes)), False)]
+        if online:
+            proposals, _ = detector.rpn(images, feats)
+            det, _ = detector.roi_heads(feats, proposals, images.image_sizes)
+            det = detector.transform.postprocess(det, images.image_sizes, [tuple(s.image.shape[1:])])[0]
+            keep = det["scores"] > 0.5
+            boxes, labels = det["boxes"][keep], det["labels"][keep]
+            match = match_detections(boxes.numpy(), labels.numpy(), s.boxes.numpy(), s.labels.numpy())
+            ok = match >= 0
+            if ok.sum() >= 2:
+                box_sets.append((boxes[torch.from_numpy(ok)], match[ok], True))
+        for boxes, gt_index, is_online in box_sets:
+            if len(boxes) < 2:
+                continue
+            b = boxes * scale
+            pooled = pool(feats, [b], [size])[0]
+            pl = s.pair_labels[np.ix_(gt_index, gt_index)]
+            targets = torch.as_tensor(pl[pooled.pairs[:, 0].numpy(), pooled.pairs[:, 1].numpy()] - 1)
+            out.append(PairExample(pooled, b, size, targets.long(), is_online))
+    return out
+
+
+def train_relations(data: Path, detector_path: Path, out: Path, arch: str = "vmrn",
+                    epochs: int = 30, seed: int = 0, lr: float = 1e-3, online_weight: float = 0.5,
+                    command: str = "", limit_minutes: float | None = None) -> TrainReport:
+    """Train a relation head (and the shared pair-feature layers) on cached OP2L features.
+
+    The detector backbone stays frozen (it is the feature extractor shared with detection);
+    loss = (1 − λ)·L_offline + λ·L_online with λ = 0.5 as in VMRN.
+    """
+    rank, size = distributed.world()
+    gen = seed_everything(seed)
+    detector, det_config = load_detector(detector_path)
+    samples = _load_samples(data, det_config.categories, det_config.input, "train")
+    config = RelationConfig(arch=arch, in_channels=det_config.fpn_channels)
+    model = RelationNet(config)
+    examples = cache_pair_examples(samples, detector, det_config, config)
+    del samples
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs))
+    start_epoch, history = 0, []
+    state = _load_state(out)
+    if state is not None:
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        gen.set_state(state["generator"])
+        start_epoch, history = state["epoch"], list(state["history"])
+    net = model  # gradients are averaged by hand below when several processes run
+    t0 = time.perf_counter()
+    batch = 8  # images per optimiser step
+    for epoch in range(start_epoch, epochs):
+        net.train()
+        order = distributed.shard(torch.randperm(len(examples), generator=gen).tolist(), rank, size)
+        running = []
+        bar = tqdm(range(0, len(order), batch), desc=f"{arch} epoch {epoch + 1}/{epochs}",
+                   file=sys.stderr, disable=rank != 0)
+        for start in bar:
+            loss = 0.0
+            for i in order[start:start + batch]:
+                ex = examples[i]
+                res = net.forward_pooled(ex.pooled, ex.boxes, ex.image_size)
+                if not res.scored.any():
+                    continue
+                ce = F.cross_entropy(res.logits[res.scored], ex.targets[res.scored])
+                loss = loss + ce * (online_weight if ex.online else 1 - online_weight)
+            if not torch.is_tensor(loss):
+                continue
+            opt.zero_grad()
+            loss.backward()
+            if size > 1:
+                for p in net.parameters():
+                    if p.grad is not None:
+                        torch.distributed.all_reduce(p.grad)
+                        p.grad /= size
+            opt.step()
+            running.append(float(loss))
+            bar.set_postfix(loss=f"{np.mean(running[-20:]):.4f}")
+        sched.step()
+        history.append(float(np.mean(running)) if running else 0.0)
+        if rank == 0:
+            _save_state(out, {"model": net.state_dict(), "optimizer": opt.state_dict(),
+                              "scheduler": sched.state_dict(), "generator": gen.get_state(),
+                              "epoch": epoch + 1, "history": history})
+            _save_final(out, "relations", config.to_dict(), net, data, command, seed, history,
+                        time.perf_counter() - t0, epoch + 1,
+                        {"detector_checkpoint": Path(detector_path).name,
+                         "n_examples": len(examples)})
+        if limit_minutes and (time.perf_counter() - t0) / 60 > limit_minutes:
+            break
+    distributed.barrier()
+    _finish(out, rank, len(history), epochs)
+    return TrainReport(out, len(history), time.perf_counter() - t0, history[-1] if history else 0.0,
+                       history)

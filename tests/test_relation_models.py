@@ -1,0 +1,145 @@
+"""OP2L, the three relation heads, relation filtering, checkpoints."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from annotator import Store
+from models.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from models.data import load_sample
+from models.detector import DetectorConfig, build_detector
+from models.loading import load_detector, load_relations
+from models.op2l import GEOMETRY_DIM, ObjectPairPooling, ordered_pairs, union_boxes
+from models.relations import ARCHS, RelationConfig, RelationNet, pair_probabilities
+from models.relations.filtering import keep_pairs
+from scene_factory import make_box_scene
+
+CATS = ["block", "book", "box"]
+
+
+def fake_features(seed=0, requires_grad=False):
+    g = torch.Generator().manual_seed(seed)
+    return {k: torch.randn(1, 128, h, w, generator=g, requires_grad=requires_grad)
+            for k, (h, w) in {"0": (30, 40), "1": (15, 20), "2": (8, 10)}.items()}
+
+
+def test_op2l_shapes_and_gradient_flow():
+    feats = fake_features(requires_grad=True)
+    boxes = [torch.tensor([[10., 10, 100, 100], [50, 50, 200, 200], [300, 10, 320, 40]])]
+    pooled = ObjectPairPooling(["0", "1", "2"], 7)(feats, boxes, [(240, 320)])[0]
+    assert pooled.objects.shape == (3, 128, 7, 7)
+    assert pooled.unions.shape == (6, 128, 7, 7)
+    assert pooled.pairs.tolist() == [[0, 1], [0, 2], [1, 0], [1, 2], [2, 0], [2, 1]]
+    assert pooled.geometry.shape == (6, GEOMETRY_DIM)
+    assert torch.equal(union_boxes(boxes[0], ordered_pairs(3))[0], torch.tensor([10., 10, 200, 200]))
+    (pooled.objects.sum() + pooled.unions.sum()).backward()
+    # each box is pooled from the FPN level that fits its size; the small ones use level "0"
+    assert feats["0"].grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+def test_head_gradients_reach_feature_maps(arch):
+    feats = fake_features(requires_grad=True)
+    net = RelationNet(RelationConfig(arch=arch))
+    out = net(feats, [torch.tensor([[10., 10, 100, 100], [60, 60, 150, 150]])], [(240, 320)])[0]
+    assert out.logits.shape == (2, 3)
+    out.logits[out.scored].sum().backward()
+    assert feats["0"].grad.abs().sum() > 0
+
+
+def test_relation_filtering_keeps_touching_pairs(tmp_path):
+    # every pair related in the labels (touching) must survive the δ = 0.05 filter
+    for n in (3, 5, 7):
+        store = Store(make_box_scene(tmp_path, n, f"s{n}").parent)
+        s = load_sample(store, f"s{n}", CATS)
+        pairs = ordered_pairs(len(s.boxes))
+        keep = keep_pairs(s.boxes, pairs, (480, 640), 0.05)
+        related = s.pair_labels[pairs[:, 0], pairs[:, 1]] != 3
+        assert keep[torch.from_numpy(related)].all()
+    far = torch.tensor([[0., 0, 10, 10], [600, 400, 640, 480]])
+    assert not keep_pairs(far, ordered_pairs(2), (480, 640)).any()
+
+
+@pytest.fixture(scope="module")
+def tiny_set(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny")
+    for k, n in enumerate((2, 3, 4, 5)):
+        make_box_scene(root, n, f"t{k}")
+    store = Store(root)
+    return [load_sample(store, key, CATS) for key in store.keys()]
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+def test_each_head_overfits_a_tiny_set(arch, tiny_set):
+    torch.manual_seed(0)
+    net = RelationNet(RelationConfig(arch=arch, dim=64))
+    pool = ObjectPairPooling(["0", "1", "2"], 7)
+    examples = []
+    for k, s in enumerate(tiny_set):
+        boxes = s.boxes * 0.5
+        pooled = pool(fake_features(k), [boxes], [(240, 320)])[0]
+        targets = torch.as_tensor(s.pair_labels[pooled.pairs[:, 0], pooled.pairs[:, 1]] - 1)
+        examples.append((pooled, boxes, targets))
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    net.train()
+    for _ in range(150):
+        loss = 0
+        for pooled, boxes, targets in examples:
+            out = net.forward_pooled(pooled, boxes, (240, 320))
+            loss = loss + F.cross_entropy(out.logits[out.scored], targets[out.scored])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    net.eval()
+    with torch.no_grad():
+        for pooled, boxes, targets in examples:
+            out = net.forward_pooled(pooled, boxes, (240, 320))
+            pred = out.logits.argmax(1)
+            assert torch.equal(pred[out.scored], targets[out.scored])
+            assert (pred[~out.scored] == 2).all()  # filtered pairs are no-relation
+            probs = pair_probabilities(out, len(boxes))
+            assert probs.shape == (len(boxes), len(boxes), 3)
+
+
+def test_checkpoint_round_trip(tmp_path: Path):
+    net = RelationNet(RelationConfig(arch="gsaged", dim=64))
+    path = tmp_path / "rel.pt"
+    save_checkpoint(path, Checkpoint("relations", net.config.to_dict(), net.state_dict(),
+                                     {"detector_checkpoint": "detector.pt"}))
+    loaded, config, meta = load_relations(path)
+    assert config == net.config and meta["detector_checkpoint"] == "detector.pt"
+    for (k, a), (_, b) in zip(net.state_dict().items(), loaded.state_dict().items()):
+        assert torch.allclose(a.float(), b.float(), atol=1e-2 * (1 + a.abs().max().item())), k
+    det_cfg = DetectorConfig(categories=CATS)
+    det = build_detector(det_cfg)
+    save_checkpoint(tmp_path / "det.pt", Checkpoint("detector", det_cfg.to_dict(), det.state_dict()))
+    det2, cfg2 = load_detector(tmp_path / "det.pt")
+    assert cfg2.categories == CATS
+
+
+def test_corrupt_or_mismatched_checkpoint_gives_clear_error(tmp_path: Path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="bad.pt: not a readable StackLens checkpoint"):
+        load_checkpoint(bad)
+    with pytest.raises(CheckpointError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+    net = RelationNet(RelationConfig(arch="vmrn", dim=64))
+    cfg = RelationConfig(arch="vmrn", dim=32).to_dict()  # config does not fit the weights
+    save_checkpoint(tmp_path / "mm.pt", Checkpoint("relations", cfg, net.state_dict()))
+    with pytest.raises(CheckpointError, match="mm.pt: weights do not fit"):
+        load_relations(tmp_path / "mm.pt")
+    with pytest.raises(CheckpointError, match="expected a detector checkpoint"):
+        load_detector(tmp_path / "mm.pt")
+    # a pickle with code in it is refused by weights_only loading
+    import pickle
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+
+    (tmp_path / "evil.pt").write_bytes(pickle.dumps(Evil()))
+    with pytest.raises(CheckpointError, match="not a readable"):
+        load_checkpoint(tmp_path / "evil.pt")
