@@ -48,6 +48,92 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 1 if n_bad else 0
 
 
+def _command_line() -> str:
+    return "stacklens " + " ".join(sys.argv[1:])
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    import torch
+
+    from models.loading import bundled
+    from models.train import train_detector, train_relations
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.what == "detector":
+        report = train_detector(args.data, args.out, input_kind=args.input, epochs=args.epochs,
+                                seed=args.seed, command=_command_line(),
+                                limit_minutes=args.limit_minutes)
+    else:
+        detector = args.detector or bundled("detector")
+        report = train_relations(args.data, detector, args.out, arch=args.arch, epochs=args.epochs,
+                                 seed=args.seed, command=_command_line(),
+                                 limit_minutes=args.limit_minutes)
+    print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} min, "
+          f"final loss {report.final_loss:.4f}")
+    return 0
+
+
+def _pipeline(args: argparse.Namespace):
+    from models.pipeline import Pipeline
+
+    relations = "geometric" if args.geometric else (args.relations or "gsaged")
+    use_detector = getattr(args, "boxes", "detected") == "detected"
+    detector = (args.detector or "bundled") if use_detector else None
+    return Pipeline(detector=detector, relations=relations)
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    import json
+
+    from annotator import Store
+    from models.evaluate import evaluate_relations
+
+    result = evaluate_relations(Store(args.data), _pipeline(args), boxes=args.boxes, limit=args.limit)
+    print(result.table())
+    if args.json:
+        from annotator.atomic import write_json_atomic
+
+        write_json_atomic(args.json, result.metrics)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    import json
+
+    from annotator import load_labels, load_scene
+
+    scene = load_scene(args.scene_dir)
+    labels = load_labels(args.scene_dir, scene.camera) if args.boxes == "gt" else None
+    pred = _pipeline(args).predict(scene, labels)
+    data = {"scene": scene.id, **pred.to_dict()}
+    names = {i: f"{c} #{i}" for i, c in zip(pred.object_ids, pred.categories)}
+    print("order: " + " → ".join(names[i] for i in pred.order))
+    for r in pred.graph.relations:
+        print(f"  {names[r.child]} rests on {names[r.parent]}")
+    print(f"{pred.timings_ms['total']:.0f} ms")
+    if args.json:
+        from annotator.atomic import write_json_atomic
+
+        write_json_atomic(args.json, data)
+    else:
+        print(json.dumps(data, indent=2))
+    return 0
+
+
+def _model_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--detector", type=Path, default=None,
+                   help="detector checkpoint (default: the bundled one)")
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--relations", default=None,
+                       help="relation checkpoint, or a bundled head: vmrn, gvmrn, gsaged (default)")
+    group.add_argument("--geometric", action="store_true",
+                       help="use the geometric RGB-D baseline instead of a learned head")
+    p.add_argument("--boxes", choices=("gt", "detected"), default="detected",
+                   help="boxes fed to the relation stage (default: detected)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="stacklens",
@@ -74,6 +160,35 @@ def build_parser() -> argparse.ArgumentParser:
                    help="index of the first scene (to shard one dataset over several runs)")
     p.set_defaults(func=_cmd_generate)
 
+    p = sub.add_parser("train", help="train the detector or a relation head on generated scenes")
+    p.add_argument("what", choices=("detector", "relations"))
+    p.add_argument("--data", type=Path, required=True, help="folder of training scenes")
+    p.add_argument("--out", type=Path, required=True, help="checkpoint to write")
+    p.add_argument("--arch", choices=("vmrn", "gvmrn", "gsaged"), default="vmrn")
+    p.add_argument("--input", choices=("rgb", "rgbd"), default="rgb", help="detector input")
+    p.add_argument("--detector", type=Path, default=None,
+                   help="detector whose features the relation head pools (default: bundled)")
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--limit-minutes", type=float, default=None,
+                   help="stop after the epoch that passes this wall time")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("eval", help="evaluate relation models with the reference metrics")
+    p.add_argument("what", choices=("relations",))
+    p.add_argument("--data", type=Path, required=True, help="folder of labelled scenes")
+    _model_options(p)
+    p.add_argument("--json", type=Path, default=None, help="write the metrics here")
+    p.add_argument("--limit", type=int, default=None, help="only the first N scenes")
+    p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser("predict", help="predict objects, relations and the grasp order of a scene")
+    p.add_argument("scene_dir", type=Path)
+    _model_options(p)
+    p.add_argument("--json", type=Path, default=None, help="write the prediction here")
+    p.set_defaults(func=_cmd_predict)
+
     p = sub.add_parser("validate", help="check scenes; one line per problem, non-zero exit if any")
     p.add_argument("dir", type=Path, help="a scene folder or a folder of scenes")
     p.set_defaults(func=_cmd_validate)
@@ -82,10 +197,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from annotator import FormatError, RelationError
+
     try:
         return args.func(args)
     except KeyboardInterrupt:
         return 130
+    except (FormatError, RelationError) as exc:
+        print(f"stacklens {args.command}: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:
+        from models.checkpoint import CheckpointError
+
+        if isinstance(exc, CheckpointError):
+            print(f"stacklens {args.command}: {exc}", file=sys.stderr)
+            return 1
+        raise
 
 
 if __name__ == "__main__":

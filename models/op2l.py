@@ -50,28 +50,46 @@ def pair_geometry(boxes: Tensor, pairs: Tensor, image_size: tuple[int, int]) -> 
 
 @dataclass
 class PooledPairs:
-    """OP2L output for one image with n boxes and P = n(n−1) ordered pairs."""
+    """OP2L output for one image with n boxes and P requested ordered pairs."""
 
     objects: Tensor  # (n, C, S, S)
-    unions: Tensor  # (P, C, S, S)
+    unions: Tensor  # (U, C, S, S), one per unordered pair
+    union_index: Tensor  # (P,) row of ``unions`` for each ordered pair (i, j) and (j, i) alike
     pairs: Tensor  # (P, 2)
     geometry: Tensor  # (P, G)
 
+    def pair_unions(self) -> Tensor:
+        return self.unions[self.union_index]
+
+
+def unordered_index(pairs: Tensor) -> tuple[Tensor, Tensor]:
+    """Unique unordered pairs (U, 2) with i < j, and for each ordered pair its row among them."""
+    lo = torch.minimum(pairs[:, 0], pairs[:, 1])
+    hi = torch.maximum(pairs[:, 0], pairs[:, 1])
+    unique, inverse = torch.unique(torch.stack([lo, hi], 1), dim=0, return_inverse=True)
+    return unique, inverse
+
 
 class ObjectPairPooling(nn.Module):
-    def __init__(self, feature_names: list[str], output_size: int = 7, sampling_ratio: int = 2):
+    """Pools each object box once and each union box once (the union of (i, j) is that of
+    (j, i)); ``pairs`` restricts pooling to some pairs, e.g. after GVMRN's filtering."""
+
+    def __init__(self, feature_names: list[str], output_size: int = 7, sampling_ratio: int = 1):
         super().__init__()
         self.roi_align = MultiScaleRoIAlign(feature_names, output_size, sampling_ratio)
 
     def forward(self, features: dict[str, Tensor], boxes: list[Tensor],
-                image_sizes: list[tuple[int, int]]) -> list[PooledPairs]:
-        pairs = [ordered_pairs(len(b), b.device) for b in boxes]
-        rois = [torch.cat([b, union_boxes(b, p)]) for b, p in zip(boxes, pairs)]
+                image_sizes: list[tuple[int, int]], pairs: list[Tensor] | None = None
+                ) -> list[PooledPairs]:
+        if pairs is None:
+            pairs = [ordered_pairs(len(b), b.device) for b in boxes]
+        unordered = [unordered_index(p) for p in pairs]
+        rois = [torch.cat([b, union_boxes(b, u)]) for b, (u, _) in zip(boxes, unordered)]
         pooled = self.roi_align(features, rois, image_sizes)
         out, start = [], 0
-        for b, p, size in zip(boxes, pairs, image_sizes):
-            n, m = len(b), len(p)
+        for b, p, (u, inv), size in zip(boxes, pairs, unordered, image_sizes):
+            n, m = len(b), len(u)
             chunk = pooled[start:start + n + m]
             start += n + m
-            out.append(PooledPairs(chunk[:n], chunk[n:], p, pair_geometry(b, p, size)))
+            out.append(PooledPairs(chunk[:n], chunk[n:], inv, p, pair_geometry(b, p, size)))
         return out

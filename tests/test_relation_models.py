@@ -30,11 +30,13 @@ def test_op2l_shapes_and_gradient_flow():
     boxes = [torch.tensor([[10., 10, 100, 100], [50, 50, 200, 200], [300, 10, 320, 40]])]
     pooled = ObjectPairPooling(["0", "1", "2"], 7)(feats, boxes, [(240, 320)])[0]
     assert pooled.objects.shape == (3, 128, 7, 7)
-    assert pooled.unions.shape == (6, 128, 7, 7)
+    assert pooled.unions.shape == (3, 128, 7, 7)  # (i, j) and (j, i) share one union
+    assert pooled.pair_unions().shape == (6, 128, 7, 7)
+    assert pooled.union_index.tolist() == [0, 1, 0, 2, 1, 2]
     assert pooled.pairs.tolist() == [[0, 1], [0, 2], [1, 0], [1, 2], [2, 0], [2, 1]]
     assert pooled.geometry.shape == (6, GEOMETRY_DIM)
     assert torch.equal(union_boxes(boxes[0], ordered_pairs(3))[0], torch.tensor([10., 10, 200, 200]))
-    (pooled.objects.sum() + pooled.unions.sum()).backward()
+    (pooled.objects.sum() + pooled.pair_unions().sum()).backward()
     # each box is pooled from the FPN level that fits its size; the small ones use level "0"
     assert feats["0"].grad.abs().sum() > 0
 
@@ -44,7 +46,7 @@ def test_head_gradients_reach_feature_maps(arch):
     feats = fake_features(requires_grad=True)
     net = RelationNet(RelationConfig(arch=arch))
     out = net(feats, [torch.tensor([[10., 10, 100, 100], [60, 60, 150, 150]])], [(240, 320)])[0]
-    assert out.logits.shape == (2, 3)
+    assert out.logits.shape == (2, 3) and out.scored.all()
     out.logits[out.scored].sum().backward()
     assert feats["0"].grad.abs().sum() > 0
 
@@ -143,3 +145,29 @@ def test_corrupt_or_mismatched_checkpoint_gives_clear_error(tmp_path: Path):
     (tmp_path / "evil.pt").write_bytes(pickle.dumps(Evil()))
     with pytest.raises(CheckpointError, match="not a readable"):
         load_checkpoint(tmp_path / "evil.pt")
+
+
+def test_gsaged_sampling_only_picks_neighbours():
+    from models.relations.gsaged import pair_neighbours, sample_neighbours
+
+    pairs = ordered_pairs(4)
+    shares = pair_neighbours(pairs)
+    picked = sample_neighbours(shares, 8, torch.Generator().manual_seed(0))
+    assert picked.shape == (12, 8)
+    assert shares.gather(1, picked).all()
+    # without replacement while enough neighbours exist (each pair has 10 here)
+    few = sample_neighbours(shares, 5, torch.Generator().manual_seed(1))
+    assert all(len(set(row.tolist())) == 5 for row in few)
+    lonely = sample_neighbours(torch.zeros(2, 2, dtype=torch.bool), 3, None)
+    assert lonely.tolist() == [[0, 0, 0], [1, 1, 1]]
+
+
+def test_gvmrn_forward_scatters_filtered_pairs_as_no_relation():
+    net = RelationNet(RelationConfig(arch="gvmrn")).eval()
+    boxes = torch.tensor([[10., 10, 60, 60], [50, 50, 100, 100], [280, 200, 320, 240]])
+    with torch.no_grad():
+        out = net(fake_features(), [boxes], [(240, 320)])[0]
+    assert out.pairs.tolist() == ordered_pairs(3).tolist()
+    assert out.scored.tolist() == [True, False, True, False, False, False]
+    probs = pair_probabilities(out, 3)
+    assert probs[0, 2, 2] > 0.99 and probs[2, 1, 2] > 0.99

@@ -9,24 +9,26 @@ from ..op2l import GEOMETRY_DIM, PooledPairs
 
 
 class RoIEncoder(nn.Module):
-    """Two 3×3 convs, global average pooling and a linear layer (GVMRN's node embedding)."""
+    """A 1×1 channel reduction, a 3×3 conv and a linear layer over the pooled map (a light
+    version of GVMRN's node embedding: 20 objects' 190 unions must encode in milliseconds on a
+    CPU, and keeping the spatial layout tells "above" from "below")."""
 
-    def __init__(self, in_channels: int, dim: int) -> None:
+    def __init__(self, in_channels: int, dim: int, reduced: int = 32, size: int = 7) -> None:
         super().__init__()
         self.body = nn.Sequential(
-            nn.Conv2d(in_channels, 128, 3, padding=1), nn.ReLU(inplace=True),
-            nn.Conv2d(128, 128, 3, padding=1), nn.ReLU(inplace=True),
-            nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(128, dim), nn.ReLU(inplace=True))
+            nn.Conv2d(in_channels, reduced, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(reduced, reduced, 3, padding=1), nn.ReLU(inplace=True),
+            nn.Flatten(), nn.Linear(reduced * size * size, dim), nn.ReLU(inplace=True))
 
     def forward(self, x: Tensor) -> Tensor:
         return self.body(x)
 
 
 class PairFeatures(nn.Module):
-    def __init__(self, in_channels: int, dim: int, use_geometry: bool = True) -> None:
+    def __init__(self, in_channels: int, dim: int, use_geometry: bool = True, size: int = 7) -> None:
         super().__init__()
-        self.objects = RoIEncoder(in_channels, dim)
-        self.unions = RoIEncoder(in_channels, dim)
+        self.objects = RoIEncoder(in_channels, dim, size=size)
+        self.unions = RoIEncoder(in_channels, dim, size=size)
         self.use_geometry = use_geometry
         geo = 64 if use_geometry else 0
         self.geometry = nn.Sequential(nn.Linear(GEOMETRY_DIM, geo), nn.ReLU(inplace=True)) \
@@ -36,7 +38,8 @@ class PairFeatures(nn.Module):
     def forward(self, pooled: PooledPairs) -> tuple[Tensor, Tensor]:
         """Object vectors (n, D) and pair vectors (P, D)."""
         obj = self.objects(pooled.objects)
-        parts = [obj[pooled.pairs[:, 0]], obj[pooled.pairs[:, 1]], self.unions(pooled.unions)]
+        unions = self.unions(pooled.unions)[pooled.union_index]
+        parts = [obj[pooled.pairs[:, 0]], obj[pooled.pairs[:, 1]], unions]
         if self.geometry is not None:
             parts.append(self.geometry(pooled.geometry))
         return obj, self.fuse(torch.cat(parts, dim=1))

@@ -18,26 +18,29 @@ def sinusoidal(x: Tensor, n_freq: int) -> Tensor:
     return torch.cat([angles.sin(), angles.cos()], dim=-1).flatten(1)
 
 
-def pair_neighbours(pairs: Tensor) -> list[Tensor]:
-    """For each pair (i, j), the other pairs that share i or j."""
-    shares = ((pairs[:, None, 0] == pairs[None, :, 0]) | (pairs[:, None, 0] == pairs[None, :, 1])
-              | (pairs[:, None, 1] == pairs[None, :, 0]) | (pairs[:, None, 1] == pairs[None, :, 1]))
+def pair_neighbours(pairs: Tensor) -> Tensor:
+    """(P, P) bool: pair (i, j) neighbours every other pair that shares i or j."""
+    a, b = pairs[:, 0], pairs[:, 1]
+    shares = ((a[:, None] == a[None, :]) | (a[:, None] == b[None, :])
+              | (b[:, None] == a[None, :]) | (b[:, None] == b[None, :]))
     shares.fill_diagonal_(False)
-    return [torch.nonzero(row).flatten() for row in shares]
+    return shares
 
 
-def sample_neighbours(neigh: list[Tensor], k: int, generator: torch.Generator | None) -> Tensor:
-    """(P, k) sampled neighbour indices (uniform, with replacement when fewer than k; a node
-    without neighbours samples itself)."""
-    out = []
-    for p, nb in enumerate(neigh):
-        if len(nb) == 0:
-            out.append(torch.full((k,), p, dtype=torch.long))
-        elif len(nb) >= k:
-            out.append(nb[torch.randperm(len(nb), generator=generator)[:k]])
-        else:
-            out.append(nb[torch.randint(len(nb), (k,), generator=generator)])
-    return torch.stack(out)
+def sample_neighbours(shares: Tensor, k: int, generator: torch.Generator | None) -> Tensor:
+    """(P, k) neighbour indices sampled uniformly, without replacement while a node has enough
+    neighbours and with replacement after that; a node without neighbours samples itself."""
+    P = len(shares)
+    weights = shares.float()
+    lonely = weights.sum(1) == 0
+    weights[lonely, torch.nonzero(lonely).flatten()] = 1.0
+    keys = torch.rand(P, P, generator=generator).masked_fill(weights == 0, -1.0)
+    first = keys.topk(min(k, P), dim=1).indices
+    extra = torch.multinomial(weights, k, replacement=True, generator=generator)
+    picked = extra.clone()
+    valid = weights.gather(1, first) > 0
+    picked[:, :first.shape[1]] = torch.where(valid, first, extra[:, :first.shape[1]])
+    return picked
 
 
 class SAGEMaxPoolLayer(nn.Module):

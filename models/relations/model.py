@@ -6,7 +6,8 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import Tensor, nn
 
-from ..op2l import ObjectPairPooling
+from ..op2l import ObjectPairPooling, ordered_pairs
+from .filtering import keep_pairs
 from .features import PairFeatures
 from .gsaged import GSAGEDHead
 from .gvmrn import GVMRNHead
@@ -52,18 +53,41 @@ class RelationNet(nn.Module):
         super().__init__()
         self.config = config
         self.op2l = ObjectPairPooling(config.feature_names, config.pooled_size)
-        self.features = PairFeatures(config.in_channels, config.dim, config.use_geometry)
+        self.features = PairFeatures(config.in_channels, config.dim, config.use_geometry,
+                                     config.pooled_size)
         self.head = build_head(config)
+
+    def candidate_pairs(self, boxes: Tensor, image_size: tuple[int, int]) -> Tensor:
+        """Ordered pairs worth pooling: all of them, or for GVMRN those kept by filtering."""
+        pairs = ordered_pairs(len(boxes), boxes.device)
+        if self.config.arch == "gvmrn":
+            pairs = pairs[keep_pairs(boxes, pairs, image_size, self.config.filter_delta)]
+        return pairs
 
     def forward(self, features: dict[str, Tensor], boxes: list[Tensor],
                 image_sizes: list[tuple[int, int]]) -> list[PairOutput]:
-        out = []
-        for pooled, b, size in zip(self.op2l(features, boxes, image_sizes), boxes, image_sizes):
-            out.append(self.forward_pooled(pooled, b, size))
-        return out
+        """Pair logits for every ordered pair of each image; pairs removed by filtering are
+        never pooled and come back as confident no-relation with ``scored`` False."""
+        candidates = [self.candidate_pairs(b, s) for b, s in zip(boxes, image_sizes)]
+        pooled = self.op2l(features, boxes, image_sizes, candidates)
+        return [self.expand(self.forward_pooled(p, b, s), len(b))
+                for p, b, s in zip(pooled, boxes, image_sizes)]
+
+    @staticmethod
+    def expand(out: "PairOutput", n: int) -> "PairOutput":
+        """Scatter the scored candidate pairs back onto all n(n−1) ordered pairs."""
+        pairs = ordered_pairs(n, out.logits.device)
+        logits = out.logits.new_zeros(len(pairs), 3)
+        logits[:, 2] = 20.0
+        scored = torch.zeros(len(pairs), dtype=torch.bool, device=logits.device)
+        if len(out.pairs):
+            rows = out.pairs[:, 0] * (n - 1) + out.pairs[:, 1] - (out.pairs[:, 1] > out.pairs[:, 0]).long()
+            logits[rows] = out.logits
+            scored[rows] = out.scored
+        return PairOutput(pairs, logits, scored)
 
     def forward_pooled(self, pooled, boxes: Tensor, image_size: tuple[int, int]) -> PairOutput:
-        if len(boxes) < 2:
+        if len(boxes) < 2 or len(pooled.pairs) == 0:
             empty = boxes.new_zeros(0, 3)
             return PairOutput(pooled.pairs, empty, empty.new_zeros(0, dtype=torch.bool))
         objects, pair_feats = self.features(pooled)
