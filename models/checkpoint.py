@@ -40,6 +40,7 @@ def save_checkpoint(path: Path, ckpt: Checkpoint, half: bool = True) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.chmod(tmp, 0o644)  # mkstemp makes 0600; a label file is a normal shared file
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(buf.getvalue())

@@ -72,9 +72,10 @@ def _load_samples(data: Path, categories: list[str], input_kind: str, desc: str
 
 
 def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int = 10,
-                   seed: int = 0, batch_size: int = 4, lr: float = 0.02,
-                   command: str = "", limit_minutes: float | None = None) -> TrainReport:
-    """Faster R-CNN from scratch with SGD + warm-up + cosine decay, horizontal-flip augmentation."""
+                   seed: int = 0, batch_size: int = 4, lr: float = 1e-3,
+                   command: str = "", limit_minutes: float | None = None,
+                   max_steps: int | None = None) -> TrainReport:
+    """Faster R-CNN from scratch with AdamW + warm-up + cosine decay, horizontal flips."""
     rank, size = distributed.world()
     gen = seed_everything(seed)
     categories = scan_categories(Store(data))
@@ -82,7 +83,7 @@ def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int =
     model = build_detector(config)
     samples = _load_samples(data, categories, input_kind, "train")
     params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.SGD(params, lr=lr, momentum=0.9, weight_decay=1e-4)
+    opt = torch.optim.AdamW(params, lr=lr, weight_decay=1e-4)
     steps_per_epoch = max(1, len(samples) // (batch_size * size))
     total = steps_per_epoch * epochs
     warmup = min(300, total // 10)
@@ -125,6 +126,8 @@ def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int =
             sched.step()
             running.append(float(loss))
             bar.set_postfix(loss=f"{np.mean(running[-20:]):.3f}")
+            if max_steps and step + 1 >= max_steps:
+                break
         history.append(float(np.mean(running)))
         if rank == 0:
             _save_state(out, {"model": distributed.unwrap(ddp).state_dict(),

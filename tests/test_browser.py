@@ -1,0 +1,133 @@
+"""End to end: ``python -m app serve`` in a subprocess, driven by headless Debian Chromium.
+
+Set ``STACKLENS_SCREENSHOT=docs/screenshot.png`` to also write the README screenshot.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from scene_factory import make_box_scene
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run",
+                 "--disable-quic"]
+REPO = Path(__file__).resolve().parents[1]
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="needs Debian's /usr/bin/chromium"),
+]
+
+
+@pytest.fixture
+def scenes(tmp_path: Path) -> Path:
+    root = tmp_path / "scenes"
+    make_box_scene(root, n_objects=5, scene_id="stack-of-four")
+    make_box_scene(root, n_objects=3, scene_id="stack-of-two")
+    broken = make_box_scene(root, n_objects=3, scene_id="zz-broken")
+    (broken / "labels.json").write_text('{"schema": "stacklens.labels/1", "objects": [')
+    return root
+
+
+@pytest.fixture
+def server_url(scenes: Path):
+    """Start ``python -m app serve`` on a free port and yield the URL it prints."""
+    proc = subprocess.Popen(
+        [sys.executable, "-u", "-m", "app", "serve", "--scenes", str(scenes), "--port",
+         str(_free_port())],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        url = _read_url(proc, timeout=30)
+        yield url
+    finally:
+        proc.send_signal(signal.SIGINT)  # serve() stops viser cleanly on Ctrl+C
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def test_scene_view_in_chromium(server_url: str, tmp_path: Path):
+    sync_api = pytest.importorskip("playwright.sync_api")
+    shot = tmp_path / "stacklens.png"
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(server_url)
+            # The scene browser and the first scene's info card.
+            page.get_by_text("Next ▶").wait_for(timeout=30_000)
+            page.get_by_text("stack-of-four").first.wait_for(timeout=30_000)
+            page.get_by_text("Manipulation order:").wait_for(timeout=10_000)
+            _dismiss_webgl_notice(page)
+            time.sleep(2.5)  # let software WebGL draw the point cloud
+            page.screenshot(path=str(shot))
+
+            # Previous wraps to the broken scene: a notification, no traceback.
+            page.get_by_text("◀ Previous").click()
+            page.get_by_text("Cannot show scene").first.wait_for(timeout=10_000)
+            body = page.locator("body").inner_text()
+            assert "labels.json" in body and "Traceback" not in body
+
+            # Next wraps back around: the server kept serving.
+            page.get_by_text("Next ▶").click()
+            page.get_by_text("source: synthetic").first.wait_for(timeout=10_000)
+            assert "stack-of-four" in page.locator("body").inner_text()
+        finally:
+            browser.close()
+
+    image = np.asarray(Image.open(shot).convert("RGB"))
+    assert image.shape == (800, 1280, 3)
+    viewport = image[100:700, 400:850].reshape(-1, 3)  # between the docked panels
+    assert len(np.unique(viewport // 16, axis=0)) > 20  # a drawn scene, not a blank canvas
+    target = os.environ.get("STACKLENS_SCREENSHOT")
+    if target:
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(shot, target)
+
+
+def _dismiss_webgl_notice(page) -> None:
+    """viser warns about software WebGL (expected headless); close it for a clean shot."""
+    notice = page.locator("#webgl-software-rendering")
+    try:
+        notice.wait_for(timeout=8_000)
+    except Exception:
+        return  # no notice (hardware WebGL): nothing to close
+    # A DOM click: software WebGL keeps the page too busy for Playwright's actionability wait.
+    notice.locator(".mantine-Notification-closeButton").dispatch_event("click")
+    notice.wait_for(state="detached", timeout=10_000)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _read_url(proc: subprocess.Popen, timeout: float) -> str:
+    deadline = time.monotonic() + timeout
+    seen = []
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            if proc.poll() is not None:
+                break
+            continue
+        seen.append(line)
+        if line.startswith("Open http://"):
+            return line.split()[1]
+    raise AssertionError("stacklens serve did not print its URL:\n" + "".join(seen))
