@@ -23,10 +23,14 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
                  "--disable-component-update", "--disable-sync", "--no-first-run",
                  "--disable-quic"]
 REPO = Path(__file__).resolve().parents[1]
+# The installed console command, as a user runs it (next to this interpreter in the venv).
+STACKLENS = Path(sys.executable).with_name("stacklens")
 
 pytestmark = [
     pytest.mark.browser,
-    pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="needs Debian's /usr/bin/chromium"),
+    # CI installs chromium (scripts/setup.sh --dev), so there a missing browser is a failure.
+    pytest.mark.skipif(not Path(CHROMIUM).exists() and not os.environ.get("CI"),
+                       reason="needs Debian's /usr/bin/chromium"),
 ]
 
 
@@ -44,9 +48,10 @@ def scenes(tmp_path: Path) -> Path:
 def server_url(scenes: Path):
     """Start ``python -m app serve`` on a free port and yield the URL it prints."""
     proc = subprocess.Popen(
-        [sys.executable, "-u", "-m", "app", "serve", "--scenes", str(scenes), "--port",
+        [str(STACKLENS), "serve", "--scenes", str(scenes), "--port",
          str(_free_port())],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         url = _read_url(proc, timeout=30)
         yield url
