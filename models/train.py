@@ -130,6 +130,7 @@ def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int =
                 break
         history.append(float(np.mean(running)))
         if rank == 0:
+            recalibrate_batchnorm(model, samples)
             _save_state(out, {"model": distributed.unwrap(ddp).state_dict(),
                               "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                               "generator": gen.get_state(), "epoch": epoch + 1, "history": history})
@@ -143,6 +144,31 @@ def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int =
     _finish(out, rank, len(history), epochs)
     return TrainReport(out, len(history), time.perf_counter() - t0, history[-1] if history else 0.0,
                        history)
+
+
+@torch.no_grad()
+def recalibrate_batchnorm(model, samples: list[SceneSample], n_images: int = 240,
+                          batch_size: int = 4) -> None:
+    """Recompute the backbone's BatchNorm statistics as a plain average over ``n_images``
+    training images with the final weights. MobileNetV3's BN momentum (0.01) makes the running
+    statistics lag far behind weights trained from scratch, and a detector evaluated with them
+    finds nothing; this is "precise BN" (Wu & He). All BN layers live in the backbone."""
+    bns = [m for m in model.backbone.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    if not bns:
+        return
+    saved = [(m.momentum, m.training) for m in bns]
+    for m in bns:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average
+        m.train()
+    step = max(1, len(samples) // n_images)
+    chosen = samples[::step][:n_images]
+    for k in range(0, len(chosen), batch_size):
+        images, _ = model.transform([s.image for s in chosen[k:k + batch_size]])
+        model.backbone(images.tensors)
+    for m, (momentum, training) in zip(bns, saved):
+        m.momentum = momentum
+        m.train(training)
 
 
 def _finish(out: Path, rank: int, done: int, epochs: int) -> None:
