@@ -64,13 +64,18 @@ def _cmd_train(args: argparse.Namespace) -> int:
         report = train_detector(args.data, args.out, input_kind=args.input, epochs=args.epochs,
                                 seed=args.seed, command=_command_line(),
                                 limit_minutes=args.limit_minutes)
+        reports = [report]
     else:
         detector = args.detector or bundled("detector")
-        report = train_relations(args.data, detector, args.out, arch=args.arch, epochs=args.epochs,
-                                 seed=args.seed, command=_command_line(),
-                                 limit_minutes=args.limit_minutes)
-    print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} min, "
-          f"final loss {report.final_loss:.4f}")
+        archs = ("vmrn", "gvmrn", "gsaged") if args.arch == "all" else (args.arch,)
+        if len(archs) > 1:
+            args.out.mkdir(parents=True, exist_ok=True)
+        outs = {a: args.out / f"{a}.pt" if len(archs) > 1 else args.out for a in archs}
+        reports = train_relations(args.data, detector, outs, epochs=args.epochs, seed=args.seed,
+                                  command=_command_line(), limit_minutes=args.limit_minutes)
+    for report in reports:
+        print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} "
+              f"min, final loss {report.final_loss:.4f}")
     return 0
 
 
@@ -164,7 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("what", choices=("detector", "relations"))
     p.add_argument("--data", type=Path, required=True, help="folder of training scenes")
     p.add_argument("--out", type=Path, required=True, help="checkpoint to write")
-    p.add_argument("--arch", choices=("vmrn", "gvmrn", "gsaged"), default="vmrn")
+    p.add_argument("--arch", choices=("vmrn", "gvmrn", "gsaged", "all"), default="vmrn",
+                   help="relation head; 'all' trains the three on features pooled once, "
+                        "writing OUT/<arch>.pt")
     p.add_argument("--input", choices=("rgb", "rgbd"), default="rgb", help="detector input")
     p.add_argument("--detector", type=Path, default=None,
                    help="detector whose features the relation head pools (default: bundled)")

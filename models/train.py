@@ -236,40 +236,48 @@ def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorCo
     return out
 
 
-def train_relations(data: Path, detector_path: Path, out: Path, arch: str = "vmrn",
-                    epochs: int = 30, seed: int = 0, lr: float = 1e-3, online_weight: float = 0.5,
-                    command: str = "", limit_minutes: float | None = None) -> TrainReport:
-    """Train a relation head (and the shared pair-feature layers) on cached OP2L features.
-
-    The detector backbone stays frozen (it is the feature extractor shared with detection);
-    loss = (1 − λ)·L_offline + λ·L_online with λ = 0.5 as in VMRN.
-    """
-    rank, size = distributed.world()
-    gen = seed_everything(seed)
+def train_relations(data: Path, detector_path: Path, outs: dict[str, Path], epochs: int = 12,
+                    seed: int = 0, lr: float = 1e-3, online_weight: float = 0.5,
+                    command: str = "", limit_minutes: float | None = None) -> list[TrainReport]:
+    """Train one relation head per ``outs`` entry (arch → checkpoint path) on OP2L features
+    pooled once from the frozen detector (the feature extractor they share)."""
     detector, det_config = load_detector(detector_path)
     samples = _load_samples(data, det_config.categories, det_config.input, "train")
-    config = RelationConfig(arch=arch, in_channels=det_config.fpn_channels)
-    model = RelationNet(config)
-    examples = cache_pair_examples(samples, detector, det_config, config)
+    pooling = RelationConfig(in_channels=det_config.fpn_channels)
+    examples = cache_pair_examples(samples, detector, det_config, pooling)
     del samples
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    meta = {"detector_checkpoint": Path(detector_path).name, "n_examples": len(examples),
+            "n_online_examples": sum(e.online for e in examples)}
+    return [fit_relation_head(examples, RelationConfig(arch=arch, in_channels=det_config.fpn_channels),
+                              out, data, epochs, seed, lr, online_weight, command, limit_minutes, meta)
+            for arch, out in outs.items()]
+
+
+def fit_relation_head(examples: list[PairExample], config: RelationConfig, out: Path, data: Path,
+                      epochs: int, seed: int, lr: float, online_weight: float, command: str,
+                      limit_minutes: float | None, meta: dict) -> TrainReport:
+    """AdamW + cosine decay on cached examples, 8 images per step;
+    loss = (1 − λ)·L_offline + λ·L_online with λ = 0.5 as in VMRN."""
+    rank, size = distributed.world()
+    gen = seed_everything(seed)
+    net = RelationNet(config)
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs))
     start_epoch, history = 0, []
     state = _load_state(out)
     if state is not None:
-        model.load_state_dict(state["model"])
+        net.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         gen.set_state(state["generator"])
         start_epoch, history = state["epoch"], list(state["history"])
-    net = model  # gradients are averaged by hand below when several processes run
     t0 = time.perf_counter()
-    batch = 8  # images per optimiser step
+    batch = 8
     for epoch in range(start_epoch, epochs):
         net.train()
         order = distributed.shard(torch.randperm(len(examples), generator=gen).tolist(), rank, size)
         running = []
-        bar = tqdm(range(0, len(order), batch), desc=f"{arch} epoch {epoch + 1}/{epochs}",
+        bar = tqdm(range(0, len(order), batch), desc=f"{config.arch} epoch {epoch + 1}/{epochs}",
                    file=sys.stderr, disable=rank != 0)
         for start in bar:
             loss = 0.0
@@ -284,7 +292,7 @@ def train_relations(data: Path, detector_path: Path, out: Path, arch: str = "vmr
                 continue
             opt.zero_grad()
             loss.backward()
-            if size > 1:
+            if size > 1:  # data parallel: average gradients over the processes
                 for p in net.parameters():
                     if p.grad is not None:
                         torch.distributed.all_reduce(p.grad)
@@ -299,9 +307,7 @@ def train_relations(data: Path, detector_path: Path, out: Path, arch: str = "vmr
                               "scheduler": sched.state_dict(), "generator": gen.get_state(),
                               "epoch": epoch + 1, "history": history})
             _save_final(out, "relations", config.to_dict(), net, data, command, seed, history,
-                        time.perf_counter() - t0, epoch + 1,
-                        {"detector_checkpoint": Path(detector_path).name,
-                         "n_examples": len(examples)})
+                        time.perf_counter() - t0, epoch + 1, meta)
         if limit_minutes and (time.perf_counter() - t0) / 60 > limit_minutes:
             break
     distributed.barrier()

@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Rebuilds the bundled checkpoints in models/checkpoints/ and their evaluation JSON from nothing:
+# generate the data, train the detector, train the three relation heads, evaluate on held-out
+# test-split objects. Takes about 2 hours on a 2-core CPU. Usage: bash scripts/train_bundled.sh [WORK]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+work=${1:-data}
+ck=models/checkpoints
+sl=.venv/bin/stacklens
+mkdir -p "$work" "$ck/eval"
+
+# Data: train split (2–5 objects), held-out test split (2–5 and 6–12 objects).
+[ -d "$work/train" ] || $sl generate --out "$work/train" --n 1500 --seed 1 --split train --workers 2
+[ -d "$work/test" ] || $sl generate --out "$work/test" --n 300 --seed 2 --split test --workers 2
+[ -d "$work/test_crowded" ] || $sl generate --out "$work/test_crowded" --n 120 --seed 3 --split test --objects 6 12 --workers 2
+
+$sl train detector --data "$work/train" --out "$ck/detector.pt" --epochs 3 --seed 0 --threads 2
+for arch in vmrn gvmrn gsaged; do
+  $sl train relations --data "$work/train" --detector "$ck/detector.pt" --out "$ck/$arch.pt" \
+    --arch "$arch" --epochs 12 --seed 0 --threads 2
+done
+
+for arch in vmrn gvmrn gsaged; do
+  $sl eval relations --data "$work/test" --relations "$ck/$arch.pt" --json "$ck/eval/$arch-detected.json"
+  $sl eval relations --data "$work/test" --relations "$ck/$arch.pt" --boxes gt --json "$ck/eval/$arch-gt.json"
+  $sl eval relations --data "$work/test_crowded" --relations "$ck/$arch.pt" --boxes gt --json "$ck/eval/$arch-crowded-gt.json"
+done
+$sl eval relations --data "$work/test" --geometric --json "$ck/eval/geometric-detected.json"
+$sl eval relations --data "$work/test" --geometric --boxes gt --json "$ck/eval/geometric-gt.json"
+$sl eval relations --data "$work/test_crowded" --geometric --boxes gt --json "$ck/eval/geometric-crowded-gt.json"
