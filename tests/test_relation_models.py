@@ -76,7 +76,7 @@ def tiny_set(tmp_path_factory):
 @pytest.mark.parametrize("arch", ARCHS)
 def test_each_head_overfits_a_tiny_set(arch, tiny_set):
     torch.manual_seed(0)
-    net = RelationNet(RelationConfig(arch=arch, dim=64))
+    net = RelationNet(RelationConfig(arch=arch, dim=32))
     pool = ObjectPairPooling(["0", "1", "2"], 7)
     examples = []
     for k, s in enumerate(tiny_set):
@@ -85,8 +85,20 @@ def test_each_head_overfits_a_tiny_set(arch, tiny_set):
         targets = torch.as_tensor(s.pair_labels[pooled.pairs[:, 0], pooled.pairs[:, 1]] - 1)
         examples.append((pooled, boxes, targets))
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
-    net.train()
-    for _ in range(150):
+
+    def fits() -> bool:
+        net.eval()
+        with torch.no_grad():
+            for pooled, boxes, targets in examples:
+                out = net.forward_pooled(pooled, boxes, (240, 320))
+                if not torch.equal(out.logits.argmax(1)[out.scored], targets[out.scored]):
+                    return False
+        return True
+
+    for step in range(300):
+        if step % 10 == 0 and fits():
+            break
+        net.train()
         loss = 0
         for pooled, boxes, targets in examples:
             out = net.forward_pooled(pooled, boxes, (240, 320))
@@ -94,15 +106,12 @@ def test_each_head_overfits_a_tiny_set(arch, tiny_set):
         opt.zero_grad()
         loss.backward()
         opt.step()
-    net.eval()
+    assert fits(), f"{arch} did not fit {len(examples)} scenes in 300 steps"
     with torch.no_grad():
         for pooled, boxes, targets in examples:
             out = net.forward_pooled(pooled, boxes, (240, 320))
-            pred = out.logits.argmax(1)
-            assert torch.equal(pred[out.scored], targets[out.scored])
-            assert (pred[~out.scored] == 2).all()  # filtered pairs are no-relation
-            probs = pair_probabilities(out, len(boxes))
-            assert probs.shape == (len(boxes), len(boxes), 3)
+            assert (out.logits.argmax(1)[~out.scored] == 2).all()  # filtered: no relation
+            assert pair_probabilities(out, len(boxes)).shape == (len(boxes), len(boxes), 3)
 
 
 def test_checkpoint_round_trip(tmp_path: Path):
