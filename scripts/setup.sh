@@ -28,7 +28,11 @@ pip=(.venv/bin/python -m pip --disable-pip-version-check -q)
 # torch first, pinned to the build on this machine's disk, so nothing later pulls a newer one.
 if ! .venv/bin/python -c "import torch, torchvision" 2>/dev/null; then
   echo "setup: installing torch 2.14.1 / torchvision 0.29.1 (a few minutes)"
-  "${pip[@]}" install torch==2.14.1 torchvision==0.29.1
+  if ! "${pip[@]}" install torch==2.14.1 torchvision==0.29.1 > .venv/setup-torch.log 2>&1; then
+    grep -v "is ignored: it is neither" .venv/setup-torch.log >&2
+    echo "setup: installing torch failed (full log: .venv/setup-torch.log)" >&2
+    exit 1
+  fi
 fi
 extra=""
 [ "$dev" = 1 ] && extra="[dev]"
