@@ -5,13 +5,13 @@ Loaded with ``torch.load(weights_only=True)``: a checkpoint file is data, never 
 from __future__ import annotations
 
 import io
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from annotator.atomic import write_bytes_atomic
 
 FORMAT = "stacklens.checkpoint/1"
 
@@ -39,17 +39,7 @@ def save_checkpoint(path: Path, ckpt: Checkpoint, half: bool = True) -> None:
     torch.save(payload, buf)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    os.chmod(tmp, 0o644)  # mkstemp makes 0600; a label file is a normal shared file
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(buf.getvalue())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_bytes_atomic(path, buf.getvalue())
 
 
 def load_checkpoint(path: Path, kind: str | None = None) -> Checkpoint:

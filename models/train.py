@@ -54,6 +54,19 @@ def _save_state(out: Path, state: dict) -> None:
     tmp.replace(_state_path(out))
 
 
+def _resume(out: Path, model, opt, sched, gen: torch.Generator) -> tuple[int, list[float]]:
+    """Restore an interrupted run's state (if any): the epoch to start from and the history."""
+    state = _load_state(out)
+    if state is None:
+        return 0, []
+    model.load_state_dict(state["model"])
+    opt.load_state_dict(state["optimizer"])
+    sched.load_state_dict(state["scheduler"])
+    gen.set_state(state["generator"])
+    torch.set_rng_state(state["torch_rng"])  # GSAGED's neighbour sampling draws from it
+    return state["epoch"], list(state["history"])
+
+
 @dataclass
 class TrainReport:
     out: Path
@@ -89,14 +102,7 @@ def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int =
     warmup = min(300, total // 10)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: min(1.0, (s + 1) / max(1, warmup)) * 0.5 * (1 + np.cos(np.pi * min(s, total) / total)))
-    start_epoch, history = 0, []
-    state = _load_state(out)
-    if state is not None:
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        gen.set_state(state["generator"])
-        start_epoch, history = state["epoch"], list(state["history"])
+    start_epoch, history = _resume(out, model, opt, sched, gen)
     ddp = distributed.wrap(model)
     t0 = time.perf_counter()
     for epoch in range(start_epoch, epochs):
@@ -133,10 +139,10 @@ def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int =
             recalibrate_batchnorm(model, samples)
             _save_state(out, {"model": distributed.unwrap(ddp).state_dict(),
                               "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                              "generator": gen.get_state(), "epoch": epoch + 1, "history": history})
+                              "generator": gen.get_state(), "torch_rng": torch.get_rng_state(), "epoch": epoch + 1, "history": history})
             _save_final(out, "detector", config.to_dict(), model, data, command, seed, history,
                         time.perf_counter() - t0, epoch + 1)
-        if limit_minutes and (time.perf_counter() - t0) / 60 > limit_minutes:
+        if limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes:
             print(f"stopping after epoch {epoch + 1}: time limit of {limit_minutes} min reached",
                   file=sys.stderr)
             break
@@ -263,14 +269,7 @@ def fit_relation_head(examples: list[PairExample], config: RelationConfig, out: 
     net = RelationNet(config)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs))
-    start_epoch, history = 0, []
-    state = _load_state(out)
-    if state is not None:
-        net.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        gen.set_state(state["generator"])
-        start_epoch, history = state["epoch"], list(state["history"])
+    start_epoch, history = _resume(out, net, opt, sched, gen)
     t0 = time.perf_counter()
     batch = 8
     for epoch in range(start_epoch, epochs):
@@ -304,11 +303,11 @@ def fit_relation_head(examples: list[PairExample], config: RelationConfig, out: 
         history.append(float(np.mean(running)) if running else 0.0)
         if rank == 0:
             _save_state(out, {"model": net.state_dict(), "optimizer": opt.state_dict(),
-                              "scheduler": sched.state_dict(), "generator": gen.get_state(),
+                              "scheduler": sched.state_dict(), "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
                               "epoch": epoch + 1, "history": history})
             _save_final(out, "relations", config.to_dict(), net, data, command, seed, history,
                         time.perf_counter() - t0, epoch + 1, meta)
-        if limit_minutes and (time.perf_counter() - t0) / 60 > limit_minutes:
+        if limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes:
             break
     distributed.barrier()
     _finish(out, rank, len(history), epochs)

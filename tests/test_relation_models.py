@@ -180,3 +180,29 @@ def test_gvmrn_forward_scatters_filtered_pairs_as_no_relation():
     assert out.scored.tolist() == [True, False, True, False, False, False]
     probs = pair_probabilities(out, 3)
     assert probs[0, 2, 2] > 0.99 and probs[2, 1, 2] > 0.99
+
+
+def test_relation_training_is_deterministic_and_resumable(tmp_path, tiny_set):
+    from models.train import PairExample, fit_relation_head
+
+    pool = ObjectPairPooling(["0", "1", "2"], 7)
+    examples = []
+    for k, s in enumerate(tiny_set):
+        boxes = s.boxes * 0.5
+        pooled = pool(fake_features(k), [boxes], [(240, 320)])[0]
+        targets = torch.as_tensor(s.pair_labels[pooled.pairs[:, 0], pooled.pairs[:, 1]] - 1)
+        examples.append(PairExample(pooled, boxes, (240, 320), targets, False))
+    config = RelationConfig(arch="gsaged", dim=32)
+
+    def run(out, limit=None):
+        return fit_relation_head(examples, config, out, tmp_path, epochs=2, seed=3, lr=1e-3,
+                                 online_weight=0.5, command="test", limit_minutes=limit, meta={})
+
+    run(tmp_path / "a.pt")
+    run(tmp_path / "b.pt", limit=0)  # stops after epoch 1 and keeps its resume state
+    assert (tmp_path / "b.pt.train-state").exists()
+    report = run(tmp_path / "b.pt")  # picks up at epoch 2
+    assert report.epochs == 2 and not (tmp_path / "b.pt.train-state").exists()
+    a = load_checkpoint(tmp_path / "a.pt").state_dict
+    b = load_checkpoint(tmp_path / "b.pt").state_dict
+    assert all(torch.equal(a[k], b[k]) for k in a)
