@@ -19,6 +19,25 @@ CHILD = 2  # i rests on j
 NOREL = 3
 
 
+def break_cycles(edges: Iterable[tuple[int, int]], weakness: Callable[[tuple[int, int]], object]
+                 ) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """Drop edges (child, parent) until no cycle is left: each time the cycle edge with the
+    smallest ``weakness(edge)``. Returns (kept edges in input order, dropped edges in order)."""
+    edges = list(edges)
+    g = nx.DiGraph()
+    g.add_edges_from(edges)
+    dropped = []
+    while True:
+        try:
+            cycle = nx.find_cycle(g)
+        except nx.NetworkXNoCycle:
+            break
+        worst = min(((u, v) for u, v, *_ in cycle), key=weakness)
+        g.remove_edge(*worst)
+        dropped.append(worst)
+    return [e for e in edges if g.has_edge(*e)], dropped
+
+
 class RelationGraph:
     """Immutable view of objects and their support relations.
 

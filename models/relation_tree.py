@@ -4,10 +4,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import networkx as nx
 import numpy as np
 
 from annotator import CHILD, FATHER, NOREL, Relation, RelationGraph
+from annotator.relation_graph import break_cycles
 
 # Probability vectors are ordered [FATHER, CHILD, NOREL] (output index k is label k + 1).
 _F, _C, _N = FATHER - 1, CHILD - 1, NOREL - 1
@@ -45,23 +45,16 @@ def probabilities_to_graph(object_ids: Sequence[int], probs: np.ndarray,
     """
     ids = list(object_ids)
     labels = pair_labels_from_probs(probs)
-    g = nx.DiGraph()
-    g.add_nodes_from(range(len(ids)))
+    weight: dict[tuple[int, int], float] = {}  # (child, parent) index pairs → probability
     for i in range(len(ids)):
         for j in range(i + 1, len(ids)):
             if labels[i, j] == FATHER:  # j rests on i
-                g.add_edge(j, i, weight=float(probs[i, j, _F]))
+                weight[(j, i)] = float(probs[i, j, _F])
             elif labels[i, j] == CHILD:
-                g.add_edge(i, j, weight=float(probs[i, j, _C]))
-    dropped = []
-    while True:
-        try:
-            cycle = nx.find_cycle(g)
-        except nx.NetworkXNoCycle:
-            break
-        u, v = min(cycle[:], key=lambda e: (g.edges[e[0], e[1]]["weight"], e))[:2]
-        g.remove_edge(u, v)
+                weight[(i, j)] = float(probs[i, j, _C])
+    kept, dropped_idx = break_cycles(weight, lambda e: (weight[e], e))
+    for u, v in dropped_idx:
         labels[u, v] = labels[v, u] = NOREL
-        dropped.append(Relation(ids[u], ids[v]))
-    relations = [Relation(ids[u], ids[v]) for u, v in g.edges]
+    dropped = [Relation(ids[u], ids[v]) for u, v in dropped_idx]
+    relations = [Relation(ids[u], ids[v]) for u, v in kept]
     return TreeResult(RelationGraph(ids, relations, tie_break), labels, tuple(dropped))

@@ -12,10 +12,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-import networkx as nx
 import numpy as np
+
 import pybullet as p
 from scipy.spatial.transform import Rotation
+
+from annotator.relation_graph import break_cycles as _break_cycles
 
 TOUCH_DISTANCE_M = 0.002  # surfaces closer than this touch (contact margin in Bullet is ~mm)
 MOVE_THRESHOLD_M = 0.002  # REGRAD: more than ~2 mm of motion means "was supported"
@@ -114,20 +116,7 @@ def break_cycles(edges: Sequence[tuple[int, int]], height: dict[int, float]
     """(kept, dropped): removes, while a cycle exists, the cycle edge whose child is lowest
     relative to its parent (ties: the larger child id), so the higher object keeps resting on
     the lower one. Deterministic for given inputs."""
-    g = nx.DiGraph()
-    g.add_edges_from(edges)
-    dropped = []
-    while True:
-        try:
-            cycle = nx.find_cycle(g)
-        except nx.NetworkXNoCycle:
-            break
-        worst = min(((c, q) for c, q, *_ in cycle),
-                    key=lambda e: (height[e[0]] - height[e[1]], -e[0]))
-        g.remove_edge(*worst)
-        dropped.append(worst)
-    kept = [e for e in edges if g.has_edge(*e)]
-    return kept, dropped
+    return _break_cycles(edges, lambda e: (height[e[0]] - height[e[1]], -e[0]))
 
 
 def support_relations(client: int, body_ids: Sequence[int]) -> list[tuple[int, int]]:
