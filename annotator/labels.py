@@ -1,7 +1,7 @@
 """The editable labels of a scene: objects, grasps, relations and review status."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from datetime import datetime, timezone
 
 STATUSES = ("unlabeled", "labeled", "reviewed")

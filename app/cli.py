@@ -89,7 +89,6 @@ def _pipeline(args: argparse.Namespace):
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    import json
 
     from annotator import Store
     from models.evaluate import evaluate_relations

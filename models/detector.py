@@ -7,7 +7,6 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
-import torch
 from torch import nn
 from torchvision.models import mobilenet_v3_large
 from torchvision.models.detection import FasterRCNN

@@ -12,3 +12,9 @@ from scene_factory import make_box_scene  # noqa: E402
 def box_scene(tmp_path: Path) -> Path:
     """A valid 4-object scene (tower of 3 boxes + one beside) in a fresh folder."""
     return make_box_scene(tmp_path / "scenes", n_objects=4, scene_id="box-scene")
+
+
+@pytest.fixture(autouse=True)
+def _asset_cache(tmp_path_factory, monkeypatch):
+    """The generator's procedural meshes go to a per-test folder, never the user's cache."""
+    monkeypatch.setenv("STACKLENS_CACHE_DIR", str(tmp_path_factory.mktemp("assets")))

@@ -1,7 +1,6 @@
 """OP2L, the three relation heads, relation filtering, checkpoints."""
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
@@ -73,17 +72,26 @@ def tiny_set(tmp_path_factory):
     return [load_sample(store, key, CATS) for key in store.keys()]
 
 
+def pooled_examples(samples):
+    """Offline training examples of the tiny set, pooled from fixed random feature maps at
+    the detector's 320×240 input scale."""
+    from models.train import PairExample
+
+    pool = ObjectPairPooling(["0", "1", "2"], 7)
+    examples = []
+    for k, s in enumerate(samples):
+        boxes = s.boxes * 0.5
+        pooled = pool(fake_features(k), [boxes], [(240, 320)])[0]
+        targets = torch.as_tensor(s.pair_labels[pooled.pairs[:, 0], pooled.pairs[:, 1]] - 1)
+        examples.append(PairExample(pooled, boxes, (240, 320), targets, False))
+    return examples
+
+
 @pytest.mark.parametrize("arch", ARCHS)
 def test_each_head_overfits_a_tiny_set(arch, tiny_set):
     torch.manual_seed(0)
     net = RelationNet(RelationConfig(arch=arch, dim=32))
-    pool = ObjectPairPooling(["0", "1", "2"], 7)
-    examples = []
-    for k, s in enumerate(tiny_set):
-        boxes = s.boxes * 0.5
-        pooled = pool(fake_features(k), [boxes], [(240, 320)])[0]
-        targets = torch.as_tensor(s.pair_labels[pooled.pairs[:, 0], pooled.pairs[:, 1]] - 1)
-        examples.append((pooled, boxes, targets))
+    examples = [(e.pooled, e.boxes, e.targets) for e in pooled_examples(tiny_set)]
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
 
     def fits() -> bool:
@@ -183,15 +191,9 @@ def test_gvmrn_forward_scatters_filtered_pairs_as_no_relation():
 
 
 def test_relation_training_is_deterministic_and_resumable(tmp_path, tiny_set):
-    from models.train import PairExample, fit_relation_head
+    from models.train import fit_relation_head
 
-    pool = ObjectPairPooling(["0", "1", "2"], 7)
-    examples = []
-    for k, s in enumerate(tiny_set):
-        boxes = s.boxes * 0.5
-        pooled = pool(fake_features(k), [boxes], [(240, 320)])[0]
-        targets = torch.as_tensor(s.pair_labels[pooled.pairs[:, 0], pooled.pairs[:, 1]] - 1)
-        examples.append(PairExample(pooled, boxes, (240, 320), targets, False))
+    examples = pooled_examples(tiny_set)
     config = RelationConfig(arch="gsaged", dim=32)
 
     def run(out, limit=None):

@@ -23,11 +23,6 @@ def _box(x: float, y: float, z: float) -> ObjectSpec:
     return ObjectSpec("box", "test", asset, 1.0, (0.8, 0.2, 0.2, 1.0), 0.2)
 
 
-@pytest.fixture(autouse=True)
-def _asset_cache(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("STACKLENS_CACHE_DIR", str(tmp_path_factory.mktemp("assets")))
-
-
 @pytest.fixture
 def client():
     c = world.connect()

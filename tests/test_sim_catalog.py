@@ -3,18 +3,12 @@ from __future__ import annotations
 
 import numpy as np
 import pybullet as p
-import pytest
 
 from sim import catalog, world
 from sim.assets import procedural_parts
 from sim.catalog import CATEGORIES, SPLITS, ObjectSpec, sample_object, variants_by_split
 from sim.shapes import parts_center_of_mass
 from sim.world import Pose
-
-
-@pytest.fixture(autouse=True)
-def _asset_cache(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("STACKLENS_CACHE_DIR", str(tmp_path_factory.mktemp("assets")))
 
 
 def test_at_least_twelve_categories_each_in_every_split():

@@ -17,11 +17,6 @@ from sim.render import render
 SEED = 11
 
 
-@pytest.fixture(autouse=True)
-def _asset_cache(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("STACKLENS_CACHE_DIR", str(tmp_path_factory.mktemp("assets")))
-
-
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
     """Three small scenes made in one process."""

@@ -21,11 +21,6 @@ def _box(x: float, y: float, z: float, mass: float = 0.2) -> ObjectSpec:
     return ObjectSpec("box", "test", asset, 1.0, (0.5, 0.5, 0.5, 1.0), mass)
 
 
-@pytest.fixture(autouse=True)
-def _asset_cache(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("STACKLENS_CACHE_DIR", str(tmp_path_factory.mktemp("assets")))
-
-
 @pytest.fixture
 def client():
     c = world.connect()
