@@ -72,7 +72,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
             args.out.mkdir(parents=True, exist_ok=True)
         outs = {a: args.out / f"{a}.pt" if len(archs) > 1 else args.out for a in archs}
         reports = train_relations(args.data, detector, outs, epochs=args.epochs, seed=args.seed,
-                                  command=_command_line(), limit_minutes=args.limit_minutes)
+                                  command=_command_line(), limit_minutes=args.limit_minutes,
+                                  depth_geometry=not args.no_depth_geometry)
     for report in reports:
         print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} "
               f"min, final loss {report.final_loss:.4f}")
@@ -175,6 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--detector", type=Path, default=None,
                    help="detector whose features the relation head pools (default: bundled)")
     p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--no-depth-geometry", action="store_true",
+                   help="relation heads: 2D box geometry only, no 3D descriptors from the depth image")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--limit-minutes", type=float, default=None,

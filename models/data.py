@@ -17,20 +17,32 @@ DEPTH_SCALE_M = 2.0  # depth channel = metres / 2, so a 0.4–1.6 m scene lands 
 class SceneSample:
     key: str
     scene: Scene
-    image: Tensor  # (C, H, W) float in [0, 1]; C = 3 (RGB) or 4 (RGB + depth)
+    rgb: np.ndarray  # (H, W, 3) uint8
+    depth_m: np.ndarray | None  # (H, W) float32 metres, kept for RGB-D input only
     boxes: Tensor  # (n, 4) float, exclusive pixel coordinates
     labels: Tensor  # (n,) long, category index + 1 (0 = background)
     object_ids: list[int]
     instances: list[int | None]
     pair_labels: np.ndarray  # (n, n) VMRN labels
 
+    @property
+    def image(self) -> Tensor:
+        """(C, H, W) float in [0, 1]; made on demand so that a training set held in memory
+        takes 1–4 bytes per pixel and channel instead of 4 (1500 RGB-D scenes: 3 GB, not 7)."""
+        return image_from_arrays(self.rgb, self.depth_m)
+
+
+def image_from_arrays(rgb: np.ndarray, depth_m: np.ndarray | None) -> Tensor:
+    """The detector's input: RGB in [0, 1], plus depth / DEPTH_SCALE_M clamped to [0, 1]."""
+    image = torch.from_numpy(rgb.copy()).permute(2, 0, 1).float() / 255.0
+    if depth_m is None:
+        return image
+    depth = torch.from_numpy(depth_m).float()[None] / DEPTH_SCALE_M
+    return torch.cat([image, depth.clamp(0, 1)])
+
 
 def image_tensor(scene: Scene, input_kind: str) -> Tensor:
-    rgb = torch.from_numpy(scene.rgb().copy()).permute(2, 0, 1).float() / 255.0
-    if input_kind == "rgb":
-        return rgb
-    depth = torch.from_numpy(scene.depth_m()).float()[None] / DEPTH_SCALE_M
-    return torch.cat([rgb, depth.clamp(0, 1)])
+    return image_from_arrays(scene.rgb(), scene.depth_m() if input_kind == "rgbd" else None)
 
 
 def load_sample(store: Store, key: str, categories: list[str], input_kind: str = "rgb"
@@ -44,7 +56,8 @@ def load_sample(store: Store, key: str, categories: list[str], input_kind: str =
     boxes = torch.tensor([o.bbox for o in labels.objects], dtype=torch.float32).reshape(-1, 4)
     cls = torch.tensor([index[o.category] for o in labels.objects], dtype=torch.long)
     graph = RelationGraph.from_labels(labels)
-    return SceneSample(key, scene, image_tensor(scene, input_kind), boxes, cls, labels.object_ids,
+    depth = scene.depth_m() if input_kind == "rgbd" else None
+    return SceneSample(key, scene, scene.rgb(), depth, boxes, cls, labels.object_ids,
                        [o.instance for o in labels.objects], graph.pair_labels())
 
 

@@ -6,7 +6,7 @@ head flow back through RoIAlign into the feature maps.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor, nn
@@ -60,6 +60,11 @@ class PooledPairs:
 
     def pair_unions(self) -> Tensor:
         return self.unions[self.union_index]
+
+    def with_pair_table(self, table: Tensor) -> "PooledPairs":
+        """Append per-pair descriptors from an (n, n, D) table (e.g. depth geometry)."""
+        extra = table[self.pairs[:, 0], self.pairs[:, 1]].to(self.geometry)
+        return replace(self, geometry=torch.cat([self.geometry, extra], dim=1))
 
 
 def unordered_index(pairs: Tensor) -> tuple[Tensor, Tensor]:

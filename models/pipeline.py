@@ -16,6 +16,7 @@ from torch import Tensor
 from annotator import Labels, RelationGraph, Scene
 
 from .data import image_tensor
+from .depth_geometry import depth_geometry_table
 from .geometric import GeometricConfig, geometric_pair_probabilities, points_per_box
 from .loading import DEFAULT_RELATIONS, bundled, load_detector, load_relations
 from .relation_tree import combine_converse, probabilities_to_graph
@@ -79,10 +80,7 @@ class Pipeline:
             if self.detector is None:
                 # Learned heads pool the detector's feature maps: load the detector they were
                 # trained with even when the boxes come from the labels.
-                det = meta.get("detector_checkpoint")
-                det_path = bundled("detector") if det in (None, "bundled") else Path(det)
-                if not det_path.is_absolute() and not det_path.exists():
-                    det_path = bundled("detector").parent / det_path.name
+                det_path = _training_detector(meta.get("detector_checkpoint"), path)
                 self.feature_model, self.detector_config = load_detector(det_path)
             else:
                 self.feature_model = self.detector
@@ -128,7 +126,7 @@ class Pipeline:
             points = points_per_box(scene, boxes, instance_ids)
             raw = geometric_pair_probabilities(points, GeometricConfig())
         else:
-            raw = self._relations(features, boxes * scale, image_size, n)
+            raw = self._relations(features, boxes * scale, image_size, n, scene, boxes, instance_ids)
         probs = combine_converse(raw)
         timings["relations"] = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
@@ -150,15 +148,34 @@ class Pipeline:
         cats = [self.detector_config.categories[int(k) - 1] for k in out["labels"]]
         return boxes, scores, cats
 
-    def _relations(self, features: dict[str, Tensor], boxes: np.ndarray, image_size, n: int
-                   ) -> np.ndarray:
+    def _relations(self, features: dict[str, Tensor], boxes: np.ndarray, image_size, n: int,
+                   scene: Scene, image_boxes: np.ndarray, instance_ids) -> np.ndarray:
+        """``boxes`` in the feature maps' resolution, ``image_boxes`` in the scene's."""
         if n < 2:
             probs = np.zeros((n, n, 3))
             probs[..., 2] = 1
             return probs
         b = torch.as_tensor(boxes, dtype=torch.float32)
-        out = self.relations(features, [b], [tuple(image_size)])[0]
+        tables = None
+        if self.relation_config.depth_geometry:
+            # only the pairs the head will look at (GVMRN's filter drops most of them)
+            pairs = self.relations.candidate_pairs(b, tuple(image_size)).tolist()
+            tables = [torch.from_numpy(depth_geometry_table(scene, image_boxes, instance_ids, pairs))]
+        out = self.relations(features, [b], [tuple(image_size)], tables)[0]
         return pair_probabilities(out, n).numpy().astype(np.float64)
+
+
+def _training_detector(recorded: str | None, relations_path: Path) -> Path:
+    """The detector a relation head was trained on: the recorded path if it exists, else a
+    file of that name next to the head, else among the bundled checkpoints."""
+    if recorded in (None, "bundled"):
+        return bundled("detector")
+    name = Path(recorded).name
+    for candidate in (Path(recorded), Path(relations_path).parent / name,
+                      bundled("detector").parent / name):
+        if candidate.exists():
+            return candidate
+    return Path(recorded)  # load_detector names the missing file
 
 
 def _height_tie_break(object_ids: list[int], boxes: np.ndarray):

@@ -22,6 +22,7 @@ from annotator import Store
 from . import distributed
 from .checkpoint import Checkpoint, save_checkpoint
 from .data import SceneSample, load_sample, scan_categories
+from .depth_geometry import depth_geometry_table
 from .detector import DetectorConfig, build_detector
 from .loading import load_detector
 from .metrics import match_detections
@@ -101,7 +102,8 @@ def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int =
     total = steps_per_epoch * epochs
     warmup = min(300, total // 10)
     sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: min(1.0, (s + 1) / max(1, warmup)) * 0.5 * (1 + np.cos(np.pi * min(s, total) / total)))
+        # a Python float: numpy scalars in the scheduler state would not load with weights_only
+        opt, lambda s: float(min(1.0, (s + 1) / max(1, warmup)) * 0.5 * (1 + np.cos(np.pi * min(s, total) / total))))
     start_epoch, history = _resume(out, model, opt, sched, gen)
     ddp = distributed.wrap(model)
     t0 = time.perf_counter()
@@ -238,23 +240,36 @@ def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorCo
             pooled = pool(feats, [b], [size])[0]
             pl = s.pair_labels[np.ix_(gt_index, gt_index)]
             targets = torch.as_tensor(pl[pooled.pairs[:, 0].numpy(), pooled.pairs[:, 1].numpy()] - 1)
-            out.append(PairExample(pooled, b, size, targets.long(), is_online))
+            if not relation_config.depth_geometry:
+                out.append(PairExample(pooled, b, size, targets.long(), is_online))
+                continue
+            # Detections have no masks: their points are the box pixels. GT boxes are used twice,
+            # with the instance masks (as at evaluation with GT boxes) and with box pixels, so
+            # the head learns from both kinds of evidence.
+            point_sources = [None] if is_online else [s.instances, None]
+            for instances in point_sources:
+                table = depth_geometry_table(s.scene, boxes.numpy(), instances)
+                out.append(PairExample(pooled.with_pair_table(torch.from_numpy(table)), b, size,
+                                       targets.long(), is_online))
     return out
 
 
 def train_relations(data: Path, detector_path: Path, outs: dict[str, Path], epochs: int = 12,
                     seed: int = 0, lr: float = 1e-3, online_weight: float = 0.5,
-                    command: str = "", limit_minutes: float | None = None) -> list[TrainReport]:
+                    command: str = "", limit_minutes: float | None = None,
+                    depth_geometry: bool = True) -> list[TrainReport]:
     """Train one relation head per ``outs`` entry (arch → checkpoint path) on OP2L features
-    pooled once from the frozen detector (the feature extractor they share)."""
+    pooled once from the frozen detector (the feature extractor they share), with the depth
+    image's pair descriptors unless ``depth_geometry`` is False."""
     detector, det_config = load_detector(detector_path)
     samples = _load_samples(data, det_config.categories, det_config.input, "train")
-    pooling = RelationConfig(in_channels=det_config.fpn_channels)
+    pooling = RelationConfig(in_channels=det_config.fpn_channels, depth_geometry=depth_geometry)
     examples = cache_pair_examples(samples, detector, det_config, pooling)
     del samples
-    meta = {"detector_checkpoint": Path(detector_path).name, "n_examples": len(examples),
+    meta = {"detector_checkpoint": str(detector_path), "n_examples": len(examples),
             "n_online_examples": sum(e.online for e in examples)}
-    return [fit_relation_head(examples, RelationConfig(arch=arch, in_channels=det_config.fpn_channels),
+    return [fit_relation_head(examples, RelationConfig(arch=arch, in_channels=det_config.fpn_channels,
+                                                       depth_geometry=depth_geometry),
                               out, data, epochs, seed, lr, online_weight, command, limit_minutes, meta)
             for arch, out in outs.items()]
 
@@ -297,7 +312,7 @@ def fit_relation_head(examples: list[PairExample], config: RelationConfig, out: 
                         torch.distributed.all_reduce(p.grad)
                         p.grad /= size
             opt.step()
-            running.append(float(loss))
+            running.append(float(loss.detach()))
             bar.set_postfix(loss=f"{np.mean(running[-20:]):.4f}")
         sched.step()
         history.append(float(np.mean(running)) if running else 0.0)

@@ -208,3 +208,38 @@ def test_relation_training_is_deterministic_and_resumable(tmp_path, tiny_set):
     a = load_checkpoint(tmp_path / "a.pt").state_dict
     b = load_checkpoint(tmp_path / "b.pt").state_dict
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_head_finds_its_training_detector(tmp_path):
+    from models.loading import bundled
+    from models.pipeline import _training_detector
+
+    assert _training_detector(None, tmp_path / "h.pt") == bundled("detector")
+    # a recorded path from another machine: the file of that name next to the head wins
+    (tmp_path / "my_detector.pt").write_bytes(b"")
+    assert _training_detector("/elsewhere/my_detector.pt", tmp_path / "h.pt") == tmp_path / "my_detector.pt"
+    # the bundled heads record models/checkpoints/detector.pt: found from any working directory
+    assert _training_detector("models/checkpoints/detector.pt", tmp_path / "h.pt") in (
+        Path("models/checkpoints/detector.pt"), bundled("detector"))
+    assert _training_detector("/nowhere/x.pt", tmp_path / "h.pt") == Path("/nowhere/x.pt")
+
+
+def test_detector_training_is_deterministic_and_resumable(tmp_path):
+    from models.train import _load_state, train_detector
+
+    for k, n in enumerate((3, 4)):
+        make_box_scene(tmp_path / "data", n, f"d{k}")
+
+    def run(out, limit=None):
+        return train_detector(tmp_path / "data", out, input_kind="rgbd", epochs=2, seed=1,
+                              batch_size=2, limit_minutes=limit)
+
+    run(tmp_path / "a.pt")
+    run(tmp_path / "b.pt", limit=0)  # stops after epoch 1 and keeps its resume state
+    # the state must load with weights_only=True (no numpy scalars in the scheduler state)
+    assert _load_state(tmp_path / "b.pt")["epoch"] == 1
+    report = run(tmp_path / "b.pt")
+    assert report.epochs == 2 and not (tmp_path / "b.pt.train-state").exists()
+    a = load_checkpoint(tmp_path / "a.pt").state_dict
+    b = load_checkpoint(tmp_path / "b.pt").state_dict
+    assert all(torch.equal(a[k], b[k]) for k in a)

@@ -25,15 +25,17 @@ class RoIEncoder(nn.Module):
 
 
 class PairFeatures(nn.Module):
-    def __init__(self, in_channels: int, dim: int, use_geometry: bool = True, size: int = 7) -> None:
+    def __init__(self, in_channels: int, dim: int, use_geometry: bool = True, size: int = 7,
+                 geometry_dim: int = GEOMETRY_DIM, dropout: float = 0.0) -> None:
         super().__init__()
         self.objects = RoIEncoder(in_channels, dim, size=size)
         self.unions = RoIEncoder(in_channels, dim, size=size)
         self.use_geometry = use_geometry
         geo = 64 if use_geometry else 0
-        self.geometry = nn.Sequential(nn.Linear(GEOMETRY_DIM, geo), nn.ReLU(inplace=True)) \
+        self.geometry = nn.Sequential(nn.Linear(geometry_dim, geo), nn.ReLU(inplace=True)) \
             if use_geometry else None
-        self.fuse = nn.Sequential(nn.Linear(3 * dim + geo, dim), nn.ReLU(inplace=True))
+        self.fuse = nn.Sequential(nn.Linear(3 * dim + geo, dim), nn.ReLU(inplace=True),
+                                  nn.Dropout(dropout))
 
     def forward(self, pooled: PooledPairs) -> tuple[Tensor, Tensor]:
         """Object vectors (n, D) and pair vectors (P, D)."""

@@ -57,11 +57,12 @@ class SAGEMaxPoolLayer(nn.Module):
 
 
 class GSAGEDHead(nn.Module):
-    def __init__(self, dim: int, samples: tuple[int, ...] = (8, 4), n_freq: int = 4) -> None:
+    def __init__(self, dim: int, samples: tuple[int, ...] = (8, 4), n_freq: int = 4,
+                 geometry_dim: int = GEOMETRY_DIM) -> None:
         super().__init__()
         self.samples = samples
         self.n_freq = n_freq
-        self.encode = nn.Linear(GEOMETRY_DIM * 2 * n_freq, dim)
+        self.encode = nn.Linear(geometry_dim * 2 * n_freq, dim)
         self.layers = nn.ModuleList(SAGEMaxPoolLayer(dim) for _ in samples)
         self.classifier = nn.Sequential(nn.Linear(2 * dim, dim), nn.ReLU(inplace=True),
                                         nn.Linear(dim, dim // 2), nn.ReLU(inplace=True),

@@ -6,7 +6,8 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import Tensor, nn
 
-from ..op2l import ObjectPairPooling, ordered_pairs
+from ..depth_geometry import DEPTH_GEOMETRY_DIM
+from ..op2l import GEOMETRY_DIM, ObjectPairPooling, ordered_pairs
 from .filtering import keep_pairs
 from .features import PairFeatures
 from .gsaged import GSAGEDHead
@@ -24,8 +25,16 @@ class RelationConfig:
     pooled_size: int = 7
     dim: int = 256
     use_geometry: bool = True
+    # Append the depth image's 3D pair descriptors (models.depth_geometry) to the 2D ones.
+    # False for checkpoints made before it existed, whose configs lack the field.
+    depth_geometry: bool = False
+    dropout: float = 0.0  # on the fused pair vectors, training only
     filter_delta: float = 0.05  # GVMRN relation filtering
     samples: list[int] = field(default_factory=lambda: [8, 4])  # GSAGED neighbours per layer
+
+    @property
+    def geometry_dim(self) -> int:
+        return GEOMETRY_DIM + (DEPTH_GEOMETRY_DIM if self.depth_geometry else 0)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -37,7 +46,7 @@ def build_head(config: RelationConfig) -> nn.Module:
     if config.arch == "gvmrn":
         return GVMRNHead(config.dim, config.filter_delta)
     if config.arch == "gsaged":
-        return GSAGEDHead(config.dim, tuple(config.samples))
+        return GSAGEDHead(config.dim, tuple(config.samples), geometry_dim=config.geometry_dim)
     raise ValueError(f"relation arch must be one of {', '.join(ARCHS)}, got {config.arch!r}")
 
 
@@ -54,7 +63,7 @@ class RelationNet(nn.Module):
         self.config = config
         self.op2l = ObjectPairPooling(config.feature_names, config.pooled_size)
         self.features = PairFeatures(config.in_channels, config.dim, config.use_geometry,
-                                     config.pooled_size)
+                                     config.pooled_size, config.geometry_dim, config.dropout)
         self.head = build_head(config)
 
     def candidate_pairs(self, boxes: Tensor, image_size: tuple[int, int]) -> Tensor:
@@ -65,11 +74,19 @@ class RelationNet(nn.Module):
         return pairs
 
     def forward(self, features: dict[str, Tensor], boxes: list[Tensor],
-                image_sizes: list[tuple[int, int]]) -> list[PairOutput]:
+                image_sizes: list[tuple[int, int]], depth_tables: list[Tensor] | None = None
+                ) -> list[PairOutput]:
         """Pair logits for every ordered pair of each image; pairs removed by filtering are
-        never pooled and come back as confident no-relation with ``scored`` False."""
+        never pooled and come back as confident no-relation with ``scored`` False.
+        ``depth_tables``: each image's (n, n, D) depth descriptors, required when the config
+        has ``depth_geometry``."""
         candidates = [self.candidate_pairs(b, s) for b, s in zip(boxes, image_sizes)]
         pooled = self.op2l(features, boxes, image_sizes, candidates)
+        if self.config.depth_geometry:
+            if depth_tables is None:
+                raise ValueError("this relation head uses depth geometry: pass depth_tables "
+                                 "(models.depth_geometry.depth_geometry_table per image)")
+            pooled = [p.with_pair_table(t) for p, t in zip(pooled, depth_tables)]
         return [self.expand(self.forward_pooled(p, b, s), len(b))
                 for p, b, s in zip(pooled, boxes, image_sizes)]
 

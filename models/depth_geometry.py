@@ -1,0 +1,115 @@
+"""3D descriptors of object pairs from the depth image: what a relation head needs to know
+about support that 2D boxes cannot tell (is the subject off the table, does it touch the other
+object, does it lie above it where their footprints overlap).
+
+Each object's points come from its instance mask when the scene has one and the boxes are its
+labelled objects (ground-truth boxes, as for the geometric baseline), else from the depth pixels
+inside the box above the table, a pixel in several boxes going to the smallest (detected boxes:
+then the upper object's box also holds some of what is behind and below it). The
+descriptor of an ordered pair (subject s, object o) has ``DEPTH_GEOMETRY_DIM`` values, lengths in
+decimetres so that they are of order one:
+
+    s z-quantiles 2 / 50 / 98 %, o z-quantiles 2 / 50 / 98 %, gap = s bottom − o top,
+    closest distance s → o, share of s's footprint cells that o also covers and the converse,
+    share of shared cells where s is higher, mean height difference there, xy centre distance,
+    height of s over o at their closest points (who is on top where they touch), closest
+    distance from s's lowest quarter to o (does s's underside touch o).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from annotator import Scene
+
+from .geometric import points_per_box
+
+DEPTH_GEOMETRY_DIM = 15
+_DM = 10.0  # metres → decimetres
+_FAR_DM = 1.0  # closest distance is clipped at 10 cm
+_CELL_M = 0.01
+
+
+@dataclass
+class ObjectCloud:
+    """What the pair descriptor needs of one object's points."""
+
+    points: np.ndarray  # (m, 3) world points, at most ``max_points``
+    tree: cKDTree | None
+    cells: np.ndarray  # (k,) sorted unique xy-cell keys of the footprint
+    cell_top: np.ndarray  # (k,) highest z in each cell
+    z: np.ndarray  # (3,) 2 / 50 / 98 % z-quantiles (zeros without points)
+    centre: np.ndarray  # (2,) xy mean
+    low: np.ndarray  # points of ``points`` in the lowest quarter of the object's height
+
+
+def _cell_keys(xy: np.ndarray) -> np.ndarray:
+    ij = np.floor(xy / _CELL_M).astype(np.int64)
+    return ij[:, 0] * 1_000_003 + ij[:, 1]
+
+
+def object_cloud(points: np.ndarray, max_points: int = 300) -> ObjectCloud:
+    if len(points) == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return ObjectCloud(points, None, empty, np.zeros(0), np.zeros(3), np.zeros(2), points)
+    keys = _cell_keys(points[:, :2])
+    cells, inverse = np.unique(keys, return_inverse=True)
+    top = np.full(len(cells), -np.inf)
+    np.maximum.at(top, inverse, points[:, 2])
+    step = max(1, len(points) // max_points)
+    sub = points[::step]
+    z = np.quantile(points[:, 2], [0.02, 0.5, 0.98])
+    low = sub[sub[:, 2] <= z[0] + 0.25 * (z[2] - z[0])]
+    return ObjectCloud(sub, cKDTree(sub), cells, top, z, points[:, :2].mean(axis=0), low)
+
+
+def object_clouds(scene: Scene, boxes: np.ndarray, instance_ids: list[int | None] | None = None,
+                  stride: int = 4) -> list[ObjectCloud]:
+    """One cloud per box (exclusive pixel coordinates of the scene's image); with
+    ``instance_ids`` (one per box) the instance masks are used instead of the boxes."""
+    return [object_cloud(p) for p in points_per_box(scene, np.asarray(boxes), instance_ids, stride)]
+
+
+def _pair(s: ObjectCloud, o: ObjectCloud) -> np.ndarray:
+    if s.tree is None or o.tree is None:
+        return np.concatenate([s.z * _DM, o.z * _DM, [0.0, _FAR_DM, 0, 0, 0, 0, 0, 0, _FAR_DM]])
+    dist, nearest = o.tree.query(s.points, k=1, distance_upper_bound=_FAR_DM / _DM)
+    k = int(np.argmin(dist))
+    closest = min(float(dist[k]) * _DM, _FAR_DM)
+    # height of s over o where they come closest (0 when they are not within 10 cm)
+    contact_dz = (s.points[k, 2] - o.points[nearest[k], 2]) * _DM if np.isfinite(dist[k]) else 0.0
+    low_dist, _ = o.tree.query(s.low, k=1, distance_upper_bound=_FAR_DM / _DM)
+    low_closest = min(float(low_dist.min()) * _DM, _FAR_DM) if len(low_dist) else _FAR_DM
+    shared, si, oi = np.intersect1d(s.cells, o.cells, assume_unique=True, return_indices=True)
+    if len(shared):
+        diff = s.cell_top[si] - o.cell_top[oi]
+        higher, mean_diff = float(np.mean(diff > 0)), float(np.mean(diff)) * _DM
+    else:
+        higher = mean_diff = 0.0
+    return np.concatenate([
+        s.z * _DM, o.z * _DM,
+        [(s.z[0] - o.z[2]) * _DM, closest, len(shared) / len(s.cells), len(shared) / len(o.cells),
+         higher, mean_diff, float(np.linalg.norm(s.centre - o.centre)) * _DM,
+         contact_dz, low_closest]])
+
+
+def pair_depth_geometry(clouds: list[ObjectCloud], pairs: np.ndarray | None = None) -> np.ndarray:
+    """(n, n, DEPTH_GEOMETRY_DIM) float32 descriptors of every ordered pair, or only of
+    ``pairs`` (k, 2) when given (e.g. those GVMRN's filter keeps); other entries stay zero."""
+    n = len(clouds)
+    table = np.zeros((n, n, DEPTH_GEOMETRY_DIM), dtype=np.float32)
+    if pairs is None:
+        pairs = [(i, j) for i in range(n) for j in range(n) if i != j]
+    for i, j in pairs:
+        table[i, j] = _pair(clouds[i], clouds[j])
+    return table
+
+
+def depth_geometry_table(scene: Scene, boxes: np.ndarray,
+                         instance_ids: list[int | None] | None = None,
+                         pairs: np.ndarray | None = None) -> np.ndarray:
+    """Descriptors of the ordered pairs of ``boxes`` in ``scene`` (``instance_ids``: the
+    labelled objects' instances when the boxes are ground truth; ``pairs``: only these)."""
+    return pair_depth_geometry(object_clouds(scene, boxes, instance_ids), pairs)
