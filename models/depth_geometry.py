@@ -13,7 +13,8 @@ decimetres so that they are of order one:
     closest distance s → o, share of s's footprint cells that o also covers and the converse,
     share of shared cells where s is higher, mean height difference there, xy centre distance,
     height of s over o at their closest points (who is on top where they touch), closest
-    distance from s's lowest quarter to o (does s's underside touch o).
+    distance from s's lowest quarter to o (does s's underside touch o), and 1 when the points
+    came from instance masks, 0 when from box pixels (the head weighs the two kinds apart).
 """
 from __future__ import annotations
 
@@ -24,9 +25,9 @@ from scipy.spatial import cKDTree
 
 from annotator import Scene
 
-from .geometric import points_per_box
+from .geometric import points_per_box, usable_instance_image
 
-DEPTH_GEOMETRY_DIM = 15
+DEPTH_GEOMETRY_DIM = 16
 _DM = 10.0  # metres → decimetres
 _FAR_DM = 1.0  # closest distance is clipped at 10 cm
 _CELL_M = 0.01
@@ -95,7 +96,8 @@ def _pair(s: ObjectCloud, o: ObjectCloud) -> np.ndarray:
          contact_dz, low_closest]])
 
 
-def pair_depth_geometry(clouds: list[ObjectCloud], pairs: np.ndarray | None = None) -> np.ndarray:
+def pair_depth_geometry(clouds: list[ObjectCloud], pairs: np.ndarray | None = None,
+                        from_masks: bool = False) -> np.ndarray:
     """(n, n, DEPTH_GEOMETRY_DIM) float32 descriptors of every ordered pair, or only of
     ``pairs`` (k, 2) when given (e.g. those GVMRN's filter keeps); other entries stay zero."""
     n = len(clouds)
@@ -103,7 +105,8 @@ def pair_depth_geometry(clouds: list[ObjectCloud], pairs: np.ndarray | None = No
     if pairs is None:
         pairs = [(i, j) for i in range(n) for j in range(n) if i != j]
     for i, j in pairs:
-        table[i, j] = _pair(clouds[i], clouds[j])
+        table[i, j, :-1] = _pair(clouds[i], clouds[j])
+        table[i, j, -1] = float(from_masks)
     return table
 
 
@@ -112,4 +115,5 @@ def depth_geometry_table(scene: Scene, boxes: np.ndarray,
                          pairs: np.ndarray | None = None) -> np.ndarray:
     """Descriptors of the ordered pairs of ``boxes`` in ``scene`` (``instance_ids``: the
     labelled objects' instances when the boxes are ground truth; ``pairs``: only these)."""
-    return pair_depth_geometry(object_clouds(scene, boxes, instance_ids), pairs)
+    clouds = object_clouds(scene, boxes, instance_ids)
+    return pair_depth_geometry(clouds, pairs, from_masks=usable_instance_image(scene, instance_ids) is not None)

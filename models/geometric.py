@@ -26,14 +26,21 @@ class GeometricConfig:
     confident: float = 0.9
 
 
+def usable_instance_image(scene: Scene, instance_ids: list[int | None] | None) -> np.ndarray | None:
+    """The scene's instance image when every box has an instance id to look up in it."""
+    if instance_ids is None or any(i is None for i in instance_ids):
+        return None
+    return scene.instances()
+
+
 def points_per_box(scene: Scene, boxes: np.ndarray, instance_ids: list[int | None] | None = None,
                    stride: int = 2) -> list[np.ndarray]:
     """World points of each object. With instance ids (GT objects), the instance mask; else the
     box pixels above the table, a pixel inside several boxes going to the smallest box."""
     depth = scene.depth_m()
     pts, flat = depth_to_points_world(depth, scene.camera, stride)
-    inst = scene.instances()
-    if instance_ids is not None and inst is not None and all(i is not None for i in instance_ids):
+    inst = usable_instance_image(scene, instance_ids)
+    if inst is not None:
         values = inst.reshape(-1)[flat]
         return [pts[values == i] for i in instance_ids]
     W = scene.camera.width

@@ -11,7 +11,7 @@ from scene_factory import make_box_scene
 
 # column names of the descriptor, in order (see models/depth_geometry.py)
 (S_LOW, S_MID, S_HIGH, O_LOW, O_MID, O_HIGH, GAP, CLOSEST, S_SHARED, O_SHARED, HIGHER, DIFF, DIST,
- CONTACT_DZ, LOW_CLOSEST) = range(15)
+ CONTACT_DZ, LOW_CLOSEST, FROM_MASKS) = range(16)
 
 
 @pytest.fixture
@@ -64,6 +64,7 @@ def test_detected_boxes_use_box_pixels(tmp_path):
     pixels = depth_geometry_table(scene, boxes)
     assert pixels[1, 0, S_LOW] < masks[1, 0, S_LOW] - 0.1
     assert pixels[1, 0, HIGHER] > 0.5 and pixels[1, 0, S_HIGH] == pytest.approx(1.0, abs=0.05)
+    assert masks[1, 0, FROM_MASKS] == 1 and pixels[1, 0, FROM_MASKS] == 0
 
 
 def test_box_without_depth_points_gets_far_descriptor(tmp_path):
