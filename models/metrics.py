@@ -17,6 +17,7 @@ import numpy as np
 from annotator import CHILD, FATHER, NOREL
 
 PAIR_CLASSES = {FATHER: "parent", CHILD: "child", NOREL: "none"}
+_CONVERSE = {0: 0, FATHER: CHILD, CHILD: FATHER, NOREL: NOREL}
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -82,6 +83,10 @@ def score_image_relations(pred_pairs: np.ndarray, match: np.ndarray, gt_pairs: n
                 tp += 1
             else:
                 fp += 1
+            if g1 > g2 >= 0:
+                # per-class counts read each GT pair as (lower id, higher id), as the recall
+                # denominators do; seen from the other side, parent and child swap
+                truth, pred = _CONVERSE[truth], _CONVERSE[pred]
             confusion[(truth, pred)] = confusion.get((truth, pred), 0) + 1
     ngt_pairs = n_gt * (n_gt - 1) // 2
     return ImageRelationResult(n_gt, tp, fp, fp == 0 and tp == ngt_pairs, confusion)

@@ -11,14 +11,15 @@ mkdir -p "$work" "$ck/eval"
 
 # Data: train split (2–5 objects), held-out test split (2–5 and 6–12 objects).
 [ -d "$work/train" ] || $sl generate --out "$work/train" --n 1500 --seed 1 --split train --workers 2
+# val split (unseen objects, not the test ones): used to choose the heads' settings
+[ -d "$work/val" ] || $sl generate --out "$work/val" --n 150 --seed 4 --split val --workers 2
 [ -d "$work/test" ] || $sl generate --out "$work/test" --n 300 --seed 2 --split test --workers 2
 [ -d "$work/test_crowded" ] || $sl generate --out "$work/test_crowded" --n 120 --seed 3 --split test --objects 6 12 --workers 2
 
-$sl train detector --data "$work/train" --out "$ck/detector.pt" --epochs 3 --seed 0 --threads 2
-for arch in vmrn gvmrn gsaged; do
-  $sl train relations --data "$work/train" --detector "$ck/detector.pt" --out "$ck/$arch.pt" \
-    --arch "$arch" --epochs 12 --seed 0 --threads 2
-done
+$sl train detector --data "$work/train" --out "$ck/detector.pt" --input rgbd --epochs 7 --seed 0 --threads 1
+# the three heads on features pooled once (writes $ck/vmrn.pt, gvmrn.pt, gsaged.pt)
+$sl train relations --data "$work/train" --detector "$ck/detector.pt" --out "$ck" \
+  --arch all --epochs 12 --seed 0 --threads 2
 
 for arch in vmrn gvmrn gsaged; do
   $sl eval relations --data "$work/test" --relations "$ck/$arch.pt" --json "$ck/eval/$arch-detected.json"

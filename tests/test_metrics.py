@@ -93,3 +93,15 @@ def test_voc07_map_hand_case():
     # 11-point: recall ≥ 0..0.5 (6 points) max precision over those = 2/3; 0.6..1.0 (5) = 2/3
     assert aps == {"box": pytest.approx(2 / 3)}
     assert mAP == pytest.approx(2 / 3)
+
+
+def test_per_class_counts_are_read_in_gt_orientation():
+    # detections come in the other order than the GT objects: detection 0 is GT 1 (the child)
+    two = RelationGraph([0, 1], [(1, 0)]).pair_labels()  # GT 0 is the parent of GT 1
+    pred = np.array([[0, CHILD], [FATHER, 0]])  # detection 0 (= GT 1) is the child: right
+    m = RelationMetrics()
+    m.add(score_image_relations(pred, np.array([1, 0]), two), two)
+    assert (m.tp, m.fp, m.IA) == (1, 0, 1.0)
+    pc = m.per_class()
+    assert pc["parent"] == {"precision": 1.0, "recall": 1.0, "n_gt": 1}
+    assert pc["child"]["n_gt"] == 0 and pc["child"]["recall"] == 0.0
