@@ -13,6 +13,7 @@ mkdir -p "$work" "$ck/eval"
 [ -d "$work/train" ] || $sl generate --out "$work/train" --n 1500 --seed 1 --split train --workers 2
 # val split (unseen objects, not the test ones): used to choose the heads' settings
 [ -d "$work/val" ] || $sl generate --out "$work/val" --n 150 --seed 4 --split val --workers 2
+[ -d "$work/val_crowded" ] || $sl generate --out "$work/val_crowded" --n 60 --seed 5 --split val --objects 6 12 --workers 2
 [ -d "$work/test" ] || $sl generate --out "$work/test" --n 300 --seed 2 --split test --workers 2
 [ -d "$work/test_crowded" ] || $sl generate --out "$work/test_crowded" --n 120 --seed 3 --split test --objects 6 12 --workers 2
 
