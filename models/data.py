@@ -41,10 +41,6 @@ def image_from_arrays(rgb: np.ndarray, depth_m: np.ndarray | None) -> Tensor:
     return torch.cat([image, depth.clamp(0, 1)])
 
 
-def image_tensor(scene: Scene, input_kind: str) -> Tensor:
-    return image_from_arrays(scene.rgb(), scene.depth_m() if input_kind == "rgbd" else None)
-
-
 def load_sample(store: Store, key: str, categories: list[str], input_kind: str = "rgb"
                 ) -> SceneSample:
     scene, labels = store.load(key)

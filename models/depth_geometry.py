@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 
 from annotator import Scene
 
-from .geometric import points_per_box, usable_instance_image
+from .geometric import object_points, usable_instance_image
 
 DEPTH_GEOMETRY_DIM = 16
 _DM = 10.0  # metres → decimetres
@@ -64,13 +64,6 @@ def object_cloud(points: np.ndarray, max_points: int = 300) -> ObjectCloud:
     z = np.quantile(points[:, 2], [0.02, 0.5, 0.98])
     low = sub[sub[:, 2] <= z[0] + 0.25 * (z[2] - z[0])]
     return ObjectCloud(sub, cKDTree(sub), cells, top, z, points[:, :2].mean(axis=0), low)
-
-
-def object_clouds(scene: Scene, boxes: np.ndarray, instance_ids: list[int | None] | None = None,
-                  stride: int = 4) -> list[ObjectCloud]:
-    """One cloud per box (exclusive pixel coordinates of the scene's image); with
-    ``instance_ids`` (one per box) the instance masks are used instead of the boxes."""
-    return [object_cloud(p) for p in points_per_box(scene, np.asarray(boxes), instance_ids, stride)]
 
 
 def _pair(s: ObjectCloud, o: ObjectCloud) -> np.ndarray:
@@ -112,8 +105,14 @@ def pair_depth_geometry(clouds: list[ObjectCloud], pairs: np.ndarray | None = No
 
 def depth_geometry_table(scene: Scene, boxes: np.ndarray,
                          instance_ids: list[int | None] | None = None,
-                         pairs: np.ndarray | None = None) -> np.ndarray:
-    """Descriptors of the ordered pairs of ``boxes`` in ``scene`` (``instance_ids``: the
-    labelled objects' instances when the boxes are ground truth; ``pairs``: only these)."""
-    clouds = object_clouds(scene, boxes, instance_ids)
-    return pair_depth_geometry(clouds, pairs, from_masks=usable_instance_image(scene, instance_ids) is not None)
+                         pairs: np.ndarray | None = None, depth_m: np.ndarray | None = None,
+                         stride: int = 4) -> np.ndarray:
+    """Descriptors of the ordered pairs of ``boxes`` (exclusive pixel coordinates) in ``scene``.
+    ``instance_ids``: the labelled objects' instances when the boxes are ground truth (then
+    their masks give the points); ``pairs``: only these; ``depth_m``: the scene's depth when the
+    caller has already read it."""
+    instances = usable_instance_image(scene, instance_ids)
+    depth = scene.depth_m() if depth_m is None else depth_m
+    points = object_points(depth, scene.camera, np.asarray(boxes), instances, instance_ids, stride)
+    return pair_depth_geometry([object_cloud(p) for p in points], pairs,
+                               from_masks=instances is not None)

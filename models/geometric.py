@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from annotator import Scene, depth_to_points_world
+from annotator import Camera, Scene, depth_to_points_world
 
 _F, _C, _N = 0, 1, 2
 
@@ -33,17 +33,16 @@ def usable_instance_image(scene: Scene, instance_ids: list[int | None] | None) -
     return scene.instances()
 
 
-def points_per_box(scene: Scene, boxes: np.ndarray, instance_ids: list[int | None] | None = None,
-                   stride: int = 2) -> list[np.ndarray]:
-    """World points of each object. With instance ids (GT objects), the instance mask; else the
-    box pixels above the table, a pixel inside several boxes going to the smallest box."""
-    depth = scene.depth_m()
-    pts, flat = depth_to_points_world(depth, scene.camera, stride)
-    inst = usable_instance_image(scene, instance_ids)
-    if inst is not None:
-        values = inst.reshape(-1)[flat]
+def object_points(depth_m: np.ndarray, camera: Camera, boxes: np.ndarray,
+                  instances: np.ndarray | None, instance_ids: list[int | None] | None,
+                  stride: int = 2) -> list[np.ndarray]:
+    """World points of each object. With an instance image (GT objects), each object's mask;
+    else the box pixels above the table, a pixel inside several boxes going to the smallest box."""
+    pts, flat = depth_to_points_world(depth_m, camera, stride)
+    if instances is not None:
+        values = instances.reshape(-1)[flat]
         return [pts[values == i] for i in instance_ids]
-    W = scene.camera.width
+    W = camera.width
     u, v = flat % W, flat // W
     above = pts[:, 2] > 0.004
     owner = np.full(len(flat), -1)

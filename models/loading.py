@@ -18,6 +18,18 @@ def bundled(name: str) -> Path:
     return CHECKPOINT_DIR / BUNDLED[name]
 
 
+def training_detector(recorded: str | None, relations_path: Path) -> Path:
+    """The detector a relation head was trained on: the recorded path if it exists, else a
+    file of that name next to the head, else among the bundled checkpoints."""
+    if recorded in (None, "bundled"):
+        return bundled("detector")
+    name = Path(recorded).name
+    for candidate in (Path(recorded), Path(relations_path).parent / name, CHECKPOINT_DIR / name):
+        if candidate.exists():
+            return candidate
+    return Path(recorded)  # load_detector names the missing file
+
+
 def _config(cls, data: dict, path: Path):
     try:
         return cls(**data)

@@ -15,10 +15,11 @@ from torch import Tensor
 
 from annotator import Labels, RelationGraph, Scene
 
-from .data import image_tensor
+from .data import image_from_arrays
 from .depth_geometry import depth_geometry_table
-from .geometric import GeometricConfig, geometric_pair_probabilities, points_per_box
-from .loading import DEFAULT_RELATIONS, bundled, load_detector, load_relations
+from .geometric import (GeometricConfig, geometric_pair_probabilities, object_points,
+                        usable_instance_image)
+from .loading import DEFAULT_RELATIONS, bundled, load_detector, load_relations, training_detector
 from .relation_tree import combine_converse, probabilities_to_graph
 from .relations import pair_probabilities
 
@@ -80,7 +81,7 @@ class Pipeline:
             if self.detector is None:
                 # Learned heads pool the detector's feature maps: load the detector they were
                 # trained with even when the boxes come from the labels.
-                det_path = _training_detector(meta.get("detector_checkpoint"), path)
+                det_path = training_detector(meta.get("detector_checkpoint"), path)
                 self.feature_model, self.detector_config = load_detector(det_path)
             else:
                 self.feature_model = self.detector
@@ -94,9 +95,13 @@ class Pipeline:
         features = image_size = None
         scale = 1.0
         needs_features = self.detector is not None or not self.geometric
+        rgbd_input = needs_features and self.detector_config.input == "rgbd"
+        # read once: the RGB-D input, the depth descriptors and the baseline all use it
+        depth = scene.depth_m() if rgbd_input or self.geometric or \
+            self.relation_config.depth_geometry else None
         if needs_features:
             model = self.detector if self.detector is not None else self.feature_model
-            img = image_tensor(scene, self.detector_config.input)
+            img = image_from_arrays(scene.rgb(), depth if rgbd_input else None)
             images, _ = model.transform([img])
             features = model.backbone(images.tensors)
             image_size = images.image_sizes[0]
@@ -121,12 +126,12 @@ class Pipeline:
             instance_ids = [o.instance for o in labels.objects]
             all_dets = None
         t = time.perf_counter()
-        n = len(boxes)
         if self.geometric:
-            points = points_per_box(scene, boxes, instance_ids)
+            points = object_points(depth, scene.camera, boxes,
+                                   usable_instance_image(scene, instance_ids), instance_ids)
             raw = geometric_pair_probabilities(points, GeometricConfig())
         else:
-            raw = self._relations(features, boxes * scale, image_size, n, scene, boxes, instance_ids)
+            raw = self._relations(features, image_size, scale, scene, depth, boxes, instance_ids)
         probs = combine_converse(raw)
         timings["relations"] = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
@@ -148,34 +153,23 @@ class Pipeline:
         cats = [self.detector_config.categories[int(k) - 1] for k in out["labels"]]
         return boxes, scores, cats
 
-    def _relations(self, features: dict[str, Tensor], boxes: np.ndarray, image_size, n: int,
-                   scene: Scene, image_boxes: np.ndarray, instance_ids) -> np.ndarray:
-        """``boxes`` in the feature maps' resolution, ``image_boxes`` in the scene's."""
+    def _relations(self, features: dict[str, Tensor], image_size, scale: float, scene: Scene,
+                   depth: np.ndarray | None, boxes: np.ndarray, instance_ids) -> np.ndarray:
+        """Pair probabilities of ``boxes`` (the scene's pixels; the feature maps are ``scale``
+        times smaller)."""
+        n = len(boxes)
         if n < 2:
             probs = np.zeros((n, n, 3))
             probs[..., 2] = 1
             return probs
-        b = torch.as_tensor(boxes, dtype=torch.float32)
+        b = torch.as_tensor(boxes * scale, dtype=torch.float32)
         tables = None
         if self.relation_config.depth_geometry:
             # only the pairs the head will look at (GVMRN's filter drops most of them)
             pairs = self.relations.candidate_pairs(b, tuple(image_size)).tolist()
-            tables = [torch.from_numpy(depth_geometry_table(scene, image_boxes, instance_ids, pairs))]
+            tables = [torch.from_numpy(depth_geometry_table(scene, boxes, instance_ids, pairs, depth))]
         out = self.relations(features, [b], [tuple(image_size)], tables)[0]
         return pair_probabilities(out, n).numpy().astype(np.float64)
-
-
-def _training_detector(recorded: str | None, relations_path: Path) -> Path:
-    """The detector a relation head was trained on: the recorded path if it exists, else a
-    file of that name next to the head, else among the bundled checkpoints."""
-    if recorded in (None, "bundled"):
-        return bundled("detector")
-    name = Path(recorded).name
-    for candidate in (Path(recorded), Path(relations_path).parent / name,
-                      bundled("detector").parent / name):
-        if candidate.exists():
-            return candidate
-    return Path(recorded)  # load_detector names the missing file
 
 
 def _height_tie_break(object_ids: list[int], boxes: np.ndarray):

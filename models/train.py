@@ -233,6 +233,10 @@ def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorCo
             ok = match >= 0
             if ok.sum() >= 2:
                 box_sets.append((boxes[torch.from_numpy(ok)], match[ok], True))
+        # read once per scene: the GT boxes need it twice, and RGB-D samples already hold it
+        depth = None
+        if relation_config.depth_geometry:
+            depth = s.depth_m if s.depth_m is not None else s.scene.depth_m()
         for boxes, gt_index, is_online in box_sets:
             if len(boxes) < 2:
                 continue
@@ -248,7 +252,7 @@ def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorCo
             # the head learns from both kinds of evidence.
             point_sources = [None] if is_online else [s.instances, None]
             for instances in point_sources:
-                table = depth_geometry_table(s.scene, boxes.numpy(), instances)
+                table = depth_geometry_table(s.scene, boxes.numpy(), instances, depth_m=depth)
                 out.append(PairExample(pooled.with_pair_table(torch.from_numpy(table)), b, size,
                                        targets.long(), is_online))
     return out

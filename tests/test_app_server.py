@@ -65,6 +65,12 @@ def tab(app: StackLensApp):
     probe.close()
 
 
+def _wait_for_markdown(probe: ViserProbe, text: str, start: int = 0):
+    """The first GUI update from ``start`` on whose markdown contains ``text``."""
+    return probe.wait_for(lambda m: m.type == "GuiUpdateMessage"
+                          and text in str(m.fields["updates"].get("_markdown", "")), start=start)
+
+
 def _alive(app: StackLensApp) -> bool:
     with urllib.request.urlopen(app.url, timeout=5) as response:
         return response.status == 200
@@ -90,9 +96,7 @@ def test_switching_scenes_sends_the_new_scene(tab):
     start = len(probe.messages())
     assert session.show("b-four")
     probe.wait_for(lambda m: m.type == "PointCloudMessage", start=start)
-    info = probe.wait_for(lambda m: m.type == "GuiUpdateMessage"
-                          and "b-four" in str(m.fields["updates"].get("_markdown", "")),
-                          start=start)
+    info = _wait_for_markdown(probe, "b-four", start)
     assert "objects: 4" in info.fields["updates"]["_markdown"]
     assert not session.step(1)  # the next key is a bad scene…
     assert session.current_key == "bad-corrupt-json"  # …which is still the selected one
@@ -110,9 +114,7 @@ def test_bad_scene_notifies_and_the_server_keeps_serving(app, tab, how):
     note = probe.wait_for(lambda m: m.type == "NotificationShowMessage", start=start)
     assert note.fields["props"]["body"] == session.last_error
     assert "Traceback" not in note.fields["props"]["body"]
-    probe.wait_for(lambda m: m.type == "GuiUpdateMessage"
-                   and "Cannot show scene" in str(m.fields["updates"].get("_markdown", "")),
-                   start=start)
+    _wait_for_markdown(probe, "Cannot show scene", start)
     assert session.layers.view is None  # the previous scene's nodes are gone
     # …and the server still serves: the same tab can show a good scene, the page loads.
     assert session.show("a-three")
@@ -141,8 +143,7 @@ def test_dropdown_choice_from_the_browser_switches_scene(tab):
     uuid = probe.gui_uuid("GuiDropdownMessage", "Scene")
     start = len(probe.messages())
     probe.send_gui_value(uuid, "b-four")
-    probe.wait_for(lambda m: m.type == "GuiUpdateMessage"
-                   and "b-four" in str(m.fields["updates"].get("_markdown", "")), start=start)
+    _wait_for_markdown(probe, "b-four", start)
     assert session.current_key == "b-four"
 
 
@@ -152,8 +153,7 @@ def test_next_button_from_the_browser(tab):
     uuid = probe.gui_uuid("GuiButtonGroupMessage", "Browse")
     start = len(probe.messages())
     probe.send_gui_value(uuid, NEXT)
-    probe.wait_for(lambda m: m.type == "GuiUpdateMessage"
-                   and "b-four" in str(m.fields["updates"].get("_markdown", "")), start=start)
+    _wait_for_markdown(probe, "b-four", start)
     assert session.current_key == "b-four"
 
 
@@ -222,8 +222,7 @@ def test_empty_folder(tmp_path: Path):
     try:
         session = stacklens.wait_for_session()
         assert session.current_key is None
-        probe.wait_for(lambda m: m.type == "GuiUpdateMessage"
-                       and "No scenes" in str(m.fields["updates"].get("_markdown", "")))
+        _wait_for_markdown(probe, "No scenes")
         assert not session.step(1)
     finally:
         probe.close()

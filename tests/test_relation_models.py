@@ -210,18 +210,17 @@ def test_relation_training_is_deterministic_and_resumable(tmp_path, tiny_set):
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
-def test_head_finds_its_training_detector(tmp_path):
-    from models.loading import bundled
-    from models.pipeline import _training_detector
+def test_head_finds_itstraining_detector(tmp_path):
+    from models.loading import bundled, training_detector
 
-    assert _training_detector(None, tmp_path / "h.pt") == bundled("detector")
+    assert training_detector(None, tmp_path / "h.pt") == bundled("detector")
     # a recorded path from another machine: the file of that name next to the head wins
     (tmp_path / "my_detector.pt").write_bytes(b"")
-    assert _training_detector("/elsewhere/my_detector.pt", tmp_path / "h.pt") == tmp_path / "my_detector.pt"
+    assert training_detector("/elsewhere/my_detector.pt", tmp_path / "h.pt") == tmp_path / "my_detector.pt"
     # the bundled heads record models/checkpoints/detector.pt: found from any working directory
-    assert _training_detector("models/checkpoints/detector.pt", tmp_path / "h.pt") in (
+    assert training_detector("models/checkpoints/detector.pt", tmp_path / "h.pt") in (
         Path("models/checkpoints/detector.pt"), bundled("detector"))
-    assert _training_detector("/nowhere/x.pt", tmp_path / "h.pt") == Path("/nowhere/x.pt")
+    assert training_detector("/nowhere/x.pt", tmp_path / "h.pt") == Path("/nowhere/x.pt")
 
 
 def test_detector_training_is_deterministic_and_resumable(tmp_path):
