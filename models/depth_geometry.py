@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 
 from annotator import Scene
 
-from .geometric import object_points, usable_instance_image
+from .geometric import Footprint, footprint, object_points, shared_tops, usable_instance_image
 
 DEPTH_GEOMETRY_DIM = 16
 _DM = 10.0  # metres → decimetres
@@ -39,31 +39,21 @@ class ObjectCloud:
 
     points: np.ndarray  # (m, 3) world points, at most ``max_points``
     tree: cKDTree | None
-    cells: np.ndarray  # (k,) sorted unique xy-cell keys of the footprint
-    cell_top: np.ndarray  # (k,) highest z in each cell
+    footprint: Footprint  # 1 cm cells
     z: np.ndarray  # (3,) 2 / 50 / 98 % z-quantiles (zeros without points)
     centre: np.ndarray  # (2,) xy mean
     low: np.ndarray  # points of ``points`` in the lowest quarter of the object's height
 
 
-def _cell_keys(xy: np.ndarray) -> np.ndarray:
-    ij = np.floor(xy / _CELL_M).astype(np.int64)
-    return ij[:, 0] * 1_000_003 + ij[:, 1]
-
-
 def object_cloud(points: np.ndarray, max_points: int = 300) -> ObjectCloud:
+    feet = footprint(points, _CELL_M)
     if len(points) == 0:
-        empty = np.zeros(0, dtype=np.int64)
-        return ObjectCloud(points, None, empty, np.zeros(0), np.zeros(3), np.zeros(2), points)
-    keys = _cell_keys(points[:, :2])
-    cells, inverse = np.unique(keys, return_inverse=True)
-    top = np.full(len(cells), -np.inf)
-    np.maximum.at(top, inverse, points[:, 2])
+        return ObjectCloud(points, None, feet, np.zeros(3), np.zeros(2), points)
     step = max(1, len(points) // max_points)
     sub = points[::step]
     z = np.quantile(points[:, 2], [0.02, 0.5, 0.98])
     low = sub[sub[:, 2] <= z[0] + 0.25 * (z[2] - z[0])]
-    return ObjectCloud(sub, cKDTree(sub), cells, top, z, points[:, :2].mean(axis=0), low)
+    return ObjectCloud(sub, cKDTree(sub), feet, z, points[:, :2].mean(axis=0), low)
 
 
 def _pair(s: ObjectCloud, o: ObjectCloud) -> np.ndarray:
@@ -76,16 +66,16 @@ def _pair(s: ObjectCloud, o: ObjectCloud) -> np.ndarray:
     contact_dz = (s.points[k, 2] - o.points[nearest[k], 2]) * _DM if np.isfinite(dist[k]) else 0.0
     low_dist, _ = o.tree.query(s.low, k=1, distance_upper_bound=_FAR_DM / _DM)
     low_closest = min(float(low_dist.min()) * _DM, _FAR_DM) if len(low_dist) else _FAR_DM
-    shared, si, oi = np.intersect1d(s.cells, o.cells, assume_unique=True, return_indices=True)
-    if len(shared):
-        diff = s.cell_top[si] - o.cell_top[oi]
+    top_s, top_o = shared_tops(s.footprint, o.footprint)
+    if len(top_s):
+        diff = top_s - top_o
         higher, mean_diff = float(np.mean(diff > 0)), float(np.mean(diff)) * _DM
     else:
         higher = mean_diff = 0.0
     return np.concatenate([
         s.z * _DM, o.z * _DM,
-        [(s.z[0] - o.z[2]) * _DM, closest, len(shared) / len(s.cells), len(shared) / len(o.cells),
-         higher, mean_diff, float(np.linalg.norm(s.centre - o.centre)) * _DM,
+        [(s.z[0] - o.z[2]) * _DM, closest,
+         len(top_s) / len(s.footprint.cells), len(top_s) / len(o.footprint.cells), higher, mean_diff, float(np.linalg.norm(s.centre - o.centre)) * _DM,
          contact_dz, low_closest]])
 
 

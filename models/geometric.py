@@ -56,17 +56,29 @@ def object_points(depth_m: np.ndarray, camera: Camera, boxes: np.ndarray,
     return [pts[owner == k] for k in range(len(boxes))]
 
 
-def _footprint(points: np.ndarray, cell: float) -> dict[tuple[int, int], float]:
-    """xy cell → highest z seen in it."""
-    cells: dict[tuple[int, int], float] = {}
-    keys = np.floor(points[:, :2] / cell).astype(np.int64)
-    for (cx, cy), z in zip(map(tuple, keys), points[:, 2]):
-        if z > cells.get((cx, cy), -np.inf):
-            cells[(cx, cy)] = float(z)
-    return cells
+@dataclass(frozen=True)
+class Footprint:
+    """An object's points seen from above: the xy cells they fall in, the highest z in each."""
+
+    cells: np.ndarray  # (k,) sorted unique cell keys
+    top: np.ndarray  # (k,) highest z per cell
 
 
-def rests_on(a: np.ndarray, b: np.ndarray, tree_b: cKDTree, fa: dict, fb: dict,
+def footprint(points: np.ndarray, cell_m: float) -> Footprint:
+    ij = np.floor(points[:, :2] / cell_m).astype(np.int64)
+    cells, inverse = np.unique(ij[:, 0] * 1_000_003 + ij[:, 1], return_inverse=True)
+    top = np.full(len(cells), -np.inf)
+    np.maximum.at(top, inverse, points[:, 2])
+    return Footprint(cells, top)
+
+
+def shared_tops(a: Footprint, b: Footprint) -> tuple[np.ndarray, np.ndarray]:
+    """The highest z of ``a`` and of ``b`` in each cell both cover."""
+    _, ia, ib = np.intersect1d(a.cells, b.cells, assume_unique=True, return_indices=True)
+    return a.top[ia], b.top[ib]
+
+
+def rests_on(a: np.ndarray, b: np.ndarray, tree_b: cKDTree, fa: Footprint, fb: Footprint,
              cfg: GeometricConfig) -> bool:
     if len(a) < 5 or len(b) < 5:
         return False
@@ -75,10 +87,9 @@ def rests_on(a: np.ndarray, b: np.ndarray, tree_b: cKDTree, fa: dict, fb: dict,
     dist, _ = tree_b.query(a, k=1, distance_upper_bound=cfg.contact_m)
     if not np.any(np.isfinite(dist)):
         return False
-    shared = fa.keys() & fb.keys()
-    if shared:
-        above = sum(fa[c] > fb[c] for c in shared)
-        return above > len(shared) / 2
+    top_a, top_b = shared_tops(fa, fb)
+    if len(top_a):
+        return int(np.sum(top_a > top_b)) > len(top_a) / 2
     return np.median(a[:, 2]) > np.median(b[:, 2])
 
 
@@ -89,7 +100,7 @@ def geometric_pair_probabilities(points: list[np.ndarray], cfg: GeometricConfig 
     probs = np.zeros((n, n, 3))
     probs[..., _N] = 1.0
     trees = [cKDTree(p) if len(p) else None for p in points]
-    feet = [_footprint(p, cfg.cell_m) for p in points]
+    feet = [footprint(p, cfg.cell_m) for p in points]
     low = (1 - cfg.confident) / 2
     for i in range(n):
         for j in range(n):
