@@ -60,7 +60,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    if args.what == "detector":
+    if args.what == "segmenter":
+        from models.train_segmenter import train_segmenter
+
+        reports = [train_segmenter(args.data, args.out, epochs=args.epochs, seed=args.seed,
+                                   command=_command_line(), limit_minutes=args.limit_minutes)]
+    elif args.what == "detector":
         report = train_detector(args.data, args.out, input_kind=args.input, epochs=args.epochs,
                                 seed=args.seed, command=_command_line(),
                                 limit_minutes=args.limit_minutes)
@@ -129,7 +134,8 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 
 def _model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--detector", type=Path, default=None,
-                   help="detector checkpoint (default: the bundled one)")
+                   help="object model checkpoint, a segmenter or a box detector "
+                        "(default: the bundled one)")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--relations", default=None,
                        help="relation checkpoint, or a bundled head: vmrn, gvmrn, gsaged (default)")
@@ -165,8 +171,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="index of the first scene (to shard one dataset over several runs)")
     p.set_defaults(func=_cmd_generate)
 
-    p = sub.add_parser("train", help="train the detector or a relation head on generated scenes")
-    p.add_argument("what", choices=("detector", "relations"))
+    p = sub.add_parser("train", help="train the segmenter, the box detector or a relation head "
+                                     "on generated scenes")
+    p.add_argument("what", choices=("segmenter", "detector", "relations"))
     p.add_argument("--data", type=Path, required=True, help="folder of training scenes")
     p.add_argument("--out", type=Path, required=True, help="checkpoint to write")
     p.add_argument("--arch", choices=("vmrn", "gvmrn", "gsaged", "all"), default="vmrn",

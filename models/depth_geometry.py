@@ -96,12 +96,14 @@ def pair_depth_geometry(clouds: list[ObjectCloud], pairs: np.ndarray | None = No
 def depth_geometry_table(scene: Scene, boxes: np.ndarray,
                          instance_ids: list[int | None] | None = None,
                          pairs: np.ndarray | None = None, depth_m: np.ndarray | None = None,
-                         stride: int = 4) -> np.ndarray:
+                         stride: int = 4, instance_image: np.ndarray | None = None) -> np.ndarray:
     """Descriptors of the ordered pairs of ``boxes`` (exclusive pixel coordinates) in ``scene``.
     ``instance_ids``: the labelled objects' instances when the boxes are ground truth (then
     their masks give the points); ``pairs``: only these; ``depth_m``: the scene's depth when the
-    caller has already read it."""
-    instances = usable_instance_image(scene, instance_ids)
+    caller has already read it; ``instance_image``: predicted masks (values ``instance_ids``)
+    to use instead of the scene's instances.png."""
+    instances = (instance_image if instance_image is not None
+                 else usable_instance_image(scene, instance_ids))
     depth = scene.depth_m() if depth_m is None else depth_m
     points = object_points(depth, scene.camera, np.asarray(boxes), instances, instance_ids, stride)
     return pair_depth_geometry([object_cloud(p) for p in points], pairs,

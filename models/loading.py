@@ -8,14 +8,21 @@ from torchvision.models.detection import FasterRCNN
 from .checkpoint import CheckpointError, load_checkpoint, load_state_strict
 from .detector import DetectorConfig, build_detector
 from .relations import RelationConfig, RelationNet
+from .segmenter import Segmenter, SegmenterConfig, build_segmenter
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
-BUNDLED = {"detector": "detector.pt", "vmrn": "vmrn.pt", "gvmrn": "gvmrn.pt", "gsaged": "gsaged.pt"}
+BUNDLED = {"detector": "detector.pt", "segmenter": "segmenter.pt", "vmrn": "vmrn.pt", "gvmrn": "gvmrn.pt", "gsaged": "gsaged.pt"}
 DEFAULT_RELATIONS = "gsaged"
 
 
 def bundled(name: str) -> Path:
     return CHECKPOINT_DIR / BUNDLED[name]
+
+
+def bundled_object_model() -> Path:
+    """The bundled segmenter when there is one, else the bundled box detector."""
+    segmenter = CHECKPOINT_DIR / BUNDLED["segmenter"]
+    return segmenter if segmenter.exists() else bundled("detector")
 
 
 def training_detector(recorded: str | None, relations_path: Path) -> Path:
@@ -37,12 +44,32 @@ def _config(cls, data: dict, path: Path):
         raise CheckpointError(f"{path}: config: does not describe a {cls.__name__} ({exc})") from None
 
 
-def load_detector(path: Path | str) -> tuple[FasterRCNN, DetectorConfig]:
-    ckpt = load_checkpoint(Path(path), "detector")
-    config = _config(DetectorConfig, ckpt.config, Path(path))
-    model = build_detector(config)
+def _build_object_model(ckpt, path: Path | str):
+    if ckpt.kind == "segmenter":
+        config = _config(SegmenterConfig, ckpt.config, Path(path))
+        model = build_segmenter(config)
+    elif ckpt.kind == "detector":
+        config = _config(DetectorConfig, ckpt.config, Path(path))
+        model = build_detector(config)
+    else:
+        raise CheckpointError(f"{path}: kind: expected a detector or segmenter checkpoint, "
+                              f"got {ckpt.kind!r}")
     load_state_strict(model, ckpt, path)
     return model.eval(), config
+
+
+def load_detector(path: Path | str) -> tuple[FasterRCNN, DetectorConfig]:
+    return _build_object_model(load_checkpoint(Path(path), "detector"), path)
+
+
+def load_segmenter(path: Path | str) -> tuple[Segmenter, SegmenterConfig]:
+    return _build_object_model(load_checkpoint(Path(path), "segmenter"), path)
+
+
+def load_object_model(path: Path | str) -> tuple[FasterRCNN | Segmenter,
+                                                 DetectorConfig | SegmenterConfig]:
+    """The object model of a checkpoint: a box detector or a segmenter, whichever it holds."""
+    return _build_object_model(load_checkpoint(Path(path)), path)
 
 
 def load_relations(path: Path | str) -> tuple[RelationNet, RelationConfig, dict]:

@@ -19,9 +19,12 @@ from .data import image_from_arrays
 from .depth_geometry import depth_geometry_table
 from .geometric import (GeometricConfig, geometric_pair_probabilities, object_points,
                         usable_instance_image)
-from .loading import DEFAULT_RELATIONS, bundled, load_detector, load_relations, training_detector
+from .instances import instance_image, instances_from_maps, mask_box
+from .loading import (DEFAULT_RELATIONS, bundled, bundled_object_model, load_detector,
+                      load_object_model, load_relations, training_detector)
 from .relation_tree import combine_converse, probabilities_to_graph
 from .relations import pair_probabilities
+from .segmenter import Segmenter, segment
 
 SCORE_THRESHOLD = 0.5  # detections kept for relations and evaluation (reference configuration)
 
@@ -40,6 +43,8 @@ class Prediction:
     dropped: tuple = ()
     # every detection above the detector's low score threshold, for mAP: (boxes, scores, cats)
     all_detections: tuple | None = None
+    # (H, W) uint16 predicted masks, value = object id (segmenter only; None otherwise)
+    instance_image: np.ndarray | None = None
 
     def sequence_to(self, target: int) -> list[int]:
         return self.graph.sequence_to(target)
@@ -57,10 +62,24 @@ class Prediction:
         }
 
 
-class Pipeline:
-    """``Pipeline()`` uses the bundled detector and default relation head.
+@dataclass
+class Objects:
+    """The object stage's output: boxes in the scene's pixels and what goes with them."""
 
-    detector: a checkpoint path, or None to use the scene's ground-truth boxes.
+    boxes: np.ndarray
+    scores: np.ndarray
+    categories: list[str]
+    object_ids: list[int]
+    instance_ids: list[int | None] | None  # values of ``instance_image`` (or instances.png)
+    instance_image: np.ndarray | None  # predicted masks; None = the scene's own (GT boxes)
+    all_detections: tuple | None
+
+
+class Pipeline:
+    """``Pipeline()`` uses the bundled object model and default relation head.
+
+    detector: a checkpoint path (a box detector or a segmenter), "bundled", or None to use the
+        scene's ground-truth boxes.
     relations: a checkpoint path, a bundled name ("vmrn", "gvmrn", "gsaged") or "geometric".
     """
 
@@ -70,22 +89,25 @@ class Pipeline:
             torch.set_num_threads(threads)
         self.detector = self.detector_config = None
         if detector is not None:
-            path = bundled("detector") if detector == "bundled" else Path(detector)
-            self.detector, self.detector_config = load_detector(path)
+            path = bundled_object_model() if detector == "bundled" else Path(detector)
+            self.detector, self.detector_config = load_object_model(path)
+        self.segmenter = self.detector if isinstance(self.detector, Segmenter) else None
         self.geometric = relations == "geometric"
         self.relations = self.relation_config = None
+        self.feature_model = self.feature_config = None
         if not self.geometric:
             path = bundled(str(relations)) if str(relations) in ("vmrn", "gvmrn", "gsaged") \
                 else Path(relations)
             self.relations, self.relation_config, meta = load_relations(path)
-            if self.detector is None:
-                # Learned heads pool the detector's feature maps: load the detector they were
-                # trained with even when the boxes come from the labels.
-                det_path = training_detector(meta.get("detector_checkpoint"), path)
-                self.feature_model, self.detector_config = load_detector(det_path)
+            if self.detector is not None and self.segmenter is None:
+                self.feature_model, self.feature_config = self.detector, self.detector_config
             else:
-                self.feature_model = self.detector
-        self.categories = self.detector_config.categories if self.detector_config else None
+                # Learned heads pool the box detector's feature maps: load the one they were
+                # trained with when the boxes come from the labels or from the segmenter.
+                det_path = training_detector(meta.get("detector_checkpoint"), path)
+                self.feature_model, self.feature_config = load_detector(det_path)
+        config = self.detector_config or self.feature_config
+        self.categories = config.categories if config else None
 
     @torch.no_grad()
     def predict(self, scene: Scene, labels: Labels | None = None) -> Prediction:
@@ -94,44 +116,39 @@ class Pipeline:
         t0 = time.perf_counter()
         features = image_size = None
         scale = 1.0
-        needs_features = self.detector is not None or not self.geometric
-        rgbd_input = needs_features and self.detector_config.input == "rgbd"
-        # read once: the RGB-D input, the depth descriptors and the baseline all use it
-        depth = scene.depth_m() if rgbd_input or self.geometric or \
-            self.relation_config.depth_geometry else None
-        if needs_features:
-            model = self.detector if self.detector is not None else self.feature_model
-            img = image_from_arrays(scene.rgb(), depth if rgbd_input else None)
-            images, _ = model.transform([img])
-            features = model.backbone(images.tensors)
+        rgbd_features = self.feature_model is not None and self.feature_config.input == "rgbd"
+        # read once: the object model, the RGB-D features, the depth descriptors and the
+        # baseline all use them
+        rgb = scene.rgb()
+        depth = scene.depth_m() if (self.segmenter is not None or rgbd_features or self.geometric
+                                    or self.relation_config.depth_geometry) else None
+        if self.feature_model is not None:
+            img = image_from_arrays(rgb, depth if rgbd_features else None)
+            images, _ = self.feature_model.transform([img])
+            features = self.feature_model.backbone(images.tensors)
             image_size = images.image_sizes[0]
             scale = image_size[0] / img.shape[1]
             timings["features"] = (time.perf_counter() - t0) * 1e3
         t = time.perf_counter()
-        if self.detector is not None:
-            all_dets = self._detect(images, features, img.shape[1:])
-            keep = all_dets[1] > SCORE_THRESHOLD
-            boxes, scores = all_dets[0][keep], all_dets[1][keep]
-            cats = [c for c, k in zip(all_dets[2], keep) if k]
-            object_ids = list(range(1, len(boxes) + 1))
-            instance_ids = None
-            timings["detection"] = (time.perf_counter() - t) * 1e3
+        if self.segmenter is not None:
+            objects = self._segment(rgb, depth, scene)
+        elif self.detector is not None:
+            objects = self._detect(images, features, img.shape[1:])
         else:
             if labels is None:
                 raise ValueError("a pipeline without a detector needs the scene's labels for boxes")
-            boxes = np.array([o.bbox for o in labels.objects], dtype=np.float64).reshape(-1, 4)
-            scores = np.ones(len(boxes))
-            cats = [o.category for o in labels.objects]
-            object_ids = labels.object_ids
-            instance_ids = [o.instance for o in labels.objects]
-            all_dets = None
+            objects = _label_objects(labels)
+        if self.detector is not None:
+            timings["detection"] = (time.perf_counter() - t) * 1e3
+        boxes, object_ids = objects.boxes, objects.object_ids
         t = time.perf_counter()
         if self.geometric:
-            points = object_points(depth, scene.camera, boxes,
-                                   usable_instance_image(scene, instance_ids), instance_ids)
+            masks = objects.instance_image if objects.instance_image is not None \
+                else usable_instance_image(scene, objects.instance_ids)
+            points = object_points(depth, scene.camera, boxes, masks, objects.instance_ids)
             raw = geometric_pair_probabilities(points, GeometricConfig())
         else:
-            raw = self._relations(features, image_size, scale, scene, depth, boxes, instance_ids)
+            raw = self._relations(features, image_size, scale, scene, depth, objects)
         probs = combine_converse(raw)
         timings["relations"] = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
@@ -140,10 +157,11 @@ class Pipeline:
         order = tree.graph.manipulation_order()
         timings["graph"] = (time.perf_counter() - t) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
-        return Prediction(boxes, scores, cats, object_ids, probs, tree.pair_labels, tree.graph,
-                          order, timings, tree.dropped, all_dets)
+        return Prediction(boxes, objects.scores, objects.categories, object_ids, probs,
+                          tree.pair_labels, tree.graph, order, timings, tree.dropped,
+                          objects.all_detections, objects.instance_image)
 
-    def _detect(self, images, features, original_size) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    def _detect(self, images, features, original_size) -> Objects:
         det = self.detector
         proposals, _ = det.rpn(images, features)
         out, _ = det.roi_heads(features, proposals, images.image_sizes)
@@ -151,12 +169,36 @@ class Pipeline:
         boxes = out["boxes"].numpy().astype(np.float64)
         scores = out["scores"].numpy()
         cats = [self.detector_config.categories[int(k) - 1] for k in out["labels"]]
-        return boxes, scores, cats
+        keep = scores > SCORE_THRESHOLD
+        return Objects(boxes[keep], scores[keep], [c for c, k in zip(cats, keep) if k],
+                       list(range(1, int(keep.sum()) + 1)), None, None, (boxes, scores, cats))
+
+    def _segment(self, rgb: np.ndarray, depth: np.ndarray, scene: Scene) -> Objects:
+        """Every segmented instance is an object (the foreground map decided that); its score
+        is its category's probability. For mAP each instance also counts as a detection of its
+        second most likely category at that probability."""
+        cfg = self.segmenter.config
+        semantic, boundary = segment(self.segmenter, rgb, depth, scene.camera)
+        found = instances_from_maps(semantic, boundary)
+        h, w = semantic.shape[1:]
+        sx, sy = scene.camera.width / w, scene.camera.height / h
+        boxes = np.array([mask_box(i.mask, sx, sy) for i in found], dtype=np.float64).reshape(-1, 4)
+        scores = np.array([i.score for i in found])
+        cats = [cfg.categories[i.category] for i in found]
+        second = [int(np.argsort(i.class_probs)[-2]) for i in found] if len(cfg.categories) > 1 \
+            else []
+        all_boxes = np.concatenate([boxes, boxes[:len(second)]])
+        all_scores = np.concatenate([scores, [i.class_probs[k] for i, k in zip(found, second)]])
+        all_cats = cats + [cfg.categories[k] for k in second]
+        image = instance_image(found, (scene.camera.height, scene.camera.width))
+        ids = list(range(1, len(found) + 1))
+        return Objects(boxes, scores, cats, ids, ids, image, (all_boxes, all_scores, all_cats))
 
     def _relations(self, features: dict[str, Tensor], image_size, scale: float, scene: Scene,
-                   depth: np.ndarray | None, boxes: np.ndarray, instance_ids) -> np.ndarray:
-        """Pair probabilities of ``boxes`` (the scene's pixels; the feature maps are ``scale``
-        times smaller)."""
+                   depth: np.ndarray | None, objects: Objects) -> np.ndarray:
+        """Pair probabilities of the objects' boxes (the scene's pixels; the feature maps are
+        ``scale`` times smaller)."""
+        boxes = objects.boxes
         n = len(boxes)
         if n < 2:
             probs = np.zeros((n, n, 3))
@@ -167,9 +209,17 @@ class Pipeline:
         if self.relation_config.depth_geometry:
             # only the pairs the head will look at (GVMRN's filter drops most of them)
             pairs = self.relations.candidate_pairs(b, tuple(image_size)).tolist()
-            tables = [torch.from_numpy(depth_geometry_table(scene, boxes, instance_ids, pairs, depth))]
+            tables = [torch.from_numpy(depth_geometry_table(
+                scene, boxes, objects.instance_ids, pairs, depth,
+                instance_image=objects.instance_image))]
         out = self.relations(features, [b], [tuple(image_size)], tables)[0]
         return pair_probabilities(out, n).numpy().astype(np.float64)
+
+
+def _label_objects(labels: Labels) -> Objects:
+    boxes = np.array([o.bbox for o in labels.objects], dtype=np.float64).reshape(-1, 4)
+    return Objects(boxes, np.ones(len(boxes)), [o.category for o in labels.objects],
+                   labels.object_ids, [o.instance for o in labels.objects], None, None)
 
 
 def _height_tie_break(object_ids: list[int], boxes: np.ndarray):

@@ -1,0 +1,149 @@
+"""The RGB-D segmenter: targets, instances from maps, overfitting a tiny set, the pipeline."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from annotator import Store, load_scene
+from models.checkpoint import CheckpointError
+from models.instances import instance_image, instances_from_maps
+from models.loading import load_object_model, load_segmenter
+from models.metrics import iou
+from models.segmenter import SegmenterConfig, build_segmenter, height_above_table, segment
+from models.train_segmenter import boundary_map, segmenter_targets, train_segmenter
+from scene_factory import default_camera, make_box_scene
+
+
+def _maps(ids: np.ndarray, classes: dict[int, int], n_classes: int, boundary: np.ndarray):
+    """Confident per-pixel probabilities for a hand-made id image."""
+    sem = np.full((n_classes + 1,) + ids.shape, 0.01)
+    sem[0][ids == 0] = 0.99
+    for inst, cls in classes.items():
+        sem[cls + 1][ids == inst] = 0.99
+    sem /= sem.sum(axis=0, keepdims=True)
+    return sem, boundary.astype(np.float64)
+
+
+def test_boundary_map_marks_only_object_object_edges():
+    ids = np.zeros((6, 8), np.int32)
+    ids[1:5, 1:4] = 1
+    ids[1:5, 4:7] = 2
+    b = boundary_map(ids)
+    assert b[2, 3] == 1 and b[2, 4] == 1  # the shared edge, on both sides
+    assert b[2, 1] == 0  # edge against the background is not a boundary
+    assert b[0, 0] == 0
+
+
+def test_targets_carry_classes_and_boundaries():
+    inst = np.zeros((40, 40), np.uint16)
+    inst[5:20, 5:20] = 3
+    inst[5:20, 20:35] = 7
+    sem, bnd = segmenter_targets(inst, {3: 1, 7: 2}, (20, 20))
+    assert set(np.unique(sem)) == {0, 1, 2}
+    assert bnd.sum() > 0 and bnd[:, 9:11].sum() == bnd.sum()
+
+
+def test_two_touching_objects_split_at_the_boundary():
+    ids = np.zeros((30, 40), np.int32)
+    ids[5:25, 5:20] = 1
+    ids[5:25, 20:35] = 2
+    sem, _ = _maps(ids, {1: 0, 2: 0}, 2, np.zeros(ids.shape))
+    assert len(instances_from_maps(sem, np.zeros(ids.shape))) == 1  # same class, no boundary
+    found = instances_from_maps(sem, boundary_map(ids))
+    assert len(found) == 2
+    for inst in found:
+        best = max(np.sum(inst.mask & (ids == k)) / np.sum(inst.mask | (ids == k)) for k in (1, 2))
+        assert best > 0.9
+        assert inst.category == 0 and inst.score > 0.9
+
+
+def test_instance_category_is_the_majority_class_and_specks_are_dropped():
+    ids = np.zeros((30, 30), np.int32)
+    ids[5:25, 5:25] = 1
+    sem, _ = _maps(ids, {1: 2}, 3, np.zeros(ids.shape))
+    sem[:, 5:8, 5:8] = sem[:, 0:3, 0:3][:, :1, :1]  # a few background-looking pixels
+    sem[:, 1, 1] = [0.02, 0.02, 0.9, 0.06]  # a one-pixel speck of class 1
+    found = instances_from_maps(sem, np.zeros(ids.shape))
+    assert len(found) == 1 and found[0].category == 2
+    assert instances_from_maps(np.stack([np.ones((5, 5)), np.zeros((5, 5))]), np.zeros((5, 5))) == []
+    image = instance_image(found, (60, 60))
+    assert image.shape == (60, 60) and set(np.unique(image)) == {0, 1}
+
+
+def test_height_above_table_is_zero_on_the_table(tmp_path: Path):
+    scene = load_scene(make_box_scene(tmp_path, n_objects=3))
+    depth = scene.depth_m()
+    z = height_above_table(depth, scene.camera)
+    table = (scene.instances() == 0) & (depth > 0)
+    assert np.abs(z[table]).max() < 2e-3
+    assert z[scene.instances() == 2].max() == pytest.approx(0.10, abs=3e-3)  # second box's top
+
+
+@pytest.fixture(scope="module")
+def tiny_segmenter(tmp_path_factory) -> tuple[Path, Path]:
+    """A segmenter fitted to three analytic box scenes (small input, few channels)."""
+    root = tmp_path_factory.mktemp("seg")
+    data = root / "scenes"
+    cams = [default_camera(), default_camera(eye=(-0.5, -0.35, 0.6)),
+            default_camera(eye=(0.4, 0.5, 0.7))]
+    for k, cam in enumerate(cams):
+        make_box_scene(data, n_objects=4, scene_id=f"s{k}", camera=cam)
+    out = root / "seg.pt"
+    torch.manual_seed(0)
+    train_segmenter(data, out, epochs=120, batch_size=3, lr=5e-3, channels=[12, 16, 24, 32],
+                    input_size=(160, 120))
+    return data, out
+
+
+def test_segmenter_overfits_a_tiny_set(tiny_segmenter):
+    data, ckpt = tiny_segmenter
+    model, config = load_segmenter(ckpt)
+    store = Store(data)
+    scene, labels = store.load("s0")
+    semantic, boundary = segment(model, scene.rgb(), scene.depth_m(), scene.camera)
+    found = instances_from_maps(semantic, boundary)
+    assert len(found) == len(labels.objects)
+    h, w = semantic.shape[1:]
+    image = instance_image(found, (scene.camera.height, scene.camera.width))
+    gt = np.array([o.bbox for o in labels.objects], float)
+    for k, inst in enumerate(found):
+        ys, xs = np.nonzero(image == k + 1)
+        box = np.array([[xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]], float)
+        j = int(np.argmax(iou(box, gt)[0]))
+        assert iou(box, gt)[0, j] > 0.7
+        assert config.categories[inst.category] == labels.objects[j].category
+
+
+def test_pipeline_runs_on_a_segmenter_checkpoint(tiny_segmenter):
+    from models.pipeline import Pipeline
+
+    data, ckpt = tiny_segmenter
+    scene, labels = Store(data).load("s1")
+    pred = Pipeline(detector=ckpt, relations="geometric").predict(scene)
+    assert len(pred.boxes) == len(labels.objects)
+    assert pred.instance_image is not None
+    assert set(np.unique(pred.instance_image)) - {0} == set(pred.object_ids)
+    assert {(r.child, r.parent) for r in pred.graph.relations}  # the tower is found stacked
+    boxes, scores, cats = pred.all_detections
+    assert len(boxes) == 2 * len(pred.boxes)  # each instance also as its second category
+    learned = Pipeline(detector=ckpt, relations="gsaged").predict(scene)
+    assert learned.pair_probs.shape == (len(learned.boxes), len(learned.boxes), 3)
+
+
+def test_object_model_checkpoints_load_by_kind(tiny_segmenter):
+    from models.loading import bundled
+
+    _, ckpt = tiny_segmenter
+    assert isinstance(load_object_model(ckpt)[1], SegmenterConfig)
+    assert not isinstance(load_object_model(bundled("detector"))[1], SegmenterConfig)
+    with pytest.raises(CheckpointError, match="detector or segmenter"):
+        load_object_model(bundled("gsaged"))
+
+
+def test_segmenter_output_shapes():
+    cfg = SegmenterConfig(categories=["a", "b"], width=64, height=48, channels=[4, 8, 8, 8])
+    out = build_segmenter(cfg)(torch.zeros(2, 5, 48, 64))
+    assert out["semantic"].shape == (2, 3, 24, 32) and out["boundary"].shape == (2, 24, 32)
