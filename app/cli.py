@@ -101,6 +101,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
         write_json_atomic(args.json, result.metrics)
         print(f"wrote {args.json}")
+    if args.per_scene:
+        import json
+
+        from annotator.atomic import write_bytes_atomic
+
+        lines = "".join(json.dumps(line) + "\n" for line in result.per_scene_lines())
+        write_bytes_atomic(args.per_scene, lines.encode())
+        print(f"wrote {args.per_scene}")
     return 0
 
 
@@ -189,6 +197,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, required=True, help="folder of labelled scenes")
     _model_options(p)
     p.add_argument("--json", type=Path, default=None, help="write the metrics here")
+    p.add_argument("--per-scene", type=Path, default=None, metavar="OUT.jsonl",
+                   help="write one JSON line per scene (key, n_objects, errors, correct)")
     p.add_argument("--limit", type=int, default=None, help="only the first N scenes")
     p.set_defaults(func=_cmd_eval)
 

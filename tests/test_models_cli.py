@@ -12,9 +12,11 @@ pytestmark = pytest.mark.skipif(not bundled("detector").exists(), reason="no bun
 
 
 def test_eval_on_sample_scenes_with_defaults(tmp_path: Path, capsys):
-    out = tmp_path / "eval.json"
-    assert main(["eval", "relations", "--data", str(sample_scenes.path()), "--json", str(out)]) == 0
+    out, per_scene = tmp_path / "eval.json", tmp_path / "scenes.jsonl"
+    assert main(["eval", "relations", "--data", str(sample_scenes.path()), "--json", str(out),
+                 "--per-scene", str(per_scene)]) == 0
     metrics = json.loads(out.read_text())
+    check_per_scene_against_totals(per_scene, metrics)
     for key in ("mAP", "OR", "OP", "IA", "IA_by_count", "Rel", "per_class", "n_images",
                 "ms_per_image"):
         assert key in metrics
@@ -22,6 +24,33 @@ def test_eval_on_sample_scenes_with_defaults(tmp_path: Path, capsys):
                                        if (p / "scene.json").exists()])
     assert 0.0 <= metrics["mAP"] <= 1.0
     assert "IA by object count" in capsys.readouterr().out
+
+
+def check_per_scene_against_totals(per_scene: Path, metrics: dict) -> None:
+    lines = [json.loads(line) for line in per_scene.read_text().splitlines()]
+    assert len(lines) == metrics["n_images"]
+    assert sum(line["correct"] for line in lines) == metrics["n_correct"]
+    assert metrics["IA"] == pytest.approx(metrics["n_correct"] / len(lines))
+    assert sum(line["n_objects"] for line in lines) == metrics["n_objects"]
+    for kind, total in metrics["relation_errors"]["by_kind"].items():
+        assert sum(line["errors"][kind] for line in lines) == total
+    by_count: dict = {}
+    for line in lines:
+        by_count.setdefault(str(line["n_objects"]), []).append(line["correct"])
+    assert metrics["IA_by_count"] == pytest.approx({k: sum(v) / len(v) for k, v in by_count.items()})
+    # an image is right exactly when nothing is wrong in it
+    for line in lines:
+        assert line["correct"] == (not any(line["errors"].values())) or line["n_objects"] < 2
+
+
+def test_per_scene_jsonl_with_gt_boxes_matches_the_totals(tmp_path: Path, capsys):
+    out, per_scene = tmp_path / "eval.json", tmp_path / "scenes.jsonl"
+    assert main(["eval", "relations", "--data", str(sample_scenes.path()), "--boxes", "gt",
+                 "--geometric", "--json", str(out), "--per-scene", str(per_scene)]) == 0
+    metrics = json.loads(out.read_text())
+    check_per_scene_against_totals(per_scene, metrics)
+    assert 0 < metrics["n_correct"] < metrics["n_images"]  # the baseline gets some trees right
+    assert "relation errors:" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("relations", ["vmrn", "gvmrn", "gsaged"])
