@@ -75,6 +75,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                                   command=_command_line(), limit_minutes=args.limit_minutes,
                                   depth_geometry=not args.no_depth_geometry)
     for report in reports:
+        if not report.wrote:  # a torchrun rank > 0: rank 0 saved and reports
+            continue
         print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} "
               f"min, final loss {report.final_loss:.4f}")
     return 0

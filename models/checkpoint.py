@@ -4,6 +4,7 @@ Loaded with ``torch.load(weights_only=True)``: a checkpoint file is data, never 
 """
 from __future__ import annotations
 
+import hashlib
 import io
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,11 +29,27 @@ class Checkpoint:
     metadata: dict[str, Any] = field(default_factory=dict)
 
 
+def _stored(state_dict: dict[str, torch.Tensor], half: bool = True) -> dict[str, torch.Tensor]:
+    """Tensors as a checkpoint stores them: on the CPU, floating ones as float16 when ``half``."""
+    return {k: (v.detach().half() if half and v.is_floating_point() else v.detach()).cpu()
+            for k, v in state_dict.items()}
+
+
+def state_digest(state_dict: dict[str, torch.Tensor], half: bool = True) -> str:
+    """SHA-1 of the weights as a checkpoint stores them: equal digests, identical files'
+    weights (a loaded checkpoint's float32 state gives the digest of what was saved)."""
+    h = hashlib.sha1()
+    for k, v in sorted(_stored(state_dict, half).items()):
+        h.update(k.encode())
+        h.update(str(v.dtype).encode())
+        h.update(v.contiguous().view(-1).view(torch.uint8).numpy().tobytes() if v.numel() else b"")
+    return h.hexdigest()
+
+
 def save_checkpoint(path: Path, ckpt: Checkpoint, half: bool = True) -> None:
     """Write atomically; floating tensors are stored as float16 when ``half`` (bundled
     checkpoints stay small) and restored to float32 on load."""
-    state = {k: (v.detach().half() if half and v.is_floating_point() else v.detach()).cpu()
-             for k, v in ckpt.state_dict.items()}
+    state = _stored(ckpt.state_dict, half)
     payload = {"format": FORMAT, "kind": ckpt.kind, "config": ckpt.config, "state_dict": state,
                "metadata": ckpt.metadata}
     buf = io.BytesIO()

@@ -2,14 +2,16 @@
 
 Deterministic given the seed (single process, fixed thread count), resumable (a training-state
 file next to the output is written every epoch and picked up again), tqdm progress, and
-``torchrun``-compatible: with WORLD_SIZE > 1 the epoch is sharded and gradients are averaged.
+``torchrun``-compatible: with WORLD_SIZE > 1 the epoch is sharded, gradients are averaged, the
+BatchNorm recalibration is shared, and only rank 0 writes (checkpoints, train state, progress
+bars, messages). Model and data go to the GPU when CUDA is available (models.distributed).
 """
 from __future__ import annotations
 
 import random
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +22,7 @@ from tqdm import tqdm
 from annotator import Store
 
 from . import distributed
-from .checkpoint import Checkpoint, save_checkpoint
+from .checkpoint import Checkpoint, save_checkpoint, state_digest
 from .data import SceneSample, load_sample, scan_categories
 from .depth_geometry import depth_geometry_table
 from .detector import DetectorConfig, build_detector
@@ -50,6 +52,8 @@ def _load_state(out: Path):
 
 
 def _save_state(out: Path, state: dict) -> None:
+    if torch.cuda.is_available():
+        state = {**state, "cuda_rng": torch.cuda.get_rng_state()}
     tmp = _state_path(out).with_suffix(".tmp")
     torch.save(state, tmp)
     tmp.replace(_state_path(out))
@@ -65,6 +69,8 @@ def _resume(out: Path, model, opt, sched, gen: torch.Generator) -> tuple[int, li
     sched.load_state_dict(state["scheduler"])
     gen.set_state(state["generator"])
     torch.set_rng_state(state["torch_rng"])  # GSAGED's neighbour sampling draws from it
+    if "cuda_rng" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state(state["cuda_rng"])
     return state["epoch"], list(state["history"])
 
 
@@ -75,6 +81,8 @@ class TrainReport:
     seconds: float
     final_loss: float
     history: list[float] = field(default_factory=list)
+    wrote: bool = True  # False on the ranks > 0 of a torchrun job: they write nothing
+    state_digest: str = ""  # of the final weights as saved (models.checkpoint.state_digest)
 
 
 def _load_samples(data: Path, categories: list[str], input_kind: str, desc: str
@@ -82,7 +90,8 @@ def _load_samples(data: Path, categories: list[str], input_kind: str, desc: str
     store = Store(data)
     keys = store.keys()
     return [load_sample(store, k, categories, input_kind)
-            for k in tqdm(keys, desc=f"load {desc}", unit="scene", file=sys.stderr)]
+            for k in tqdm(keys, desc=f"load {desc}", unit="scene", file=sys.stderr,
+                          disable=not distributed.is_main())]
 
 
 def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int = 10,
@@ -94,7 +103,8 @@ def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int =
     gen = seed_everything(seed)
     categories = scan_categories(Store(data))
     config = DetectorConfig(categories=categories, input=input_kind)
-    model = build_detector(config)
+    dev = distributed.device()
+    model = build_detector(config).to(dev)
     samples = _load_samples(data, categories, input_kind, "train")
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=lr, weight_decay=1e-4)
@@ -123,8 +133,8 @@ def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int =
                     w = img.shape[-1]
                     img = img.flip(-1)
                     boxes[:, [0, 2]] = w - boxes[:, [2, 0]]
-                images.append(img)
-                targets.append({"boxes": boxes, "labels": s.labels})
+                images.append(img.to(dev))
+                targets.append({"boxes": boxes.to(dev), "labels": s.labels.to(dev)})
             losses = ddp(images, targets)
             loss = sum(losses.values())
             opt.zero_grad()
@@ -136,22 +146,29 @@ def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int =
             bar.set_postfix(loss=f"{np.mean(running[-20:]):.3f}")
             if max_steps and step + 1 >= max_steps:
                 break
-        history.append(float(np.mean(running)))
+        history.append(distributed.mean_over_ranks(sum(running), len(running)))
+        recalibrate_batchnorm(model, samples)  # every rank: the statistics are shared
         if rank == 0:
-            recalibrate_batchnorm(model, samples)
             _save_state(out, {"model": distributed.unwrap(ddp).state_dict(),
                               "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                               "generator": gen.get_state(), "torch_rng": torch.get_rng_state(), "epoch": epoch + 1, "history": history})
             _save_final(out, "detector", config.to_dict(), model, data, command, seed, history,
                         time.perf_counter() - t0, epoch + 1)
-        if limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes:
-            print(f"stopping after epoch {epoch + 1}: time limit of {limit_minutes} min reached",
-                  file=sys.stderr)
+        if _time_is_up(t0, limit_minutes):
+            if rank == 0:
+                print(f"stopping after epoch {epoch + 1}: time limit of {limit_minutes} min "
+                      "reached", file=sys.stderr)
             break
     distributed.barrier()
     _finish(out, rank, len(history), epochs)
     return TrainReport(out, len(history), time.perf_counter() - t0, history[-1] if history else 0.0,
-                       history)
+                       history, rank == 0, state_digest(model.state_dict()))
+
+
+def _time_is_up(t0: float, limit_minutes: float | None) -> bool:
+    """Rank 0's clock decides, so all processes stop after the same epoch."""
+    up = limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes
+    return distributed.rank0_decides(up)
 
 
 @torch.no_grad()
@@ -160,7 +177,10 @@ def recalibrate_batchnorm(model, samples: list[SceneSample], n_images: int = 240
     """Recompute the backbone's BatchNorm statistics as a plain average over ``n_images``
     training images with the final weights. MobileNetV3's BN momentum (0.01) makes the running
     statistics lag far behind weights trained from scratch, and a detector evaluated with them
-    finds nothing; this is "precise BN" (Wu & He). All BN layers live in the backbone."""
+    finds nothing; this is "precise BN" (Wu & He). All BN layers live in the backbone.
+
+    Under torchrun each rank runs its share of the batches and the averages are combined over
+    the ranks (weighted by batch count), so every rank ends with the same statistics."""
     bns = [m for m in model.backbone.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
     if not bns:
         return
@@ -171,10 +191,17 @@ def recalibrate_batchnorm(model, samples: list[SceneSample], n_images: int = 240
         m.train()
     step = max(1, len(samples) // n_images)
     chosen = samples[::step][:n_images]
-    for k in range(0, len(chosen), batch_size):
-        images, _ = model.transform([s.image for s in chosen[k:k + batch_size]])
+    batches = [chosen[k:k + batch_size] for k in range(0, len(chosen), batch_size)]
+    rank, size = distributed.world()
+    dev = next(model.parameters()).device
+    mine = batches[rank::size]
+    for batch in mine:
+        images, _ = model.transform([s.image.to(dev) for s in batch])
         model.backbone(images.tensors)
+    stats = [t for m in bns for t in (m.running_mean, m.running_var)]
+    n_batches = distributed.average_weighted(stats, len(mine))
     for m, (momentum, training) in zip(bns, saved):
+        m.num_batches_tracked.fill_(int(round(n_batches)))
         m.momentum = momentum
         m.train(training)
 
@@ -194,8 +221,13 @@ def _save_final(out: Path, kind: str, config: dict, model: torch.nn.Module, data
             "loss_history": [round(h, 5) for h in history], "train_seconds": round(seconds, 1),
             "machine": f"{platform.machine()} {platform.processor() or ''} "
                        f"{torch.get_num_threads()} threads, torch {torch.__version__}".strip(),
+            "processes": _world_size(), "device": distributed.device().type,
             **(extra or {})}
     save_checkpoint(out, Checkpoint(kind, config, distributed.unwrap(model).state_dict(), meta))
+
+
+def _world_size() -> int:
+    return distributed.world()[1]
 
 
 # -- relations -----------------------------------------------------------------------------
@@ -216,9 +248,11 @@ def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorCo
     """Pool every image's pairs once from the frozen detector's feature maps (offline: GT boxes;
     online: detections above 0.5 matched to GT, labelled by their GT match, as in VMRN)."""
     pool = ObjectPairPooling(relation_config.feature_names, relation_config.pooled_size)
+    dev = next(detector.parameters()).device
     out: list[PairExample] = []
-    for s in tqdm(samples, desc="pool pair features", unit="scene", file=sys.stderr):
-        images, _ = detector.transform([s.image])
+    for s in tqdm(samples, desc="pool pair features", unit="scene", file=sys.stderr,
+                  disable=not distributed.is_main()):
+        images, _ = detector.transform([s.image.to(dev)])
         feats = detector.backbone(images.tensors)
         size = tuple(images.image_sizes[0])
         scale = size[0] / s.image.shape[1]
@@ -228,7 +262,7 @@ def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorCo
             det, _ = detector.roi_heads(feats, proposals, images.image_sizes)
             det = detector.transform.postprocess(det, images.image_sizes, [tuple(s.image.shape[1:])])[0]
             keep = det["scores"] > 0.5
-            boxes, labels = det["boxes"][keep], det["labels"][keep]
+            boxes, labels = det["boxes"][keep].cpu(), det["labels"][keep].cpu()
             match = match_detections(boxes.numpy(), labels.numpy(), s.boxes.numpy(), s.labels.numpy())
             ok = match >= 0
             if ok.sum() >= 2:
@@ -241,7 +275,7 @@ def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorCo
             if len(boxes) < 2:
                 continue
             b = boxes * scale
-            pooled = pool(feats, [b], [size])[0]
+            pooled = _pooled_to(pool(feats, [b.to(dev)], [size])[0], torch.device("cpu"))
             pl = s.pair_labels[np.ix_(gt_index, gt_index)]
             targets = torch.as_tensor(pl[pooled.pairs[:, 0].numpy(), pooled.pairs[:, 1].numpy()] - 1)
             if not relation_config.depth_geometry:
@@ -266,6 +300,7 @@ def train_relations(data: Path, detector_path: Path, outs: dict[str, Path], epoc
     pooled once from the frozen detector (the feature extractor they share), with the depth
     image's pair descriptors unless ``depth_geometry`` is False."""
     detector, det_config = load_detector(detector_path)
+    detector.to(distributed.device())
     samples = _load_samples(data, det_config.categories, det_config.input, "train")
     pooling = RelationConfig(in_channels=det_config.fpn_channels, depth_geometry=depth_geometry)
     examples = cache_pair_examples(samples, detector, det_config, pooling)
@@ -285,7 +320,8 @@ def fit_relation_head(examples: list[PairExample], config: RelationConfig, out: 
     loss = (1 − λ)·L_offline + λ·L_online with λ = 0.5 as in VMRN."""
     rank, size = distributed.world()
     gen = seed_everything(seed)
-    net = RelationNet(config)
+    dev = distributed.device()
+    net = RelationNet(config).to(dev)
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs))
     start_epoch, history = _resume(out, net, opt, sched, gen)
@@ -301,34 +337,41 @@ def fit_relation_head(examples: list[PairExample], config: RelationConfig, out: 
             loss = 0.0
             for i in order[start:start + batch]:
                 ex = examples[i]
-                res = net.forward_pooled(ex.pooled, ex.boxes, ex.image_size)
+                targets = ex.targets.to(dev)
+                res = net.forward_pooled(_pooled_to(ex.pooled, dev), ex.boxes.to(dev),
+                                         ex.image_size)
                 if not res.scored.any():
                     continue
-                ce = F.cross_entropy(res.logits[res.scored], ex.targets[res.scored])
+                ce = F.cross_entropy(res.logits[res.scored], targets[res.scored])
                 loss = loss + ce * (online_weight if ex.online else 1 - online_weight)
-            if not torch.is_tensor(loss):
+            # all ranks step together: a rank without a loss this step adds zero gradients
+            if not distributed.any_rank(torch.is_tensor(loss)):
                 continue
             opt.zero_grad()
-            loss.backward()
-            if size > 1:  # data parallel: average gradients over the processes
-                for p in net.parameters():
-                    if p.grad is not None:
-                        torch.distributed.all_reduce(p.grad)
-                        p.grad /= size
+            if torch.is_tensor(loss):
+                loss.backward()
+                running.append(float(loss.detach()))
+            distributed.average_gradients(net.parameters())
             opt.step()
-            running.append(float(loss.detach()))
-            bar.set_postfix(loss=f"{np.mean(running[-20:]):.4f}")
+            if running:
+                bar.set_postfix(loss=f"{np.mean(running[-20:]):.4f}")
         sched.step()
-        history.append(float(np.mean(running)) if running else 0.0)
+        history.append(distributed.mean_over_ranks(sum(running), len(running)))
         if rank == 0:
             _save_state(out, {"model": net.state_dict(), "optimizer": opt.state_dict(),
                               "scheduler": sched.state_dict(), "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
                               "epoch": epoch + 1, "history": history})
             _save_final(out, "relations", config.to_dict(), net, data, command, seed, history,
                         time.perf_counter() - t0, epoch + 1, meta)
-        if limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes:
+        if _time_is_up(t0, limit_minutes):
             break
     distributed.barrier()
     _finish(out, rank, len(history), epochs)
     return TrainReport(out, len(history), time.perf_counter() - t0, history[-1] if history else 0.0,
-                       history)
+                       history, rank == 0, state_digest(net.state_dict()))
+
+
+def _pooled_to(pooled: PooledPairs, dev: torch.device) -> PooledPairs:
+    if pooled.objects.device == dev:
+        return pooled
+    return PooledPairs(*(getattr(pooled, f.name).to(dev) for f in fields(PooledPairs)))

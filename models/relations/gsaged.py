@@ -71,7 +71,8 @@ class GSAGEDHead(nn.Module):
     def forward(self, objects: Tensor, pair_feats: Tensor, pooled: PooledPairs,
                 boxes: Tensor, image_size: tuple[int, int]) -> tuple[Tensor, Tensor]:
         h0 = pair_feats + self.encode(sinusoidal(pooled.geometry, self.n_freq))
-        neigh = pair_neighbours(pooled.pairs)
+        # sampled on the CPU with the CPU generator on any device: same draws, exact resume
+        neigh = pair_neighbours(pooled.pairs.cpu())
         # Training samples at random; inference is deterministic (fixed seed per call).
         gen = None if self.training else torch.Generator().manual_seed(0)
         h = h0
