@@ -25,11 +25,14 @@ class Received:
 
 
 class ViserProbe:
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, origin: str | None = None,
+                 headers: dict[str, str] | None = None) -> None:
+        """``url`` as printed by the app (a ``?token=…`` travels on the websocket URL);
+        ``origin``: the Origin header a browser would send (none by default, as a program)."""
         ws_url = url.replace("http://", "ws://", 1)
         self._ws = websockets.sync.client.connect(
             ws_url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
-            compression=None, open_timeout=10)
+            compression=None, open_timeout=10, origin=origin, additional_headers=headers)
         self._messages: list[Received] = []
         self._cond = threading.Condition()
         self._closed = False

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import sys
 import threading
 import time
 from pathlib import Path
@@ -10,6 +11,7 @@ import viser
 
 from annotator import Store
 
+from .access import AccessPolicy, install
 from .scene_cache import SceneCache
 from .session import ClientSession
 
@@ -24,12 +26,15 @@ class StackLensApp:
     a ClientSession (scene shown, layer toggles, camera)."""
 
     def __init__(self, scenes: Path, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-                 verbose: bool = False) -> None:
+                 verbose: bool = False, token: str | None = None) -> None:
         self.store = Store(scenes)  # FormatError when the folder does not exist
         self.cache = SceneCache(self.store)
         self._sessions: dict[int, ClientSession] = {}
         self._lock = threading.Lock()
         self.server = viser.ViserServer(host=host, port=port, label="StackLens", verbose=verbose)
+        # before anything else: foreign origins refused, the token required off loopback
+        self.access = AccessPolicy.for_bind(host, self.server.get_port(), token)
+        install(self.server, self.access)
         self.server.gui.configure_theme(control_width="large", show_share_button=False,
                                         brand_color=(40, 110, 190))
         self.server.gui.main_panel.dock_right()  # the 3D view is not hidden under the panel
@@ -49,7 +54,8 @@ class StackLensApp:
 
     @property
     def url(self) -> str:
-        return f"http://{self.host}:{self.port}"
+        """The address to open, with ``?token=…`` when the bind is not loopback."""
+        return self.access.url(self.host)
 
     def sessions(self) -> dict[int, ClientSession]:
         """The open browser tabs by viser client id."""
@@ -115,6 +121,10 @@ def serve(scenes: Path | None = None, host: str = DEFAULT_HOST, port: int = DEFA
         scenes = sample_scenes.path()
     app = StackLensApp(Path(scenes), host=host, port=port)
     print(f"StackLens is serving {len(app.store.keys())} scene(s) from {app.store.root}")
+    if app.access.token:
+        print(f"warning: {host} is not a loopback address: anyone who can reach this machine "
+              "and has the token below can read and edit these labels, over plain http "
+              "(not encrypted)", file=sys.stderr)
     print(f"Open {app.url}", flush=True)
     if not block:
         return app
