@@ -271,6 +271,50 @@ def summarize(results: Sequence[SceneResult], boxes: str, relations: str, n_fail
     }
 
 
+def _scene_or_failure(store: Store, key: str, pipeline: Pipeline, boxes: str,
+                      cache: EvalCache | None, run_key: tuple) -> SceneResult | SceneFailure:
+    """One scene's result, from the cache when its labels are unchanged; a bad scene is a
+    SceneFailure naming the file, never an exception."""
+    try:
+        cache_key = run_key + (key, label_version(store, key)) if cache is not None else None
+        item = cache.get(cache_key) if cache is not None else None
+        if item is None:
+            scene, labels = store.load(key)
+            item = evaluate_scene(key, scene, labels, pipeline, boxes)
+            if cache is not None:
+                cache.put(cache_key, item)
+        return item
+    except (FormatError, RelationError, OSError) as exc:
+        return SceneFailure(key, str(exc))
+
+
+def _unless_cancelled(work: Callable[[], SceneResult | SceneFailure],
+                      cancel: threading.Event | None) -> SceneResult | SceneFailure | None:
+    """``work()``, or None as soon as ``cancel`` is set (polled every 50 ms): a cancelled run
+    returns at once, and the scene in flight finishes on its worker thread (its result still
+    goes to the cache) instead of holding the caller for a whole inference."""
+    if cancel is None:
+        return work()
+    out: dict = {}
+    finished = threading.Event()
+
+    def run() -> None:
+        try:
+            out["result"] = work()
+        except BaseException as exc:  # re-raised in the caller's thread
+            out["error"] = exc
+        finally:
+            finished.set()
+
+    threading.Thread(target=run, name="eval-scene", daemon=True).start()
+    while not finished.wait(0.05):
+        if cancel.is_set():
+            return None
+    if "error" in out:
+        raise out["error"]
+    return out["result"]
+
+
 def evaluate_relations(store: Store, pipeline: Pipeline, boxes: str = "detected",
                        limit: int | None = None, progress: bool = True, *,
                        keys: Sequence[str] | None = None,
@@ -283,8 +327,8 @@ def evaluate_relations(store: Store, pipeline: Pipeline, boxes: str = "detected"
     Rel. is the pair accuracy).
 
     ``on_progress(done, total)`` and ``on_scene(result)`` are called after every scene;
-    ``cancel`` is checked before each scene (one scene's inference is well under a second), and
-    a cancelled run returns the totals so far with ``cancelled=True``. With ``cache`` (and
+    ``cancel`` is polled while a scene runs (every 50 ms), and a cancelled run returns at once
+    with the totals of the scenes finished so far and ``cancelled=True``. With ``cache`` (and
     ``models``, a key naming the models, e.g. ``models_key(...)``), scenes whose labels are
     unchanged are not run again.
     """
@@ -306,18 +350,11 @@ def evaluate_relations(store: Store, pipeline: Pipeline, boxes: str = "detected"
         if cancel is not None and cancel.is_set():
             cancelled = True
             break
-        item: SceneResult | SceneFailure
-        try:
-            cache_key = (models, folder, boxes, key, label_version(store, key)) \
-                if cache is not None else None
-            item = cache.get(cache_key) if cache is not None else None
-            if item is None:
-                scene, labels = store.load(key)
-                item = evaluate_scene(key, scene, labels, pipeline, boxes)
-                if cache is not None:
-                    cache.put(cache_key, item)
-        except (FormatError, RelationError, OSError) as exc:
-            item = SceneFailure(key, str(exc))
+        item = _unless_cancelled(lambda key=key: _scene_or_failure(store, key, pipeline, boxes, cache,
+                                                           (models, folder, boxes)), cancel)
+        if item is None:
+            cancelled = True
+            break
         (results if isinstance(item, SceneResult) else failures).append(item)
         if on_scene is not None:
             on_scene(item)

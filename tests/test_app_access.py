@@ -134,6 +134,15 @@ def test_no_scene_key_from_the_browser_leaves_the_folder(app: StackLensApp, scen
         probe.close()
 
 
+@pytest.mark.parametrize("path", ["/../../etc/passwd", "/%2e%2e/%2e%2e/etc/passwd",
+                                  "/..%2f..%2fetc%2fpasswd", "/a-three/labels.json"])
+def test_http_paths_cannot_reach_files_outside_the_client_bundle(app: StackLensApp, path: str):
+    conn = http.client.HTTPConnection("127.0.0.1", app.port, timeout=10)
+    conn.request("GET", path)
+    response = conn.getresponse()
+    assert response.status == 404 and b"root:" not in response.read()
+
+
 def test_non_loopback_bind_requires_the_token(scenes: Path, capsys):
     app = StackLensApp(scenes, host="0.0.0.0", port=0, token="t0ken")
     try:

@@ -132,6 +132,42 @@ def test_cancel_from_another_thread(tmp_path, geometric):
     assert out["r"].cancelled and 1 <= out["r"].metrics["n_images"] < 6
 
 
+class BlockingPipeline:
+    """The geometric pipeline, held at its second scene until released: a scene whose inference
+    takes as long as the test wants."""
+
+    def __init__(self, inner: Pipeline) -> None:
+        self.inner, self.detector, self.geometric = inner, None, True
+        self.calls, self.entered, self.release = 0, threading.Event(), threading.Event()
+
+    def predict(self, scene, labels=None):
+        self.calls += 1
+        if self.calls == 2:
+            self.entered.set()
+            self.release.wait(60)
+        return self.inner.predict(scene, labels)
+
+
+def test_cancel_returns_while_a_scene_is_still_running(tmp_path, geometric):
+    store = copy_scenes(tmp_path, 3)
+    slow, cancel, cache = BlockingPipeline(geometric), threading.Event(), EvalCache()
+    out = {}
+    worker = threading.Thread(target=lambda: out.setdefault("r", evaluate_relations(
+        store, slow, boxes="gt", progress=False, cancel=cancel, cache=cache, models="m")))
+    worker.start()
+    assert slow.entered.wait(60)
+    cancel.set()
+    worker.join(30)  # returns although the second scene's inference is still blocked
+    assert not worker.is_alive() and not slow.release.is_set()
+    assert out["r"].cancelled and out["r"].metrics["n_images"] == 1
+    slow.release.set()  # the scene in flight finishes on its own and lands in the cache
+    for _ in range(600):
+        if len(cache) == 2:
+            break
+        threading.Event().wait(0.05)
+    assert len(cache) == 2
+
+
 def test_bad_labels_are_reported_per_scene_and_left_out(tmp_path, geometric):
     store = copy_scenes(tmp_path, 2)
     (tmp_path / store.keys()[0] / "labels.json").write_text("{ not json")
