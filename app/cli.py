@@ -80,6 +80,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                                   command=_command_line(), limit_minutes=args.limit_minutes,
                                   depth_geometry=not args.no_depth_geometry)
     for report in reports:
+        if not report.wrote:  # a torchrun rank > 0: rank 0 saved and reports
+            continue
         print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} "
               f"min, final loss {report.final_loss:.4f}")
     return 0
@@ -106,6 +108,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
         write_json_atomic(args.json, result.metrics)
         print(f"wrote {args.json}")
+    if args.per_scene:
+        import json
+
+        from annotator.atomic import write_bytes_atomic
+
+        lines = "".join(json.dumps(line) + "\n" for line in result.per_scene_lines())
+        write_bytes_atomic(args.per_scene, lines.encode())
+        print(f"wrote {args.per_scene}")
     return 0
 
 
@@ -196,6 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, required=True, help="folder of labelled scenes")
     _model_options(p)
     p.add_argument("--json", type=Path, default=None, help="write the metrics here")
+    p.add_argument("--per-scene", type=Path, default=None, metavar="OUT.jsonl",
+                   help="write one JSON line per scene (key, n_objects, errors, correct)")
     p.add_argument("--limit", type=int, default=None, help="only the first N scenes")
     p.set_defaults(func=_cmd_eval)
 
