@@ -21,7 +21,9 @@ from annotator import Store
 from . import distributed
 from .data import scan_categories
 from .segmenter import SegmenterConfig, build_segmenter, segmenter_input
-from .train import TrainReport, _finish, _resume, _save_final, _save_state, seed_everything
+from .checkpoint import state_digest
+from .train import (TrainReport, _finish, _resume, _save_final, _save_state, _time_is_up,
+                    seed_everything)
 
 
 @dataclass
@@ -72,7 +74,7 @@ def segmenter_loss(out: dict, semantic: torch.Tensor, boundary: torch.Tensor,
     """Cross-entropy over categories + positive-weighted BCE on boundaries (they are rare)."""
     ce = F.cross_entropy(out["semantic"], semantic)
     bce = F.binary_cross_entropy_with_logits(out["boundary"], boundary,
-                                             pos_weight=torch.tensor(4.0))
+                                             pos_weight=boundary.new_tensor(4.0))
     return ce + boundary_weight * bce
 
 
@@ -101,7 +103,8 @@ def train_segmenter(data: Path, out: Path, epochs: int = 8, seed: int = 0, batch
         config.channels = list(channels)
     if input_size:
         config.width, config.height = input_size
-    model = build_segmenter(config)
+    dev = distributed.device()
+    model = build_segmenter(config).to(dev)
     samples = [load_segmenter_sample(store, k, config)
                for k in tqdm(store.keys(), desc="load train", unit="scene", file=sys.stderr)]
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
@@ -123,7 +126,7 @@ def train_segmenter(data: Path, out: Path, epochs: int = 8, seed: int = 0, batch
         for step in bar:
             chosen = [samples[i] for i in order[step * batch_size:(step + 1) * batch_size]]
             flips = torch.rand(len(chosen), generator=gen) < 0.5
-            x, sem, bnd = _batch(chosen, flips)
+            x, sem, bnd = (t.to(dev) for t in _batch(chosen, flips))
             loss = segmenter_loss(ddp(x), sem, bnd)
             opt.zero_grad()
             loss.backward()
@@ -133,7 +136,7 @@ def train_segmenter(data: Path, out: Path, epochs: int = 8, seed: int = 0, batch
             bar.set_postfix(loss=f"{np.mean(running[-20:]):.3f}")
             if max_steps and step + 1 >= max_steps:
                 break
-        history.append(float(np.mean(running)))
+        history.append(distributed.mean_over_ranks(sum(running), len(running)))
         if rank == 0:
             _save_state(out, {"model": distributed.unwrap(ddp).state_dict(),
                               "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
@@ -141,12 +144,14 @@ def train_segmenter(data: Path, out: Path, epochs: int = 8, seed: int = 0, batch
                               "epoch": epoch + 1, "history": history})
             _save_final(out, "segmenter", config.to_dict(), model, data, command, seed, history,
                         time.perf_counter() - t0, epoch + 1)
-        if limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes:
-            print(f"stopping after epoch {epoch + 1}: time limit of {limit_minutes} min reached",
-                  file=sys.stderr)
+        if _time_is_up(t0, limit_minutes):
+            if rank == 0:
+                print(f"stopping after epoch {epoch + 1}: time limit of {limit_minutes} min "
+                      "reached", file=sys.stderr)
             break
     distributed.barrier()
     _finish(out, rank, len(history), epochs)
     return TrainReport(out, len(history), time.perf_counter() - t0,
-                       history[-1] if history else 0.0, history)
+                       history[-1] if history else 0.0, history, rank == 0,
+                       state_digest(model.state_dict()))
 

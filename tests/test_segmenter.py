@@ -90,10 +90,14 @@ def tiny_segmenter(tmp_path_factory) -> tuple[Path, Path]:
     cams = [default_camera(), default_camera(eye=(-0.5, -0.35, 0.6)),
             default_camera(eye=(0.4, 0.5, 0.7))]
     for k, cam in enumerate(cams):
-        make_box_scene(data, n_objects=4, scene_id=f"s{k}", camera=cam)
+        make_box_scene(root / "views", n_objects=4, scene_id=f"s{k}", camera=cam)
+    # each view 8 times: 8 steps of 3 images per epoch, so few epochs (and checkpoint saves)
+    data.mkdir()
+    for k in range(len(cams)):
+        for copy in range(8):
+            (data / f"s{k}-{copy}").symlink_to(root / "views" / f"s{k}")
     out = root / "seg.pt"
-    torch.manual_seed(0)
-    train_segmenter(data, out, epochs=120, batch_size=3, lr=5e-3, channels=[12, 16, 24, 32],
+    train_segmenter(data, out, epochs=15, batch_size=3, lr=5e-3, channels=[12, 16, 24, 32],
                     input_size=(160, 120))
     return data, out
 
@@ -102,7 +106,7 @@ def test_segmenter_overfits_a_tiny_set(tiny_segmenter):
     data, ckpt = tiny_segmenter
     model, config = load_segmenter(ckpt)
     store = Store(data)
-    scene, labels = store.load("s0")
+    scene, labels = store.load("s0-0")
     semantic, boundary = segment(model, scene.rgb(), scene.depth_m(), scene.camera)
     found = instances_from_maps(semantic, boundary)
     assert len(found) == len(labels.objects)
@@ -121,7 +125,7 @@ def test_pipeline_runs_on_a_segmenter_checkpoint(tiny_segmenter):
     from models.pipeline import Pipeline
 
     data, ckpt = tiny_segmenter
-    scene, labels = Store(data).load("s1")
+    scene, labels = Store(data).load("s1-0")
     pred = Pipeline(detector=ckpt, relations="geometric").predict(scene)
     assert len(pred.boxes) == len(labels.objects)
     assert pred.instance_image is not None
