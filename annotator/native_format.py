@@ -23,6 +23,7 @@ LABELS_SCHEMA = "stacklens.labels/1"
 SCENE_FILE = "scene.json"
 LABELS_FILE = "labels.json"
 SOURCES = ("synthetic", "vmrd", "regrad", "capture")
+SOURCES_WITHOUT_DEPTH = ("vmrd",)  # RGB-only datasets: 2D boxes and relations, no 3D
 
 
 def read_json(path: Path) -> dict[str, Any]:
@@ -99,8 +100,11 @@ def parse_scene(path: Path, data: dict) -> Scene:
     if source not in SOURCES:
         raise FormatError(path, "source", f"one of {', '.join(SOURCES)}, got {source!r}")
     images = data.get("images", DEFAULT_IMAGES)
-    if not isinstance(images, dict) or "rgb" not in images or "depth" not in images:
+    if not isinstance(images, dict) or "rgb" not in images:
         raise FormatError(path, "images", "an object naming at least the rgb and depth files")
+    if "depth" not in images and source not in SOURCES_WITHOUT_DEPTH:
+        raise FormatError(path, "images.depth", f"a depth file (only sources "
+                                                f"{', '.join(SOURCES_WITHOUT_DEPTH)} may lack depth)")
     root = path.parent
     for name, rel in images.items():
         if name not in IMAGE_NAMES:
@@ -229,9 +233,10 @@ def save_labels(scene_dir: Path, labels: Labels, camera: Camera | None = None) -
 
 
 def write_scene(scene_dir: Path, scene: dict[str, Any] | Scene, labels: Labels, rgb: np.ndarray,
-                depth: np.ndarray, instances: np.ndarray | None = None) -> None:
+                depth: np.ndarray | None, instances: np.ndarray | None = None) -> None:
     """Write a complete scene folder: images first, then scene.json, then labels.json, each
-    atomically, so a folder with a scene.json always has its images."""
+    atomically, so a folder with a scene.json always has its images. ``depth`` may be None
+    only for sources without depth (VMRD)."""
     scene_dir = Path(scene_dir)
     scene_dir.mkdir(parents=True, exist_ok=True)
     data = scene_to_dict(scene) if isinstance(scene, Scene) else dict(scene)
@@ -239,6 +244,8 @@ def write_scene(scene_dir: Path, scene: dict[str, Any] | Scene, labels: Labels, 
     images = dict(DEFAULT_IMAGES)
     if instances is None:
         images.pop("instances")
+    if depth is None:
+        images.pop("depth")
     data["images"] = images
     parsed = parse_scene(scene_dir / SCENE_FILE, data)
     cam = parsed.camera
@@ -248,7 +255,8 @@ def write_scene(scene_dir: Path, scene: dict[str, Any] | Scene, labels: Labels, 
         if arr is not None and (arr.shape != (cam.height, cam.width) or arr.dtype != np.uint16):
             raise FormatError(scene_dir / f"{name}.png", "size", f"uint16 ({cam.height}, {cam.width})")
     write_png_atomic(scene_dir / images["rgb"], rgb)
-    write_png_atomic(scene_dir / images["depth"], depth)
+    if depth is not None:
+        write_png_atomic(scene_dir / images["depth"], depth)
     if instances is not None:
         write_png_atomic(scene_dir / images["instances"], instances)
     write_json_atomic(scene_dir / SCENE_FILE, data)

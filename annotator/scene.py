@@ -32,6 +32,8 @@ class Camera:
 
 
 IMAGE_NAMES = ("rgb", "depth", "instances")
+NO_DEPTH = ("RGB only: 2D boxes and relations can be viewed and edited, but the point cloud, "
+            "3D boxes and depth-based models need a depth image")
 DEFAULT_IMAGES = {"rgb": "rgb.png", "depth": "depth.png", "instances": "instances.png"}
 
 
@@ -56,6 +58,11 @@ class Scene:
             return None
         return resolve_inside(self.root, rel, self.root / "scene.json", f"images.{name}")
 
+    @property
+    def has_depth(self) -> bool:
+        """False for RGB-only sources (VMRD): no point cloud, no 3D boxes, no depth models."""
+        return "depth" in self.images
+
     def rgb(self) -> np.ndarray:
         """(H, W, 3) uint8."""
         from .images import read_rgb
@@ -63,8 +70,13 @@ class Scene:
         return read_rgb(self._required("rgb"), self.camera)
 
     def depth_mm(self) -> np.ndarray:
-        """(H, W) uint16 raw depth in ``depth_unit_m`` units, 0 = no reading."""
+        """(H, W) uint16 raw depth in ``depth_unit_m`` units, 0 = no reading. Raises
+        FormatError, saying why, for a scene without depth (check ``has_depth`` first)."""
         from .images import read_depth
+
+        if not self.has_depth:
+            raise FormatError(self.root / "scene.json", "images.depth",
+                              f"a depth image; this {self.source} scene has none ({NO_DEPTH})")
 
         return read_depth(self._required("depth"), self.camera)
 

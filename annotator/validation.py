@@ -36,7 +36,10 @@ def validate_scene(folder: Path) -> list[Problem]:
         problems.append(Problem(folder / SCENE_FILE, "id",
                                 f"the folder name {folder.name!r}, got {scene.id!r}"))
     images = {}
-    for name, reader in (("rgb", scene.rgb), ("depth", scene.depth_mm), ("instances", scene.instances)):
+    readers = [("rgb", scene.rgb), ("depth", scene.depth_mm), ("instances", scene.instances)]
+    if not scene.has_depth:  # allowed for RGB-only sources; parse_scene checked the source
+        readers.pop(1)
+    for name, reader in readers:
         try:
             images[name] = reader()
         except FormatError as exc:

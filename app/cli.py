@@ -139,6 +139,100 @@ def _model_options(p: argparse.ArgumentParser) -> None:
                    help="boxes fed to the relation stage (default: detected)")
 
 
+# -- import / export / agreement (dataset formats; annotator.formats, models.agreement) ----------
+def _progress(desc: str):
+    from tqdm import tqdm
+
+    return lambda items, total: tqdm(items, total=total, desc=desc, unit="scene",
+                                     disable=total < 20, file=sys.stderr)
+
+
+def _print_report(report, verb: str) -> int:
+    for line in report.lines():
+        print(line)
+    print(report.summary(verb), file=sys.stderr)
+    return report.exit_code
+
+
+def _cmd_import(args: argparse.Namespace) -> int:
+    from annotator import FormatError
+    from annotator.formats import import_regrad, import_rgbd, import_vmrd
+
+    if args.format != "rgbd" and (args.depth_scale is not None or args.every is not None):
+        print("stacklens import: --depth-scale and --every apply to rgbd only", file=sys.stderr)
+        return 2
+    progress = _progress(f"import {args.format}")
+    try:
+        if args.format == "vmrd":
+            report = import_vmrd(args.src, args.out, progress)
+        elif args.format == "regrad":
+            report = import_regrad(args.src, args.out, progress)
+        else:
+            report = import_rgbd(args.src, args.out, depth_scale=args.depth_scale or 1000.0,
+                                 every=args.every or 1, progress=progress)
+    except FormatError as exc:  # SRC is not that format at all, or a bad option: nothing done
+        print(f"stacklens import: {exc}", file=sys.stderr)
+        return 2
+    return _print_report(report, "imported")
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from annotator import FormatError
+    from annotator.formats import export_coco, export_vmrd
+
+    export = export_vmrd if args.format == "vmrd" else export_coco
+    try:
+        report = export(args.src, args.out, _progress(f"export {args.format}"))
+    except FormatError as exc:
+        print(f"stacklens export: {exc}", file=sys.stderr)
+        return 2
+    return _print_report(report, "exported")
+
+
+def _cmd_agreement(args: argparse.Namespace) -> int:
+    from annotator import FormatError
+    from models.agreement import agreement
+
+    try:
+        result = agreement(args.dir_a, args.dir_b)
+    except FormatError as exc:
+        print(f"stacklens agreement: {exc}", file=sys.stderr)
+        return 2
+    print(result.table())
+    for problem in result.problems:
+        print(problem, file=sys.stderr)
+    if args.json:
+        from annotator.atomic import write_json_atomic
+
+        write_json_atomic(args.json, result.to_dict())
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 1 if result.problems else 0
+
+
+def _add_format_commands(sub) -> None:
+    p = sub.add_parser("import", help="convert a VMRD, REGRAD or RGB-D capture folder into scenes")
+    p.add_argument("format", choices=("vmrd", "regrad", "rgbd"))
+    p.add_argument("src", type=Path, help="the dataset folder (VMRD root, REGRAD split, capture)")
+    p.add_argument("--out", type=Path, required=True, help="folder of scenes to write (only there)")
+    p.add_argument("--depth-scale", type=float, default=None,
+                   help="rgbd: depth units per metre (default 1000, i.e. millimetres)")
+    p.add_argument("--every", type=int, default=None, help="rgbd: import every K-th frame")
+    p.set_defaults(func=_cmd_import)
+
+    p = sub.add_parser("export", help="write scenes as a VMRD folder or a COCO detection dataset")
+    p.add_argument("format", choices=("vmrd", "coco"))
+    p.add_argument("src", type=Path, help="a scene folder or a folder of scenes")
+    p.add_argument("--out", type=Path, required=True, help="folder to write")
+    p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("agreement", help="compare two labellings of the same scenes")
+    p.add_argument("dir_a", type=Path)
+    p.add_argument("dir_b", type=Path)
+    p.add_argument("--json", type=Path, default=None, help="write the scores here")
+    p.set_defaults(func=_cmd_agreement)
+# -- end of import / export / agreement ---------------------------------------------------------
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="stacklens",
@@ -201,6 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="check scenes; one line per problem, non-zero exit if any")
     p.add_argument("dir", type=Path, help="a scene folder or a folder of scenes")
     p.set_defaults(func=_cmd_validate)
+    _add_format_commands(sub)
     return parser
 
 
