@@ -15,7 +15,7 @@ import viser.transforms as vtf
 from annotator import (Box3D, Camera, Labels, RelationGraph, Scene, centroid,
                        depth_to_points_world, gravity_aligned_box, object_points)
 
-from .image_views import depth_colormap, draw_overlay, resize_to_width
+from .image_views import depth_colormap, draw_overlay, placeholder_image, resize_to_width
 from .palette import BACKGROUND, object_color
 from .text_views import object_label, order_markdown, scene_info_markdown
 
@@ -24,6 +24,7 @@ STRIDE = 3
 Stride 2 (76 800 points) doubles the browser's work: with software WebGL a switch then takes
 0.5–1 s to appear instead of 0.4–0.6 s (the server side stays under 0.2 s either way)."""
 
+NO_DEPTH_IMAGE_TEXT = "no depth (RGB only)"
 FRUSTUM_IMAGE_WIDTH = 320
 PANEL_IMAGE_WIDTH = 640
 CLEARANCE = 0.015
@@ -117,7 +118,9 @@ def build_scene_view(key: str, scene: Scene, labels: Labels, stride: int = STRID
     """Load the scene's images and compute everything to draw. Raises FormatError for bad
     image files (the only errors a valid Scene/Labels pair can still raise)."""
     rgb = scene.rgb()
-    depth_raw = scene.depth_mm()
+    # RGB-only scenes (VMRD): no points and no 3D boxes; the image and texts say why
+    depth_raw = (scene.depth_mm() if scene.has_depth
+                 else np.zeros((scene.camera.height, scene.camera.width), np.uint16))
     instances = scene.instances()
     depth_m = depth_raw.astype(np.float32) * np.float32(scene.camera.depth_unit_m)
     graph = RelationGraph.from_labels(labels)
@@ -145,7 +148,8 @@ def build_scene_view(key: str, scene: Scene, labels: Labels, stride: int = STRID
         framing=framing,
         size=size,
         overlay=resize_to_width(draw_overlay(rgb, labels, order), PANEL_IMAGE_WIDTH),
-        depth_image=resize_to_width(depth_colormap(depth_raw), PANEL_IMAGE_WIDTH),
+        depth_image=(resize_to_width(depth_colormap(depth_raw), PANEL_IMAGE_WIDTH)
+                     if scene.has_depth else placeholder_image(text=NO_DEPTH_IMAGE_TEXT)),
         info_markdown=scene_info_markdown(key, scene, labels),
         order_markdown=order_markdown(labels, graph),
     )

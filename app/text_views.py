@@ -27,6 +27,10 @@ def scene_info_markdown(key: str, scene: Scene, labels: Labels) -> str:
         f"objects: {len(labels.objects)} · relations: {len(labels.relations)}"
         f" · status: {labels.status}",
     ]
+    if not scene.has_depth:
+        lines.append(f"**No depth:** this {scene.source} scene is RGB only, so the 3D view has "
+                     "no points, boxes or arrows; the boxes, relations and manipulation order "
+                     "are shown on the RGB image.")
     return "  \n".join(lines)
 
 
