@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import write_json_atomic
+from .atomic import write_bytes_atomic, write_json_atomic
 from .errors import FormatError, RelationError
-from .images import write_png_atomic
+from .images import read_rgb, write_png_atomic
 from .labels import STATUSES, Grasp, LabeledObject, Labels, Relation
 from .relation_graph import RelationGraph
 from .scene import DEFAULT_IMAGES, IMAGE_NAMES, Camera, Scene, resolve_inside
@@ -232,11 +232,16 @@ def save_labels(scene_dir: Path, labels: Labels, camera: Camera | None = None) -
     write_json_atomic(path, data)
 
 
-def write_scene(scene_dir: Path, scene: dict[str, Any] | Scene, labels: Labels, rgb: np.ndarray,
-                depth: np.ndarray | None, instances: np.ndarray | None = None) -> None:
+RGB_FILE_SUFFIXES = {".png": ".png", ".jpg": ".jpg", ".jpeg": ".jpg"}
+
+
+def write_scene(scene_dir: Path, scene: dict[str, Any] | Scene, labels: Labels,
+                rgb: np.ndarray | Path, depth: np.ndarray | None,
+                instances: np.ndarray | None = None) -> None:
     """Write a complete scene folder: images first, then scene.json, then labels.json, each
-    atomically, so a folder with a scene.json always has its images. ``depth`` may be None
-    only for sources without depth (VMRD)."""
+    atomically, so a folder with a scene.json always has its images. ``rgb`` is an array, or
+    the path of a PNG or JPEG file copied byte for byte (an imported photo is kept as taken).
+    ``depth`` may be None only for sources without depth (VMRD)."""
     scene_dir = Path(scene_dir)
     scene_dir.mkdir(parents=True, exist_ok=True)
     data = scene_to_dict(scene) if isinstance(scene, Scene) else dict(scene)
@@ -246,15 +251,27 @@ def write_scene(scene_dir: Path, scene: dict[str, Any] | Scene, labels: Labels, 
         images.pop("instances")
     if depth is None:
         images.pop("depth")
+    rgb_file = None if isinstance(rgb, np.ndarray) else Path(rgb)
+    if rgb_file is not None:
+        suffix = RGB_FILE_SUFFIXES.get(rgb_file.suffix.lower())
+        if suffix is None:
+            raise FormatError(rgb_file, "file", "a PNG or JPEG image")
+        images["rgb"] = "rgb" + suffix
     data["images"] = images
     parsed = parse_scene(scene_dir / SCENE_FILE, data)
     cam = parsed.camera
+    if rgb_file is not None:
+        rgb_bytes = rgb_file.read_bytes()
+        rgb = read_rgb(rgb_file, cam)  # decodes and checks the size
     if rgb.shape != (cam.height, cam.width, 3) or rgb.dtype != np.uint8:
         raise FormatError(scene_dir / "rgb.png", "size", f"uint8 ({cam.height}, {cam.width}, 3)")
     for name, arr in (("depth", depth), ("instances", instances)):
         if arr is not None and (arr.shape != (cam.height, cam.width) or arr.dtype != np.uint16):
             raise FormatError(scene_dir / f"{name}.png", "size", f"uint16 ({cam.height}, {cam.width})")
-    write_png_atomic(scene_dir / images["rgb"], rgb)
+    if rgb_file is not None:
+        write_bytes_atomic(scene_dir / images["rgb"], rgb_bytes)
+    else:
+        write_png_atomic(scene_dir / images["rgb"], rgb)
     if depth is not None:
         write_png_atomic(scene_dir / images["depth"], depth)
     if instances is not None:

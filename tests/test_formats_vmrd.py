@@ -150,6 +150,18 @@ def test_hostile_xml_is_refused_fast(tmp_path: Path):
     assert all("EntitiesForbidden" in p.message for p in report.problems)
 
 
+def test_deeply_nested_and_oversized_xml_are_refused(tmp_path: Path):
+    root = write_vmrd(tmp_path / "VMRD", {
+        "deep": "<annotation>" + "<a>" * 100_000 + "</a>" * 100_000 + "</annotation>",
+        "huge": "<annotation>" + " " * 5_000_000 + "</annotation>"})
+    start = time.perf_counter()
+    report = import_vmrd(root, tmp_path / "scenes")
+    assert time.perf_counter() - start < 5.0
+    messages = {p.path.stem: p.message for p in report.problems}
+    assert "nested at most" in messages["deep"] and "at most" in messages["huge"]
+    assert not report.written
+
+
 def test_nothing_is_written_outside_out_and_existing_scenes_are_kept(vmrd: Path, tmp_path):
     out = tmp_path / "scenes"
     before = sorted(p for p in tmp_path.rglob("*") if out not in p.parents and p != out)

@@ -51,9 +51,10 @@ def scene_target(out: Path, scene_id: str) -> tuple[Path | None, str | None]:
     return target, None
 
 
-def write_scene_folder(target: Path, scene: dict, labels: Labels, rgb: np.ndarray,
+def write_scene_folder(target: Path, scene: dict, labels: Labels, rgb: np.ndarray | Path,
                        depth: np.ndarray | None, instances: np.ndarray | None = None) -> None:
-    """Write a whole scene into a staging folder next to ``target``, then rename it."""
+    """Write a whole scene into a staging folder next to ``target``, then rename it. ``rgb``
+    may be the source image file, copied byte for byte."""
     stage = Path(tempfile.mkdtemp(prefix=f".import-{target.name}-", dir=target.parent))
     try:
         write_scene(stage, scene, labels, rgb, depth, instances)

@@ -247,8 +247,7 @@ def _import_view(src: Path, out: Path, scene: str, view: str, objects: list, mrt
     for sub, p in (("RGBImages", rgb_path), ("DepthImages", depth_path)):
         if p is None:
             raise _Skip(src / sub, 0, f"an image {scene}_{view}.png or .jpg for {where} (missing)")
-    rgb = np.asarray(_open(rgb_path).convert("RGB"), dtype=np.uint8)
-    height, width = rgb.shape[:2]
+    width, height = _open(rgb_path).size
     depth = _single_channel(depth_path, "depth in millimetres")
     if depth.dtype != np.uint16 and depth.dtype != np.int32:
         raise _Skip(depth_path, 0, f"a 16-bit depth image in millimetres, got {depth.dtype}")
@@ -293,7 +292,8 @@ def _import_view(src: Path, out: Path, scene: str, view: str, objects: list, mrt
     }
     labels = Labels(tuple(found), tuple(relations), "labeled" if found else "unlabeled")
     try:
-        write_scene_folder(target, data, labels, rgb, depth, instances if has_masks else None)
+        write_scene_folder(target, data, labels, rgb_path, depth,  # the photo kept as it is
+                           instances if has_masks else None)
     except FormatError as exc:
         raise _Skip(src / "objects.json", 0, f"{where}: cannot be converted: {exc}") from None
     report.written.append(scene_id)

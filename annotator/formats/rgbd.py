@@ -129,8 +129,8 @@ def _import_frame(src: Path, out: Path, name: str, color_path: Path, width: int,
         return
     depth_path = src / "depth" / f"{stem}.png"
     try:
-        with Image.open(color_path) as img:
-            rgb = np.asarray(img.convert("RGB"), dtype=np.uint8)
+        with Image.open(color_path) as img:  # the header: pixels are decoded when written
+            color_size = img.size
     except Exception as exc:  # PIL raises many types for corrupt files
         report.problem(color_path, 0, f"a readable colour image ({exc})")
         return
@@ -147,10 +147,10 @@ def _import_frame(src: Path, out: Path, name: str, color_path: Path, width: int,
     if mode not in ("I;16", "I;16B", "I;16L", "I") or depth.ndim != 2:
         report.problem(depth_path, 0, f"a 16-bit single-channel PNG, got mode {mode}")
         return
-    for path, arr in ((color_path, rgb), (depth_path, depth)):
-        if arr.shape[:2] != (height, width):
+    for path, (w, h) in ((color_path, color_size), (depth_path, depth.shape[::-1])):
+        if (w, h) != (width, height):
             report.problem(path, 0, f"{width}×{height} pixels as in camera_intrinsic.json, "
-                                    f"got {arr.shape[1]}×{arr.shape[0]}")
+                                    f"got {w}×{h}")
             return
     depth = depth.astype(np.uint16)
     unit = 1.0 / depth_scale
@@ -174,7 +174,7 @@ def _import_frame(src: Path, out: Path, name: str, color_path: Path, width: int,
         "objects": [],
     }
     try:
-        write_scene_folder(target, data, Labels(), rgb, depth)
+        write_scene_folder(target, data, Labels(), color_path, depth)  # colour kept as it is
     except FormatError as exc:
         report.problem(color_path, 0, f"cannot be converted: {exc}")
         return

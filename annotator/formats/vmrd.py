@@ -223,10 +223,10 @@ def nominal_camera(width: int, height: int) -> dict:
             "T_world_camera": np.eye(4).tolist(), "depth_unit_m": 0.001}
 
 
-def _read_rgb(path: Path) -> np.ndarray:
+def _image_size(path: Path) -> tuple[int, int]:
+    """(width, height) from the image header; the pixels are decoded when the scene is written."""
     with Image.open(path) as img:
-        img.load()
-        return np.asarray(img.convert("RGB"), dtype=np.uint8)
+        return img.size
 
 
 def import_vmrd(src: Path, out: Path, progress: Progress = _no_progress) -> ImportReport:
@@ -263,14 +263,13 @@ def _import_one(src: Path, path: Path, out: Path, splits: list[str], report: Imp
         return
     jpeg = src / "JPEGImages" / f"{image_id}.jpg"
     try:
-        rgb = _read_rgb(jpeg)
+        width, height = _image_size(jpeg)
     except FileNotFoundError:
         report.problem(path, 0, f"an image {jpeg} (it is missing)")
         return
     except Exception as exc:  # PIL raises many types for corrupt files
         report.problem(jpeg, 0, f"a readable JPEG image ({exc})")
         return
-    height, width = rgb.shape[:2]
     problems_before = len(report.problems)
     try:
         if root.tag != "annotation":
@@ -293,7 +292,7 @@ def _import_one(src: Path, path: Path, out: Path, splits: list[str], report: Imp
     }
     labels = Labels(tuple(objects), tuple(relations), "labeled" if objects else "unlabeled")
     try:
-        write_scene_folder(target, scene, labels, rgb, None)
+        write_scene_folder(target, scene, labels, jpeg, None)  # the JPEG kept as it is
     except FormatError as exc:
         del report.problems[problems_before:]  # the scene is skipped as a whole
         report.problem(path, 0, f"cannot be converted: {exc}")
@@ -372,7 +371,12 @@ def export_vmrd(src: Path, out: Path, progress: Progress = _no_progress) -> Impo
         try:
             scene = load_scene(folder)
             labels = load_labels(folder, scene.camera)
-            rgb = scene.rgb()
+            rgb = scene.rgb()  # readable and of the camera's size
+            rgb_path = scene.image_path("rgb")
+            if rgb_path.suffix.lower() in (".jpg", ".jpeg"):
+                jpeg = rgb_path.read_bytes()  # a JPEG capture is copied: no second JPEG loss
+            else:
+                jpeg = _jpeg_bytes(rgb)
         except FormatError as exc:
             report.problem(exc.path, 0, f"{exc.field}: {exc.expected}")
             continue
@@ -380,7 +384,7 @@ def export_vmrd(src: Path, out: Path, progress: Progress = _no_progress) -> Impo
         if why:
             report.problem(folder / "scene.json", 0, why)
             continue
-        write_bytes_atomic(out / "JPEGImages" / f"{scene.id}.jpg", _jpeg_bytes(rgb))
+        write_bytes_atomic(out / "JPEGImages" / f"{scene.id}.jpg", jpeg)
         write_bytes_atomic(out / "Grasps" / f"{scene.id}.txt", grasps_text(labels).encode())
         write_bytes_atomic(out / "Annotations" / f"{scene.id}.xml",
                            annotation_xml(scene.id, scene.camera.width, scene.camera.height, labels))

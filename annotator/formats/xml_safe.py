@@ -12,6 +12,7 @@ import defusedxml
 from defusedxml.ElementTree import DefusedXMLParser
 
 MAX_XML_BYTES = 4 * 1024 * 1024  # a VMRD annotation is about 2 kB
+MAX_DEPTH = 32  # annotation/object/bndbox/xmin is 4 deep; 100 000 nested tags take seconds
 
 
 class XmlProblem(ValueError):
@@ -27,11 +28,20 @@ class _LineTreeBuilder(TreeBuilder):
         super().__init__()
         self.lines: dict[Element, int] = {}
         self.parser: DefusedXMLParser | None = None
+        self.depth = 0
 
     def start(self, tag, attrs):  # type: ignore[override]
         element = super().start(tag, attrs)
-        self.lines[element] = self.parser.parser.CurrentLineNumber if self.parser else 0
+        line = self.parser.parser.CurrentLineNumber if self.parser else 0
+        self.lines[element] = line
+        self.depth += 1
+        if self.depth > MAX_DEPTH:
+            raise XmlProblem(line, f"elements nested at most {MAX_DEPTH} deep")
         return element
+
+    def end(self, tag):  # type: ignore[override]
+        self.depth -= 1
+        return super().end(tag)
 
 
 def parse_xml(path: Path) -> tuple[Element, dict[Element, int]]:
@@ -47,6 +57,8 @@ def parse_xml(path: Path) -> tuple[Element, dict[Element, int]]:
     try:
         parser.feed(path.read_bytes())
         root = parser.close()
+    except XmlProblem:
+        raise
     except ParseError as exc:
         line = exc.position[0] if getattr(exc, "position", None) else 0
         raise XmlProblem(line, f"malformed XML ({exc})") from None
