@@ -15,7 +15,6 @@ neither depth nor intrinsics: imported scenes have no depth image and a nominal 
 from __future__ import annotations
 
 import io
-import re
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement, indent, tostring
@@ -168,9 +167,6 @@ def _relation(child: int, parent: int, line: int, known: dict[int, int]) -> Rela
     if child == parent:
         raise _Skip(line, f"father/children: another object, but object {child} names itself")
     return Relation(child, parent)
-
-
-GRASP_LINE = re.compile(r"\s+")
 
 
 def _read_grasps(path: Path, objects: list[LabeledObject], width: int, height: int,
