@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import write_json_atomic
+from .atomic import write_bytes_atomic, write_json_atomic
 from .errors import FormatError, RelationError
-from .images import write_png_atomic
+from .images import read_rgb, write_png_atomic
 from .labels import STATUSES, Grasp, LabeledObject, Labels, Relation
 from .relation_graph import RelationGraph
 from .scene import DEFAULT_IMAGES, IMAGE_NAMES, Camera, Scene, resolve_inside
@@ -23,6 +23,7 @@ LABELS_SCHEMA = "stacklens.labels/1"
 SCENE_FILE = "scene.json"
 LABELS_FILE = "labels.json"
 SOURCES = ("synthetic", "vmrd", "regrad", "capture")
+SOURCES_WITHOUT_DEPTH = ("vmrd",)  # RGB-only datasets: 2D boxes and relations, no 3D
 
 
 def read_json(path: Path) -> dict[str, Any]:
@@ -99,8 +100,11 @@ def parse_scene(path: Path, data: dict) -> Scene:
     if source not in SOURCES:
         raise FormatError(path, "source", f"one of {', '.join(SOURCES)}, got {source!r}")
     images = data.get("images", DEFAULT_IMAGES)
-    if not isinstance(images, dict) or "rgb" not in images or "depth" not in images:
+    if not isinstance(images, dict) or "rgb" not in images:
         raise FormatError(path, "images", "an object naming at least the rgb and depth files")
+    if "depth" not in images and source not in SOURCES_WITHOUT_DEPTH:
+        raise FormatError(path, "images.depth", f"a depth file (only sources "
+                                                f"{', '.join(SOURCES_WITHOUT_DEPTH)} may lack depth)")
     root = path.parent
     for name, rel in images.items():
         if name not in IMAGE_NAMES:
@@ -228,10 +232,16 @@ def save_labels(scene_dir: Path, labels: Labels, camera: Camera | None = None) -
     write_json_atomic(path, data)
 
 
-def write_scene(scene_dir: Path, scene: dict[str, Any] | Scene, labels: Labels, rgb: np.ndarray,
-                depth: np.ndarray, instances: np.ndarray | None = None) -> None:
+RGB_FILE_SUFFIXES = {".png": ".png", ".jpg": ".jpg", ".jpeg": ".jpg"}
+
+
+def write_scene(scene_dir: Path, scene: dict[str, Any] | Scene, labels: Labels,
+                rgb: np.ndarray | Path, depth: np.ndarray | None,
+                instances: np.ndarray | None = None) -> None:
     """Write a complete scene folder: images first, then scene.json, then labels.json, each
-    atomically, so a folder with a scene.json always has its images."""
+    atomically, so a folder with a scene.json always has its images. ``rgb`` is an array, or
+    the path of a PNG or JPEG file copied byte for byte (an imported photo is kept as taken).
+    ``depth`` may be None only for sources without depth (VMRD)."""
     scene_dir = Path(scene_dir)
     scene_dir.mkdir(parents=True, exist_ok=True)
     data = scene_to_dict(scene) if isinstance(scene, Scene) else dict(scene)
@@ -239,16 +249,31 @@ def write_scene(scene_dir: Path, scene: dict[str, Any] | Scene, labels: Labels, 
     images = dict(DEFAULT_IMAGES)
     if instances is None:
         images.pop("instances")
+    if depth is None:
+        images.pop("depth")
+    rgb_file = None if isinstance(rgb, np.ndarray) else Path(rgb)
+    if rgb_file is not None:
+        suffix = RGB_FILE_SUFFIXES.get(rgb_file.suffix.lower())
+        if suffix is None:
+            raise FormatError(rgb_file, "file", "a PNG or JPEG image")
+        images["rgb"] = "rgb" + suffix
     data["images"] = images
     parsed = parse_scene(scene_dir / SCENE_FILE, data)
     cam = parsed.camera
+    if rgb_file is not None:
+        rgb_bytes = rgb_file.read_bytes()
+        rgb = read_rgb(rgb_file, cam)  # decodes and checks the size
     if rgb.shape != (cam.height, cam.width, 3) or rgb.dtype != np.uint8:
         raise FormatError(scene_dir / "rgb.png", "size", f"uint8 ({cam.height}, {cam.width}, 3)")
     for name, arr in (("depth", depth), ("instances", instances)):
         if arr is not None and (arr.shape != (cam.height, cam.width) or arr.dtype != np.uint16):
             raise FormatError(scene_dir / f"{name}.png", "size", f"uint16 ({cam.height}, {cam.width})")
-    write_png_atomic(scene_dir / images["rgb"], rgb)
-    write_png_atomic(scene_dir / images["depth"], depth)
+    if rgb_file is not None:
+        write_bytes_atomic(scene_dir / images["rgb"], rgb_bytes)
+    else:
+        write_png_atomic(scene_dir / images["rgb"], rgb)
+    if depth is not None:
+        write_png_atomic(scene_dir / images["depth"], depth)
     if instances is not None:
         write_png_atomic(scene_dir / images["instances"], instances)
     write_json_atomic(scene_dir / SCENE_FILE, data)
