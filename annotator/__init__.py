@@ -23,3 +23,8 @@ __all__ = [
 from .validation import Problem, find_scenes, validate_folder, validate_scene  # noqa: E402
 
 __all__ += ["Problem", "find_scenes", "validate_folder", "validate_scene"]
+
+from . import edits  # noqa: E402
+from .history import EditorEvent, ExternalChangeError, SceneEditor  # noqa: E402
+
+__all__ += ["EditorEvent", "ExternalChangeError", "SceneEditor", "edits"]

@@ -1,10 +1,11 @@
 """The editable labels of a scene: objects, grasps, relations and review status."""
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 
-STATUSES = ("unlabeled", "labeled", "reviewed")
+STATUSES = ("unlabeled", "labeled", "reviewed", "returned")
+"""*returned*: sent back by a reviewer, with ``Labels.review_comment`` saying why."""
 
 
 @dataclass(frozen=True)
@@ -45,13 +46,19 @@ class LabeledObject:
 
 @dataclass(frozen=True, order=True)
 class Relation:
-    """``child`` rests on (or leans on) ``parent``: the child is grasped first."""
+    """``child`` rests on (or leans on) ``parent``: the child is grasped first. ``suggested``
+    marks a relation proposed by a model and not yet confirmed by the labeller; it does not
+    take part in comparisons (a suggested and a confirmed 2 → 1 are the same relation)."""
 
     child: int
     parent: int
+    suggested: bool = field(default=False, compare=False)
 
-    def to_dict(self) -> dict[str, int]:
-        return {"child": self.child, "parent": self.parent}
+    def to_dict(self) -> dict:
+        d: dict = {"child": self.child, "parent": self.parent}
+        if self.suggested:  # written only when set, so older readers see the usual pair
+            d["suggested"] = True
+        return d
 
 
 @dataclass(frozen=True)
@@ -61,6 +68,7 @@ class Labels:
     status: str = "unlabeled"
     updated_at: str | None = None
     updated_by: str | None = None
+    review_comment: str | None = None
 
     @property
     def object_ids(self) -> list[int]:
@@ -87,4 +95,5 @@ class Labels:
             "status": self.status,
             "updated_at": self.updated_at,
             "updated_by": self.updated_by,
+            **({"review_comment": self.review_comment} if self.review_comment else {}),
         }

@@ -191,8 +191,11 @@ def parse_labels(path: Path, data: dict, camera: Camera | None = None) -> Labels
     for k, r in enumerate(raw_rel):
         if not isinstance(r, dict) or "child" not in r or "parent" not in r:
             raise FormatError(path, f"relations[{k}]", "an object {child, parent}")
+        suggested = r.get("suggested", False)
+        if not isinstance(suggested, bool):
+            raise FormatError(path, f"relations[{k}].suggested", "true or false")
         relations.append(Relation(_int(path, f"relations[{k}].child", r["child"]),
-                                  _int(path, f"relations[{k}].parent", r["parent"])))
+                                  _int(path, f"relations[{k}].parent", r["parent"]), suggested))
     try:
         RelationGraph([o.id for o in objects], relations)
     except RelationError as exc:
@@ -200,11 +203,11 @@ def parse_labels(path: Path, data: dict, camera: Camera | None = None) -> Labels
     status = data.get("status", "unlabeled")
     if status not in STATUSES:
         raise FormatError(path, "status", f"one of {', '.join(STATUSES)}, got {status!r}")
-    for key in ("updated_at", "updated_by"):
+    for key in ("updated_at", "updated_by", "review_comment"):
         if data.get(key) is not None and not isinstance(data.get(key), str):
             raise FormatError(path, key, "a string or null")
     return Labels(tuple(objects), tuple(dict.fromkeys(relations)), status,
-                  data.get("updated_at"), data.get("updated_by"))
+                  data.get("updated_at"), data.get("updated_by"), data.get("review_comment"))
 
 
 def load_scene(scene_dir: Path) -> Scene:

@@ -52,6 +52,8 @@ class Scene:
     def image_path(self, name: str) -> Path | None:
         """Path of image ``name`` inside the scene folder, or None when the scene has none."""
         rel = self.images.get(name)
+        if rel is None and name == "instances":
+            rel = DEFAULT_IMAGES["instances"]  # a label file: the annotator may add it later
         if rel is None:
             return None
         return resolve_inside(self.root, rel, self.root / "scene.json", f"images.{name}")
