@@ -13,7 +13,7 @@ from pathlib import Path
 def _cmd_serve(args: argparse.Namespace) -> int:
     from .server import serve
 
-    serve(args.scenes, host=args.host, port=args.port)
+    serve(args.scenes, host=args.host, port=args.port, user=args.user)
     return 0
 
 
@@ -150,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder of scenes (default: the bundled sample scenes)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--user", default=None,
+                   help="your name, written as updated_by into the labels you edit")
     p.set_defaults(func=_cmd_serve)
 
     p = sub.add_parser("generate", help="generate physics-labelled stacked scenes with PyBullet")

@@ -59,6 +59,16 @@ class SceneLayers:
             f"{ROOT}/frustum", fov=f.fov, aspect=f.aspect, scale=f.scale, image=f.image,
             format="jpeg", jpeg_quality=80, wxyz=f.wxyz, position=f.position,
             color=(90, 90, 90), thickness=2.0, thickness_units="screen", visible=st.frustum)
+        self.draw_labels(view)
+
+    def draw_labels(self, view: SceneViewData) -> None:
+        """Redraw only what the labels decide (boxes, object labels, arrows): after an edit the
+        point cloud and frustum stay as they are."""
+        s, st = self._scene, self.state
+        for layer in ("boxes", "labels", "arrows"):
+            node = self._nodes.pop(layer, None)
+            if node is not None:
+                node.remove()
         if len(view.box_segments):
             self._nodes["boxes"] = s.add_line_segments(
                 f"{ROOT}/boxes", view.box_segments, view.box_colors, thickness=2.0,

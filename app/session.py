@@ -15,7 +15,9 @@ import viser
 
 from annotator import FormatError, Store
 
+from .annotate_panel import AnnotatePanel
 from .browsing import neighbours, step_key
+from .editors import EditorRegistry
 from .images_panel import ImagesPanel
 from .layers_panel import COLOR_MODE_LABELS, LayersPanel
 from .scene_cache import SceneCache
@@ -29,7 +31,8 @@ IMAGES_PANEL_WIDTH = 320  # CSS pixels
 
 
 class ClientSession:
-    def __init__(self, client: viser.ClientHandle, store: Store, cache: SceneCache) -> None:
+    def __init__(self, client: viser.ClientHandle, store: Store, cache: SceneCache,
+                 editors: EditorRegistry | None = None) -> None:
         self.client = client
         self.store = store
         self.cache = cache
@@ -47,7 +50,8 @@ class ClientSession:
         tabs = gui.add_tab_group()
         with tabs.add_tab("Scenes", viser.Icon.STACK_2):
             self.scenes = ScenesPanel(gui, self._keys)
-        # Later panels (Annotate, Model, Robot, Evaluate) become further tabs here.
+        annotate_tab = tabs.add_tab("Annotate", viser.Icon.PENCIL)
+        # Later panels (Model, Robot, Evaluate) become further tabs here.
         state = LayerState()
         self.layers_panel = LayersPanel(gui, state)
         images = gui.add_panel()
@@ -56,6 +60,11 @@ class ClientSession:
         images.dock_left()
         images.set_width(IMAGES_PANEL_WIDTH)
         self.layers = SceneLayers(client.scene, state)
+        with annotate_tab:
+            self.annotate = AnnotatePanel(
+                client, editors or EditorRegistry(store, watch_interval=None), cache,
+                self.layers, self.images,
+                on_view=lambda v: setattr(self.scenes.order, "content", v.order_markdown))
         self._wire()
 
     # -- commands (also the programmatic API used by tests and the benchmark) ----------------
@@ -86,6 +95,7 @@ class ClientSession:
                 if self._shown_from is None or not same_viewpoint(self._shown_from, view.frustum):
                     self.frame(view.framing)
                 self._shown_from = view.frustum
+            self.annotate.show(key, view)
             self.last_error = None
         self.cache.prefetch(neighbours(self._keys, key))
         return True
@@ -146,6 +156,7 @@ class ClientSession:
     # -- internals ---------------------------------------------------------------------------
     def _show_error(self, key: str, message: str) -> None:
         self.last_error = message
+        self.annotate.clear()
         with self.client.atomic():
             self.layers.clear()
             self.scenes.show_error(key, message)

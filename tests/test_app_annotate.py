@@ -1,0 +1,163 @@
+"""The Annotate tab against a real ViserServer with headless probe clients: click-to-relate,
+refusals, undo/redo, two tabs on one scene, external changes, objects and grasps."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from annotator import Relation, load_labels, save_labels, edits
+from app.probe import ViserProbe
+from app.server import StackLensApp
+from scene_factory import make_box_scene
+
+
+@pytest.fixture
+def app(tmp_path: Path):
+    root = tmp_path / "scenes"
+    make_box_scene(root, n_objects=4, scene_id="a-four")
+    folder = make_box_scene(root, n_objects=4, scene_id="b-bare")
+    save_labels(folder, type(load_labels(folder))())  # an unlabelled capture: no objects …
+    (folder / "instances.png").unlink()  # … and no masks
+    stacklens = StackLensApp(root, port=0, user="ana")
+    yield stacklens
+    stacklens.stop()
+
+
+def _tab(app: StackLensApp):
+    before = app.newest_client_id()
+    probe = ViserProbe(app.url)
+    return probe, app.wait_for_session(newer_than=before)
+
+
+def _wait(cond, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        time.sleep(0.01)
+    raise AssertionError("condition not reached")
+
+
+def test_click_child_then_parent_updates_order_and_other_tab(app: StackLensApp):
+    probe_a, a = _tab(app)
+    probe_b, b = _tab(app)
+    try:
+        folder = app.store.scene_dir("a-four")
+        assert a.annotate.editor is b.annotate.editor  # one editor per scene, shared
+        a.annotate.click_object(4)  # the block beside the tower …
+        a.annotate.click_object(3)  # … rests on the top box
+        labels = load_labels(folder)
+        assert Relation(4, 3) in labels.relations and labels.updated_by == "ana"
+        assert "block (#4)" in a.scenes.order.content.split("→")[0]
+        _wait(lambda: b.annotate.drawn_version == a.annotate.editor.version)
+        assert "block #4** rests on #3" in b.annotate.objects.content
+        # a cycle is refused with the objects named, nothing saved
+        a.annotate.click_object(1)
+        a.annotate._guard(lambda: a.annotate.click_object(4))  # as the UI calls it
+        assert "box #1 cannot rest on block #4" in a.annotate.last_error
+        assert load_labels(folder).relations == labels.relations
+        # undo from the other tab, redo from the first
+        b.annotate.undo()
+        assert Relation(4, 3) not in load_labels(folder).relations
+        _wait(lambda: a.annotate.drawn_version == a.annotate.editor.version)
+        a.annotate.redo()
+        assert Relation(4, 3) in load_labels(folder).relations
+        # select the arrow, flip it, delete it
+        a.annotate.select_relation(4, 3)
+        a.annotate.flip_selected()
+        assert Relation(3, 4) in load_labels(folder).relations
+        a.annotate.delete_selected()
+        assert Relation(3, 4) not in load_labels(folder).relations
+    finally:
+        probe_a.close(), probe_b.close()
+
+
+def test_one_child_on_two_parents_by_shift_click(app: StackLensApp):
+    probe, tab = _tab(app)
+    try:
+        p = tab.annotate
+        p.click_object(4)
+        p.click_object(1, extra=True)
+        p.click_object(2)
+        labels = load_labels(app.store.scene_dir("a-four"))
+        assert {Relation(4, 1), Relation(4, 2)} <= set(labels.relations)
+        p.undo()  # one action, one undo step
+        assert Relation(4, 1) not in load_labels(app.store.scene_dir("a-four")).relations
+    finally:
+        probe.close()
+
+
+def test_status_category_and_external_change(app: StackLensApp):
+    probe, tab = _tab(app)
+    try:
+        p = tab.annotate
+        folder = app.store.scene_dir("a-four")
+        p.select_object(2)
+        p.set_category("tray")
+        assert load_labels(folder).object(2).category == "tray"
+        p._guard(lambda: p.set_status("returned", ""))
+        assert "needs a comment" in p.last_error
+        p.set_status("returned", "cup is on the tray")
+        assert load_labels(folder).review_comment == "cup is on the tray"
+        # another program edits the file: the tab is asked, nothing is overwritten
+        theirs = edits.set_category(load_labels(folder), 1, "crate")
+        time.sleep(0.01)
+        save_labels(folder, theirs)
+        _wait(lambda: p.external.visible, timeout=5)
+        p._guard(lambda: p.set_category("mug"))
+        assert load_labels(folder).object(1).category == "crate"
+        p.reload_from_disk()
+        assert p.editor.labels.object(1).category == "crate" and not p.external.visible
+    finally:
+        probe.close()
+
+
+def test_add_object_from_rectangle_and_grasp(app: StackLensApp):
+    probe, tab = _tab(app)
+    try:
+        tab.show("b-bare")
+        p = tab.annotate
+        folder = app.store.scene_dir("b-bare")
+        rgb_before = (folder / "rgb.png").read_bytes()
+        segment = p.propose_object((150, 60, 420, 300))  # the tower's region
+        assert segment.mask.sum() > 500 and p.proposal_actions.visible
+        p.new_category.value = "box"
+        new_id = p.accept_proposal()
+        labels = load_labels(folder)
+        assert labels.object(new_id).category == "box" and labels.object(new_id).instance == 1
+        inst = np.asarray(__import__("PIL.Image", fromlist=["Image"]).open(folder / "instances.png"))
+        assert (inst == 1).sum() == segment.mask.sum()
+        assert (folder / "rgb.png").read_bytes() == rgb_before
+        _wait(lambda: any(o.id == new_id and o.box is not None for o in p._view.objects))
+        # grasp from two contacts
+        from annotator import Grasp
+        p.add_grasp(new_id, Grasp(200.0, 150.0, 40.0, 20.0, 0.0))
+        assert len(load_labels(folder).object(new_id).grasps) == 1
+    finally:
+        probe.close()
+
+
+def test_history_survives_reconnect_and_restart(app: StackLensApp, tmp_path: Path):
+    probe, tab = _tab(app)
+    tab.annotate.click_object(4)
+    tab.annotate.click_object(3)
+    probe.close()
+    probe, tab = _tab(app)  # a page reload
+    try:
+        assert tab.annotate.editor.can_undo
+    finally:
+        probe.close()
+    root = app.store.root
+    app.stop()
+    again = StackLensApp(root, port=0)  # a server restart
+    try:
+        probe, tab = _tab(again)
+        assert tab.annotate.editor.can_undo
+        tab.annotate.undo()
+        assert Relation(4, 3) not in load_labels(root / "a-four").relations
+        probe.close()
+    finally:
+        again.stop()
