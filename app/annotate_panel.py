@@ -264,7 +264,7 @@ class AnnotatePanel:
 
             box = s.add_box(f"{ROOT}/targets/{obj.id}", color=obj.color,
                             dimensions=tuple(obj.box.extents + 0.01 * view.size),
-                            opacity=0.12, position=obj.box.center,
+                            opacity=0.07, position=obj.box.center,
                             wxyz=vtf.SO3.from_matrix(obj.box.rotation).wxyz,
                             cast_shadow=False, receive_shadow=False)
             box.on_click(lambda e, i=obj.id: self._guard(lambda: self.click_object(i, e)))

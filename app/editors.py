@@ -7,6 +7,8 @@ import threading
 
 from annotator import SceneEditor, Store
 
+from .workflow import SceneStatuses
+
 log = logging.getLogger(__name__)
 
 WATCH_INTERVAL_S = 1.0
@@ -14,9 +16,11 @@ WATCH_INTERVAL_S = 1.0
 
 class EditorRegistry:
     def __init__(self, store: Store, user: str | None = None,
-                 watch_interval: float | None = WATCH_INTERVAL_S) -> None:
+                 watch_interval: float | None = WATCH_INTERVAL_S,
+                 statuses: SceneStatuses | None = None) -> None:
         self.store = store
         self.user = user or "stacklens"
+        self.statuses = statuses if statuses is not None else SceneStatuses(store)
         self._editors: dict[str, SceneEditor] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -33,6 +37,7 @@ class EditorRegistry:
             if editor is None:
                 scene = self.store.load(key)[0]
                 editor = SceneEditor(self.store.scene_dir(key), scene.camera, self.user)
+                editor.subscribe(lambda event, key=key: self.statuses.set(key, event.labels.status))
                 self._editors[key] = editor
             return editor
 

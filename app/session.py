@@ -24,6 +24,8 @@ from .scene_cache import SceneCache
 from .scene_layers import LayerState, SceneLayers
 from .scene_view import Framing, FrustumView, same_viewpoint
 from .scenes_panel import NEXT, RESCAN, ScenesPanel
+from .workflow import ALL
+from .workflow_panel import WorkflowPanel
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +52,7 @@ class ClientSession:
         tabs = gui.add_tab_group()
         with tabs.add_tab("Scenes", viser.Icon.STACK_2):
             self.scenes = ScenesPanel(gui, self._keys)
+            self.workflow = WorkflowPanel(gui)
         annotate_tab = tabs.add_tab("Annotate", viser.Icon.PENCIL)
         # Later panels (Model, Robot, Evaluate) become further tabs here.
         state = LayerState()
@@ -60,11 +63,10 @@ class ClientSession:
         images.dock_left()
         images.set_width(IMAGES_PANEL_WIDTH)
         self.layers = SceneLayers(client.scene, state)
+        self.editors = editors or EditorRegistry(store, watch_interval=None)
         with annotate_tab:
-            self.annotate = AnnotatePanel(
-                client, editors or EditorRegistry(store, watch_interval=None), cache,
-                self.layers, self.images,
-                on_view=lambda v: setattr(self.scenes.order, "content", v.order_markdown))
+            self.annotate = AnnotatePanel(client, self.editors, cache, self.layers, self.images,
+                                          on_view=self._labels_changed)
         self._wire()
 
     # -- commands (also the programmatic API used by tests and the benchmark) ----------------
@@ -109,7 +111,8 @@ class ClientSession:
     def rescan(self) -> None:
         """Re-read the scene folder (new scenes written by the generator appear)."""
         with self._lock:
-            self._keys = self.store.keys(refresh=True)
+            self.editors.statuses.refresh()
+            self._keys = self.editors.statuses.keys(self.workflow.filter.value)
             # Dropping the shown key makes the dropdown (and so the tab) switch to the first.
             self.scenes.set_keys(self._keys)
             if self.current_key in self._keys:
@@ -119,6 +122,7 @@ class ClientSession:
 
     def start(self) -> None:
         """Show the first scene (or say the folder is empty)."""
+        self.workflow.progress.content = self.editors.statuses.progress_markdown()
         try:
             if self._keys:
                 self.show(self._keys[0])
@@ -153,7 +157,30 @@ class ClientSession:
             except (ValueError, AssertionError):
                 log.warning("could not frame the camera of client %s", self.client.client_id)
 
+    def set_status_filter(self, status: str) -> None:
+        """Browse only the scenes with ``status`` ("all" for every scene)."""
+        with self._lock:
+            self._keys = self.editors.statuses.keys(status)
+            self.workflow.filter.value = status
+            self.scenes.set_keys(self._keys)
+            if self.current_key in self._keys:
+                self.scenes.select(self.current_key)
+
+    def next_unlabeled(self) -> bool:
+        key = self.editors.statuses.next_unlabeled(self.current_key)
+        if key is None:
+            self.client.add_notification("All labelled", "No unlabeled scene is left.",
+                                         auto_close_seconds=5.0)
+            return False
+        if key not in self._keys:
+            self.set_status_filter(ALL)
+        return self.show(key)
+
     # -- internals ---------------------------------------------------------------------------
+    def _labels_changed(self, view) -> None:
+        self.scenes.order.content = view.order_markdown
+        self.workflow.progress.content = self.editors.statuses.progress_markdown()
+
     def _show_error(self, key: str, message: str) -> None:
         self.last_error = message
         self.annotate.clear()
@@ -192,4 +219,6 @@ class ClientSession:
         self.layers_panel.color_mode.on_update(
             lambda event: self.set_color_mode(event.target.value))
         self.layers_panel.reset_view.on_click(lambda _: self.frame())
+        self.workflow.filter.on_update(lambda event: self.set_status_filter(event.target.value))
+        self.workflow.next_unlabeled.on_click(lambda _: self.next_unlabeled())
 

@@ -161,3 +161,31 @@ def test_history_survives_reconnect_and_restart(app: StackLensApp, tmp_path: Pat
         probe.close()
     finally:
         again.stop()
+
+
+def test_workflow_filter_progress_next_unlabeled(app: StackLensApp):
+    from app.workflow import SceneStatuses
+
+    statuses = SceneStatuses(app.store)
+    assert statuses.keys("unlabeled") == ["b-bare"] and statuses.keys("labeled") == ["a-four"]
+    assert statuses.progress() == (1, 2) and "1 labelled of 2" in statuses.progress_markdown()
+    assert statuses.next_unlabeled("a-four") == "b-bare" and statuses.next_unlabeled("b-bare") is None
+    with pytest.raises(ValueError, match="filter is one of"):
+        statuses.keys("done")
+    probe, tab = _tab(app)
+    try:
+        tab.set_status_filter("unlabeled")
+        assert tab.scenes.dropdown.options == ("b-bare",)
+        _wait(lambda: tab.current_key == "b-bare")  # the tab follows the filtered list
+        tab.set_status_filter("all")
+        tab.show("a-four")
+        assert tab.next_unlabeled() and tab.current_key == "b-bare"
+        p = tab.annotate
+        p.propose_object((150, 60, 420, 300))
+        p.accept_proposal()
+        p.set_status("labeled")
+        assert app.editors.statuses.status("b-bare") == "labeled"
+        assert "2 labelled of 2" in tab.workflow.progress.content
+        assert load_labels(app.store.scene_dir("b-bare")).updated_by == "ana"
+    finally:
+        probe.close()
