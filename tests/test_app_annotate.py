@@ -189,3 +189,46 @@ def test_workflow_filter_progress_next_unlabeled(app: StackLensApp):
         assert load_labels(app.store.scene_dir("b-bare")).updated_by == "ana"
     finally:
         probe.close()
+
+
+def test_suggest_accept_and_check_with_physics(tmp_path: Path):
+    """On a generated scene: the geometric suggestion is one undoable edit marked suggested;
+    the physics check of the rebuilt world lists where the labels disagree."""
+    import shutil
+    from types import SimpleNamespace
+
+    root = tmp_path / "scenes"
+    src = Path(__file__).resolve().parents[1] / "sample_scenes" / "test-s2-00001"
+    shutil.copytree(src, root / src.name)
+    truth = load_labels(root / src.name)
+    stacklens = StackLensApp(root, port=0)
+    probe, tab = _tab(stacklens)
+    try:
+        p = tab.annotate
+        p.editor.apply("clear", lambda l: edits.replace_relations(l, [], suggested=False))
+        p.suggest(wait=True)
+        labels = p.editor.labels
+        assert labels.relations and all(r.suggested for r in labels.relations)
+        assert p.editor.undo_description.startswith("suggest")
+        p.accept_suggestions()
+        assert not any(r.suggested for r in load_labels(root / src.name).relations)
+        # make one label wrong, the physics check finds it
+        child, parent = truth.relations[0].child, truth.relations[0].parent
+        p.select_relation(child, parent)
+        p.flip_selected()
+        p.check_physics(wait=True)
+        assert "disagree" in p.physics_text and "reversed" in p.physics_text
+        # a grasp by hand: two clicks on the selected object's points
+        obj = truth.objects[0].id
+        p.select_object(obj)
+        p.start_grasp()
+        view_obj = next(o for o in p._view.objects if o.id == obj)
+        c, e = view_obj.box.center, view_obj.box.extents
+        for dx in (-0.3, 0.3):
+            top = c + np.array([dx * e[0], 0.0, 0.0])
+            p.click_object(obj, SimpleNamespace(ray_origin=tuple(top + [0, 0, 1.0]),
+                                                ray_direction=(0.0, 0.0, -1.0)))
+        assert len(load_labels(root / src.name).object(obj).grasps) == 1 and p.mode == "relate"
+    finally:
+        probe.close()
+        stacklens.stop()
