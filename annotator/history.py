@@ -135,9 +135,9 @@ class SceneEditor:
                 drop = len(self._states) - MAX_STEPS - 1
                 del self._states[:drop], self._descriptions[:drop]
             self._position = len(self._states) - 1
-            self._write_history()
             event = self._changed("edit", description)
         self._notify(event)
+        self._persist_history()
         return new
 
     def undo(self) -> Labels:
@@ -155,9 +155,9 @@ class SceneEditor:
             description = self._descriptions[min(self._position, target)]
             self._save(self._states[target])
             self._position = target
-            self._write_history()
             event = self._changed(kind, description)
         self._notify(event)
+        self._persist_history()
         return event.labels
 
     # -- changes by other programs -----------------------------------------------------------
@@ -265,6 +265,12 @@ class SceneEditor:
     def _save(self, labels: Labels) -> None:
         save_labels(self.scene_dir, labels, self.camera)  # validates, then atomic replace
         self._stamp = _file_stamp(self._path)
+
+    def _persist_history(self) -> None:
+        """Save the history after the tabs were told (labels.json, saved before, is what must
+        not be lost; the history follows it a few milliseconds later)."""
+        with self._lock:
+            self._write_history()
 
     def _write_history(self) -> None:
         # After labels.json: a crash in between leaves a history that no longer ends at the

@@ -63,7 +63,8 @@ class AnnotatePanel:
         self._view: SceneViewData | None = None
         self._rgb: np.ndarray | None = None
         self._unsubscribe: Callable[[], None] | None = None
-        self._targets: list[viser.SceneNodeHandle] = []
+        self._targets: dict[int, tuple[tuple, viser.SceneNodeHandle]] = {}  # object → box
+        self._handles: dict[tuple[int, int], viser.SceneNodeHandle] = {}  # relation → ball
         self._lock = threading.RLock()
         self._build_gui(client.gui)
         self._wire(client)
@@ -174,6 +175,7 @@ class AnnotatePanel:
                 self.editor = None
                 self._say(f"cannot edit {key}: {exc}")
                 return
+            self._remove_targets()
             self._unsubscribe = self.editor.subscribe(self._on_editor_event)
             self.drawn_version = -1
             self.redraw(force=True)
@@ -184,9 +186,7 @@ class AnnotatePanel:
                 self._unsubscribe()
                 self._unsubscribe = None
             self.editor, self.key, self._base = None, None, None
-            for t in self._targets:
-                t.remove()
-            self._targets = []
+            self._remove_targets()
 
     def close(self) -> None:
         self.clear()
@@ -221,14 +221,14 @@ class AnnotatePanel:
             self._view = view
             with self.client.atomic():
                 self.layers.draw_labels(view)
-                self._draw_targets(view, relations)
                 self._update_texts(labels)
-                if self._rgb is not None:
-                    order = {o.id: o.order for o in view.objects}
-                    self.images.rgb.image = resize_to_width(
-                        draw_overlay(self._rgb, labels, order), PANEL_IMAGE_WIDTH)
-            if self.on_view is not None:
-                self.on_view(view)
+                if self.on_view is not None:
+                    self.on_view(view)
+                self._draw_targets(view, relations)
+            if self._rgb is not None:  # the 2D overlay last: the 3D view and texts come first
+                order = {o.id: o.order for o in view.objects}
+                self.images.rgb.image = resize_to_width(
+                    draw_overlay(self._rgb, labels, order), PANEL_IMAGE_WIDTH)
             ext = self.editor.external_change
             if ext is not None:
                 self._show_external(str(ext))
@@ -252,16 +252,19 @@ class AnnotatePanel:
 
     def _draw_targets(self, view: SceneViewData, relations) -> None:
         """Click targets: a faint box per object (point clouds take no clicks) and a small
-        ball at the middle of each arrow."""
-        for t in self._targets:
-            t.remove()
-        self._targets = []
-        s = self.client.scene
-        for obj in view.objects:
-            if obj.box is None:
-                continue
-            import viser.transforms as vtf
+        ball at the middle of each arrow. Only targets that changed are sent again."""
+        import viser.transforms as vtf
 
+        s = self.client.scene
+        boxes = {o.id: o for o in view.objects if o.box is not None}
+        for obj_id in [i for i in self._targets if i not in boxes]:
+            self._targets.pop(obj_id)[1].remove()
+        for obj in boxes.values():
+            shape = (tuple(np.round(obj.box.center, 5)), tuple(np.round(obj.box.extents, 5)))
+            if obj.id in self._targets and self._targets[obj.id][0] == shape:
+                continue
+            if obj.id in self._targets:
+                self._targets.pop(obj.id)[1].remove()
             box = s.add_box(f"{ROOT}/targets/{obj.id}", color=obj.color,
                             dimensions=tuple(obj.box.extents + 0.01 * view.size),
                             opacity=0.07, position=obj.box.center,
@@ -270,16 +273,27 @@ class AnnotatePanel:
             box.on_click(lambda e, i=obj.id: self._guard(lambda: self.click_object(i, e)))
             box.on_click(modifier="shift")(
                 lambda e, i=obj.id: self._guard(lambda: self.click_object(i, e, extra=True)))
-            self._targets.append(box)
-        r = max(2.0 * view.arrow_style.head_radius, 1e-3)
-        for k, rel in enumerate(relations):
+            self._targets[obj.id] = (shape, box)
+        wanted = {(r.child, r.parent): k for k, r in enumerate(relations)}
+        for rel in [r for r in self._handles if r not in wanted]:
+            self._handles.pop(rel).remove()
+        radius = max(2.0 * view.arrow_style.head_radius, 1e-3)
+        for (c, p), k in wanted.items():
             mid = view.arrows[k].mean(axis=0)
-            ball = s.add_icosphere(f"{ROOT}/handles/{rel.child}-{rel.parent}", radius=r,
-                                   color=tuple(int(c) for c in view.arrow_colors[k]),
-                                   position=mid, cast_shadow=False, receive_shadow=False)
-            ball.on_click(lambda e, c=rel.child, p=rel.parent: self._guard(
-                lambda: self.select_relation(c, p)))
-            self._targets.append(ball)
+            color = tuple(int(v) for v in view.arrow_colors[k])
+            ball = self._handles.get((c, p))
+            if ball is None:
+                ball = s.add_icosphere(f"{ROOT}/handles/{c}-{p}", radius=radius, color=color,
+                                       position=mid, cast_shadow=False, receive_shadow=False)
+                ball.on_click(lambda e, c=c, p=p: self._guard(lambda: self.select_relation(c, p)))
+                self._handles[(c, p)] = ball
+            else:
+                if tuple(ball.color) != color:
+                    ball.color = color
+                if not np.allclose(ball.position, mid):
+                    ball.position = mid
+                if ball.radius != radius:
+                    ball.radius = radius
 
     # -- actions (the programmatic API used by tests and the benchmark) ------------------------
     def click_object(self, obj: int, event=None, extra: bool = False) -> None:
@@ -603,6 +617,13 @@ class AnnotatePanel:
         if wait:
             thread.join()
         return thread
+
+    def _remove_targets(self) -> None:
+        for _, handle in self._targets.values():
+            handle.remove()
+        for handle in self._handles.values():
+            handle.remove()
+        self._targets, self._handles = {}, {}
 
     def _clear_node(self, name: str) -> None:
         self.client.scene.add_frame(f"{ROOT}/{name}", show_axes=False).remove()

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+import numpy as np
 import viser
 
 from .scene_view import SceneViewData
@@ -39,6 +40,7 @@ class SceneLayers:
         self._scene = scene
         self.state = state or LayerState()
         self._nodes: dict[str, viser.SceneNodeHandle] = {}
+        self._labels: dict[int, viser.LabelHandle] = {}  # object id → its label node
         self._view: SceneViewData | None = None
 
     @property
@@ -62,35 +64,62 @@ class SceneLayers:
         self.draw_labels(view)
 
     def draw_labels(self, view: SceneViewData) -> None:
-        """Redraw only what the labels decide (boxes, object labels, arrows): after an edit the
-        point cloud and frustum stay as they are."""
+        """Draw what the labels decide (boxes, object labels, arrows). After an edit the point
+        cloud and frustum stay, and nodes already sent are updated in place (creating a viser
+        node costs milliseconds; assigning its properties does not)."""
         s, st = self._scene, self.state
-        for layer in ("boxes", "labels", "arrows"):
-            node = self._nodes.pop(layer, None)
-            if node is not None:
-                node.remove()
-        if len(view.box_segments):
+        boxes = self._nodes.get("boxes")
+        if not len(view.box_segments):
+            self._drop("boxes")
+        elif boxes is not None:
+            boxes.points, boxes.colors = view.box_segments, view.box_colors  # type: ignore[attr-defined]
+        else:
             self._nodes["boxes"] = s.add_line_segments(
                 f"{ROOT}/boxes", view.box_segments, view.box_colors, thickness=2.0,
                 thickness_units="screen", visible=st.boxes)
-        self._nodes["labels"] = s.add_frame(f"{ROOT}/labels", show_axes=False,
-                                            visible=st.labels)
-        for obj in view.objects:  # labels are drawn over everything (no depth test)
-            if obj.centroid is not None:
-                s.add_label(f"{ROOT}/labels/{obj.id}", obj.label, position=obj.centroid,
-                            anchor="center-left", font_screen_scale=0.9)
-        if len(view.arrows):
-            a = view.arrow_style
+        if "labels" not in self._nodes:
+            self._nodes["labels"] = s.add_frame(f"{ROOT}/labels", show_axes=False,
+                                                visible=st.labels)
+            self._labels = {}
+        shown = {obj.id: obj for obj in view.objects if obj.centroid is not None}
+        for obj_id in [i for i in self._labels if i not in shown]:
+            self._labels.pop(obj_id).remove()
+        for obj in shown.values():  # labels are drawn over everything (no depth test)
+            label = self._labels.get(obj.id)
+            if label is None:
+                self._labels[obj.id] = s.add_label(
+                    f"{ROOT}/labels/{obj.id}", obj.label, position=obj.centroid,
+                    anchor="center-left", font_screen_scale=0.9)
+            else:
+                if label.text != obj.label:
+                    label.text = obj.label
+                if not np.allclose(label.position, obj.centroid):
+                    label.position = obj.centroid
+        arrows = self._nodes.get("arrows")
+        a = view.arrow_style
+        if not len(view.arrows):
+            self._drop("arrows")
+        elif arrows is not None:
+            arrows.points, arrows.colors = view.arrows, view.arrow_colors  # type: ignore[attr-defined]
+            arrows.shaft_radius, arrows.head_radius = a.shaft_radius, a.head_radius  # type: ignore[attr-defined]
+            arrows.head_length = a.head_length  # type: ignore[attr-defined]
+        else:
             self._nodes["arrows"] = s.add_arrows(
                 f"{ROOT}/arrows", view.arrows, view.arrow_colors, shaft_radius=a.shaft_radius,
                 head_radius=a.head_radius, head_length=a.head_length, visible=st.arrows)
         self._view = view
+
+    def _drop(self, layer: str) -> None:
+        node = self._nodes.pop(layer, None)
+        if node is not None:
+            node.remove()
 
     def clear(self) -> None:
         """Remove every node of the drawn scene."""
         for handle in self._nodes.values():
             handle.remove()
         self._nodes.clear()
+        self._labels = {}
         self._view = None
 
     def set_visible(self, layer: str, visible: bool) -> None:
