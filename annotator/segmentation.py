@@ -8,6 +8,7 @@ over a stack finds the next object.
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -115,14 +116,17 @@ def _discontinuities(z: np.ndarray, rgb: np.ndarray | None, depth_step: float,
     return cut
 
 
-def add_instance(instances: np.ndarray | None, mask: np.ndarray) -> tuple[np.ndarray, int]:
-    """A copy of the instance image (zeros when there is none) with ``mask``'s free pixels set
-    to a new instance id; returns (image, id)."""
+def add_instance(instances: np.ndarray | None, mask: np.ndarray,
+                 keep: Iterable[int] | None = None) -> tuple[np.ndarray, int]:
+    """A copy of the instance image (zeros when there is none) with ``mask`` set to a new
+    instance id, except pixels of the instances in ``keep`` (the labelled objects; pixels of
+    deleted objects are taken over). ``keep=None`` keeps every existing instance."""
     base = np.zeros(mask.shape, np.uint16) if instances is None else instances.copy()
     new_id = int(base.max()) + 1
     if new_id > 65535:
         raise ValueError("instances.png is full (65535 instances)")
-    base[mask & (base == 0)] = new_id
+    protected = base != 0 if keep is None else np.isin(base, list(keep))
+    base[mask & ~protected] = new_id
     return base, new_id
 
 

@@ -492,9 +492,11 @@ class AnnotatePanel:
             self.proposal = None
             self.proposal_actions.visible = False
             self._clear_node("proposal")
-        scene, _ = self.cache.store.load(self._key())
+        scene, labels = self.cache.store.load(self._key())
         category = self.new_category.value.strip() or "object"
-        image, instance = add_instance(scene.instances(), segment.mask)
+        image, instance = add_instance(scene.instances(), segment.mask,
+                                       keep=[o.instance for o in labels.objects
+                                             if o.instance is not None])
         write_instances(scene.root / "instances.png", image)
         new_id: list[int] = []
 

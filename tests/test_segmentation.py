@@ -81,6 +81,8 @@ def test_add_instance_keeps_other_ids(tmp_path: Path):
     mask[:2, :2] = True
     out, new = add_instance(base, mask)
     assert new == 4 and out[0, 0] == 3 and out[1, 1] == 4 and base[1, 1] == 0
+    taken, _ = add_instance(base, mask, keep=[])  # instance 3's object was deleted
+    assert taken[0, 0] == 4
     write_instances(tmp_path / "instances.png", out)
     from PIL import Image
     assert np.array_equal(np.asarray(Image.open(tmp_path / "instances.png")), out)
