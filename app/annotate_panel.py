@@ -21,9 +21,9 @@ from annotator.edits import object_name
 from annotator.relation_diff import diff_markdown, diff_relations
 from annotator.segmentation import Segment, add_instance, segment_rectangle, write_instances
 
-from .annotate_view import (Selection, box_highlight_colors, drawn_relations, highlight_colors,
-                            objects_markdown, prompt_markdown, relabel_view, status_markdown,
-                            valid_selection)
+from .annotate_view import (Selection, box_highlight_colors, draw_grasps, drawn_relations,
+                            grasp_segments, highlight_colors, objects_markdown, prompt_markdown,
+                            relabel_view, status_markdown, valid_selection)
 from .editors import EditorRegistry
 from .image_views import draw_overlay, resize_to_width
 from .images_panel import ImagesPanel
@@ -62,6 +62,8 @@ class AnnotatePanel:
         self._base: SceneViewData | None = None
         self._view: SceneViewData | None = None
         self._rgb: np.ndarray | None = None
+        self._depth: np.ndarray | None = None
+        self._camera = None
         self._unsubscribe: Callable[[], None] | None = None
         self._targets: dict[int, tuple[tuple, viser.SceneNodeHandle]] = {}  # object → box
         self._handles: dict[tuple[int, int], viser.SceneNodeHandle] = {}  # relation → ball
@@ -82,7 +84,8 @@ class AnnotatePanel:
             self.object_dropdown = gui.add_dropdown("Object", options=(NONE,))
             self.parent_dropdown = gui.add_dropdown("Rests on", options=(NONE,))
             self.object_actions = gui.add_button_group(
-                "Object", ("Clear relations", "Delete object", "Grasp by hand"))
+                "Object", ("Clear relations", "Delete object"))
+            self.grasp_actions = gui.add_button_group("Grasp", ("Grasp by hand", "Delete last"))
             self.category = gui.add_text("Category", initial_value="")
             self.relation_actions = gui.add_button_group("Relation", ("Flip", "Delete"))
             self.objects = gui.add_markdown("")
@@ -132,8 +135,10 @@ class AnnotatePanel:
         self.parent_dropdown.on_update(lambda e: self._guard(
             lambda: self._relate_from_list(_dropdown_id(e.target.value))))
         self.object_actions.on_click(lambda e: self._guard({
-            "Clear relations": self.clear_selected, "Delete object": self.delete_selected_object,
-            "Grasp by hand": self.start_grasp}[e.target.value]))
+            "Clear relations": self.clear_selected,
+            "Delete object": self.delete_selected_object}[e.target.value]))
+        self.grasp_actions.on_click(lambda e: self._guard(
+            self.start_grasp if e.target.value == "Grasp by hand" else self.delete_last_grasp))
         self.category.on_update(lambda e: self._guard(lambda: self.set_category(e.target.value)))
         self.relation_actions.on_click(lambda e: self._guard(
             self.flip_selected if e.target.value == "Flip" else self.delete_selected))
@@ -170,7 +175,8 @@ class AnnotatePanel:
             self.proposal_actions.visible = False
             try:
                 self.editor = self.editors.get(key)
-                self._rgb = self.cache.store.load(key)[0].rgb()
+                scene = self.cache.store.load(key)[0]
+                self._rgb, self._depth, self._camera = scene.rgb(), scene.depth_m(), scene.camera
             except Exception as exc:
                 self.editor = None
                 self._say(f"cannot edit {key}: {exc}")
@@ -225,10 +231,12 @@ class AnnotatePanel:
                 if self.on_view is not None:
                     self.on_view(view)
                 self._draw_targets(view, relations)
+                self._draw_grasps(labels)
             if self._rgb is not None:  # the 2D overlay last: the 3D view and texts come first
                 order = {o.id: o.order for o in view.objects}
-                self.images.rgb.image = resize_to_width(
-                    draw_overlay(self._rgb, labels, order), PANEL_IMAGE_WIDTH)
+                overlay = draw_grasps(draw_overlay(self._rgb, labels, order), labels,
+                                      self.selection.object)
+                self.images.rgb.image = resize_to_width(overlay, PANEL_IMAGE_WIDTH)
             ext = self.editor.external_change
             if ext is not None:
                 self._show_external(str(ext))
@@ -545,6 +553,23 @@ class AnnotatePanel:
         grasp = grasp_from_contacts(scene.camera, *self._grasp_contacts)
         self.mode, self._grasp_contacts = "relate", []
         self.add_grasp(obj, grasp)
+
+    def delete_last_grasp(self) -> None:
+        obj = self._selected_object()
+        n = len(self._editor().labels.object(obj).grasps)
+        if n == 0:
+            raise ValueError(f"#{obj} has no grasp to delete")
+        self._apply(f"delete grasp of #{obj}", lambda l: edits.remove_grasp(l, obj, n - 1))
+
+    def _draw_grasps(self, labels) -> None:
+        if self._depth is None or self._camera is None:
+            return
+        segs, colors = grasp_segments(labels, self._depth, self._camera, self.selection.object)
+        if len(segs):
+            self.client.scene.add_line_segments(f"{ROOT}/grasps", segs, colors, thickness=3.0,
+                                                thickness_units="screen")
+        else:
+            self._clear_node("grasps")
 
     def add_grasp(self, obj: int, grasp: Grasp) -> None:
         self._apply(f"grasp on #{obj}", lambda l: edits.add_grasp(l, obj, grasp))

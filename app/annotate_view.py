@@ -9,10 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 import viser.transforms as vtf
 
-from annotator import Camera, Labels, Relation, RelationGraph
+from annotator import Camera, Grasp, Labels, Relation, RelationGraph
 from annotator.edits import object_name, unrelated_objects
 
 from .palette import Color
@@ -163,3 +164,57 @@ def prompt_markdown(labels: Labels, selection: Selection, mode: str) -> str:
         return (f"Relation **{object_name(labels, c)} rests on {object_name(labels, p)}** "
                 "selected: F flips, X deletes.")
     return "Click an object, then the object it rests on."
+
+
+def grasp_corners(grasp: Grasp) -> np.ndarray:
+    """(4, 2) image corners of a grasp rectangle: ``w`` along ``theta_deg`` (the opening
+    between the fingers), ``h`` across it (the jaws)."""
+    t = np.deg2rad(grasp.theta_deg)
+    along = np.array([np.cos(t), np.sin(t)]) * grasp.w / 2
+    across = np.array([-np.sin(t), np.cos(t)]) * grasp.h / 2
+    c = np.array([grasp.cx, grasp.cy])
+    return np.stack([c - along - across, c + along - across, c + along + across,
+                     c - along + across])
+
+
+def draw_grasps(image: np.ndarray, labels: Labels, selected: int | None) -> np.ndarray:
+    """``image`` (the full-size overlay) with every grasp rectangle; the jaws (the ``h``
+    sides) are drawn thick, the selected object's grasps in the highlight colour."""
+    out = image
+    scale = max(image.shape[:2]) / 640.0
+    for obj in labels.objects:
+        color = HIGHLIGHT if obj.id == selected else (255, 255, 255)
+        for g in obj.grasps:
+            p = np.round(grasp_corners(g)).astype(np.int32)
+            cv2.line(out, tuple(p[0]), tuple(p[1]), color, max(1, round(scale)), cv2.LINE_AA)
+            cv2.line(out, tuple(p[2]), tuple(p[3]), color, max(1, round(scale)), cv2.LINE_AA)
+            cv2.line(out, tuple(p[1]), tuple(p[2]), color, max(2, round(3 * scale)), cv2.LINE_AA)
+            cv2.line(out, tuple(p[3]), tuple(p[0]), color, max(2, round(3 * scale)), cv2.LINE_AA)
+    return out
+
+
+def grasp_segments(labels: Labels, depth_m: np.ndarray, camera: Camera, selected: int | None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Grasp rectangles in 3D: the image corners back-projected at the depth under the grasp
+    centre, as (4·G, 2, 3) world segments with per-vertex colours."""
+    segs, colors = [], []
+    h, w = depth_m.shape
+    T = np.asarray(camera.T_world_camera, np.float64)
+    K = np.asarray(camera.K, np.float64)
+    for obj in labels.objects:
+        color = HIGHLIGHT if obj.id == selected else (255, 255, 255)
+        for g in obj.grasps:
+            x, y = int(np.clip(g.cx, 0, w - 1)), int(np.clip(g.cy, 0, h - 1))
+            window = depth_m[max(0, y - 3):y + 4, max(0, x - 3):x + 4]
+            if not np.any(window > 0):
+                continue
+            z = float(np.median(window[window > 0]))
+            uv = grasp_corners(g)
+            cam = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0] * z, (uv[:, 1] - K[1, 2]) / K[1, 1] * z,
+                            np.full(4, z)], axis=1)
+            world = cam @ T[:3, :3].T + T[:3, 3]
+            segs.extend([world[[k, (k + 1) % 4]] for k in range(4)])
+            colors.extend([[color, color]] * 4)
+    if not segs:
+        return np.zeros((0, 2, 3), np.float32), np.zeros((0, 2, 3), np.uint8)
+    return np.asarray(segs, np.float32), np.asarray(colors, np.uint8)

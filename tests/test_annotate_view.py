@@ -91,3 +91,20 @@ def test_click_ray_and_grasp_from_two_contacts(scene_view):
     assert np.isclose(g.theta_deg, np.degrees(np.arctan2(*(uv[1] - uv[0])[::-1])))
     with pytest.raises(ValueError, match="same pixel"):
         grasp_from_contacts(scene.camera, a, a)
+
+
+def test_grasp_drawn_in_2d_and_3d(scene_view):
+    from app.annotate_view import draw_grasps, grasp_corners, grasp_segments
+
+    scene, labels, _ = scene_view
+    g = Grasp(320.0, 200.0, 60.0, 20.0, 90.0)
+    corners = grasp_corners(g)
+    assert np.allclose(corners.mean(0), [320, 200])
+    assert np.isclose(np.linalg.norm(corners[1] - corners[0]), 60)  # the opening along theta
+    assert np.allclose(corners[1] - corners[0], [0, 60], atol=1e-9)
+    with_grasp = edits.add_grasp(labels, 1, g)
+    img = draw_grasps(scene.rgb().copy(), with_grasp, None)
+    assert (img != scene.rgb()).any()
+    segs, colors = grasp_segments(with_grasp, scene.depth_m(), scene.camera, 1)
+    assert segs.shape == (4, 2, 3) and np.all(colors == (255, 200, 0))
+    assert np.isclose(np.linalg.norm(segs[0, 1] - segs[0, 0]) > 0, True)

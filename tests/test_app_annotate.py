@@ -229,6 +229,8 @@ def test_suggest_accept_and_check_with_physics(tmp_path: Path):
             p.click_object(obj, SimpleNamespace(ray_origin=tuple(top + [0, 0, 1.0]),
                                                 ray_direction=(0.0, 0.0, -1.0)))
         assert len(load_labels(root / src.name).object(obj).grasps) == 1 and p.mode == "relate"
+        p.delete_last_grasp()
+        assert load_labels(root / src.name).object(obj).grasps == ()
     finally:
         probe.close()
         stacklens.stop()
