@@ -15,13 +15,17 @@ import viser
 
 from annotator import FormatError, Store
 
+from .annotate_panel import AnnotatePanel
 from .browsing import neighbours, step_key
+from .editors import EditorRegistry
 from .images_panel import ImagesPanel
 from .layers_panel import COLOR_MODE_LABELS, LayersPanel
 from .scene_cache import SceneCache
 from .scene_layers import LayerState, SceneLayers
 from .scene_view import Framing, FrustumView, same_viewpoint
 from .scenes_panel import NEXT, RESCAN, ScenesPanel
+from .workflow import ALL
+from .workflow_panel import WorkflowPanel
 
 log = logging.getLogger(__name__)
 
@@ -29,7 +33,8 @@ IMAGES_PANEL_WIDTH = 320  # CSS pixels
 
 
 class ClientSession:
-    def __init__(self, client: viser.ClientHandle, store: Store, cache: SceneCache) -> None:
+    def __init__(self, client: viser.ClientHandle, store: Store, cache: SceneCache,
+                 editors: EditorRegistry | None = None) -> None:
         self.client = client
         self.store = store
         self.cache = cache
@@ -47,7 +52,9 @@ class ClientSession:
         tabs = gui.add_tab_group()
         with tabs.add_tab("Scenes", viser.Icon.STACK_2):
             self.scenes = ScenesPanel(gui, self._keys)
-        # Later panels (Annotate, Model, Robot, Evaluate) become further tabs here.
+            self.workflow = WorkflowPanel(gui)
+        annotate_tab = tabs.add_tab("Annotate", viser.Icon.PENCIL)
+        # Later panels (Model, Robot, Evaluate) become further tabs here.
         state = LayerState()
         self.layers_panel = LayersPanel(gui, state)
         images = gui.add_panel()
@@ -56,6 +63,10 @@ class ClientSession:
         images.dock_left()
         images.set_width(IMAGES_PANEL_WIDTH)
         self.layers = SceneLayers(client.scene, state)
+        self.editors = editors or EditorRegistry(store, watch_interval=None)
+        with annotate_tab:
+            self.annotate = AnnotatePanel(client, self.editors, cache, self.layers, self.images,
+                                          on_view=self._labels_changed)
         self._wire()
 
     # -- commands (also the programmatic API used by tests and the benchmark) ----------------
@@ -86,6 +97,7 @@ class ClientSession:
                 if self._shown_from is None or not same_viewpoint(self._shown_from, view.frustum):
                     self.frame(view.framing)
                 self._shown_from = view.frustum
+            self.annotate.show(key, view)
             self.last_error = None
         self.cache.prefetch(neighbours(self._keys, key))
         return True
@@ -99,7 +111,8 @@ class ClientSession:
     def rescan(self) -> None:
         """Re-read the scene folder (new scenes written by the generator appear)."""
         with self._lock:
-            self._keys = self.store.keys(refresh=True)
+            self.editors.statuses.refresh()
+            self._keys = self.editors.statuses.keys(self.workflow.filter.value)
             # Dropping the shown key makes the dropdown (and so the tab) switch to the first.
             self.scenes.set_keys(self._keys)
             if self.current_key in self._keys:
@@ -109,6 +122,7 @@ class ClientSession:
 
     def start(self) -> None:
         """Show the first scene (or say the folder is empty)."""
+        self.workflow.progress.content = self.editors.statuses.progress_markdown()
         try:
             if self._keys:
                 self.show(self._keys[0])
@@ -143,9 +157,33 @@ class ClientSession:
             except (ValueError, AssertionError):
                 log.warning("could not frame the camera of client %s", self.client.client_id)
 
+    def set_status_filter(self, status: str) -> None:
+        """Browse only the scenes with ``status`` ("all" for every scene)."""
+        with self._lock:
+            self._keys = self.editors.statuses.keys(status)
+            self.workflow.filter.value = status
+            self.scenes.set_keys(self._keys)
+            if self.current_key in self._keys:
+                self.scenes.select(self.current_key)
+
+    def next_unlabeled(self) -> bool:
+        key = self.editors.statuses.next_unlabeled(self.current_key)
+        if key is None:
+            self.client.add_notification("All labelled", "No unlabeled scene is left.",
+                                         auto_close_seconds=5.0)
+            return False
+        if key not in self._keys:
+            self.set_status_filter(ALL)
+        return self.show(key)
+
     # -- internals ---------------------------------------------------------------------------
+    def _labels_changed(self, view) -> None:
+        self.scenes.order.content = view.order_markdown
+        self.workflow.progress.content = self.editors.statuses.progress_markdown()
+
     def _show_error(self, key: str, message: str) -> None:
         self.last_error = message
+        self.annotate.clear()
         with self.client.atomic():
             self.layers.clear()
             self.scenes.show_error(key, message)
@@ -181,4 +219,6 @@ class ClientSession:
         self.layers_panel.color_mode.on_update(
             lambda event: self.set_color_mode(event.target.value))
         self.layers_panel.reset_view.on_click(lambda _: self.frame())
+        self.workflow.filter.on_update(lambda event: self.set_status_filter(event.target.value))
+        self.workflow.next_unlabeled.on_click(lambda _: self.next_unlabeled())
 
