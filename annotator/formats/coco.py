@@ -9,13 +9,12 @@ rests on the parent) and, per annotation, ``stacklens_object_id``.
 """
 from __future__ import annotations
 
-import shutil
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
 
-from ..atomic import write_json_atomic
+from ..atomic import write_bytes_atomic, write_json_atomic
 from ..errors import FormatError
 from ..native_format import load_labels, load_scene
 from ..validation import find_scenes
@@ -65,7 +64,8 @@ def export_coco(src: Path, out: Path, progress: Progress | None = None) -> Impor
             continue
         image_id = len(images) + 1
         file_name = f"{IMAGES_DIR}/{scene.id}{rgb_path.suffix.lower()}"
-        shutil.copyfile(rgb_path, out / file_name)  # the capture's own bytes, no re-encoding
+        # the capture's own bytes, no re-encoding; an atomic replace never follows a symlink
+        write_bytes_atomic(out / file_name, rgb_path.read_bytes())
         images.append({"id": image_id, "file_name": file_name, "width": scene.camera.width,
                        "height": scene.camera.height, "stacklens_scene": scene.id})
         ann_of: dict[int, int] = {}
