@@ -176,7 +176,9 @@ class AnnotatePanel:
             try:
                 self.editor = self.editors.get(key)
                 scene = self.cache.store.load(key)[0]
-                self._rgb, self._depth, self._camera = scene.rgb(), scene.depth_m(), scene.camera
+                # RGB-only scenes (VMRD): relations and boxes are edited, depth tools say why not
+                self._rgb, self._camera = scene.rgb(), scene.camera
+                self._depth = scene.depth_m() if scene.has_depth else None
             except Exception as exc:
                 self.editor = None
                 self._say(f"cannot edit {key}: {exc}")

@@ -1,7 +1,7 @@
 """Instances from the segmenter's maps: connected object regions between predicted boundaries.
 
 Pure numpy/scipy on per-pixel probabilities, so it is tested on hand-made maps:
-1. foreground = pixels whose background probability is below one half;
+1. foreground = pixels whose most likely class is not the background;
 2. seeds = foreground pixels off a boundary, split into 4-connected components (small ones
    dropped: specks of a boundary that did not close);
 3. every other foreground pixel joins its nearest seed (boundary pixels belong to an object);
@@ -34,7 +34,7 @@ def instances_from_maps(semantic_prob: np.ndarray, boundary_prob: np.ndarray,
                         min_area_px: int = 20) -> list[Instance]:
     """``semantic_prob`` (C+1, h, w) softmax with channel 0 = background; ``boundary_prob``
     (h, w). Instances sorted by score, highest first."""
-    foreground = semantic_prob[0] < 0.5
+    foreground = np.argmax(semantic_prob, axis=0) != 0
     seeds = foreground & (boundary_prob < boundary_threshold)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(seeds.astype(np.uint8), connectivity=4)
     small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_seed_px)
