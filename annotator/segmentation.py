@@ -82,7 +82,7 @@ def segment_rectangle(depth_m: np.ndarray, rgb: np.ndarray | None, camera: Camer
     mask[y1:y2, x1:x2] = local
     bbox = bbox_from_mask(mask)
     assert bbox is not None
-    pts_full, flat_full = depth_to_points_camera(np.where(mask, depth_m, 0).astype(np.float32),
+    pts_full, _ = depth_to_points_camera(np.where(mask, depth_m, 0).astype(np.float32),
                                                  camera)
     return Segment(mask, bbox, transform_points(camera.T_world_camera, pts_full))
 

@@ -16,7 +16,7 @@ from dataclasses import replace
 import numpy as np
 import viser
 
-from annotator import EditorEvent, ExternalChangeError, Grasp, SceneEditor, edits
+from annotator import EditorEvent, ExternalChangeError, Grasp, Labels, SceneEditor, edits
 from annotator.edits import object_name
 from annotator.relation_diff import diff_markdown, diff_relations
 from annotator.segmentation import Segment, add_instance, segment_rectangle, write_instances
@@ -73,7 +73,7 @@ class AnnotatePanel:
 
     # -- GUI ------------------------------------------------------------------------------------
     def _build_gui(self, gui: viser.GuiApi) -> None:
-        self.prompt = gui.add_markdown(prompt_markdown(edits_empty(), Selection(), "relate"))
+        self.prompt = gui.add_markdown(prompt_markdown(Labels(), Selection(), "relate"))
         self.undo_button = gui.add_button("Undo", icon=viser.Icon.ARROW_BACK_UP, disabled=True)
         self.redo_button = gui.add_button("Redo", icon=viser.Icon.ARROW_FORWARD_UP, disabled=True)
         self.external = gui.add_markdown("", visible=False)
@@ -418,6 +418,8 @@ class AnnotatePanel:
             relations = suggest_relations(scene, editor.labels)
             editor.apply(f"suggest {len(relations)} relation(s) (geometric baseline)",
                          lambda l: edits.replace_relations(l, relations, suggested=True))
+            self.physics.content = (f"{len(relations)} relation(s) suggested by the geometric "
+                                    "baseline (marked ?). Accept all (A) or fix them.")
         return self._background("Suggesting relations…", work, wait)
 
     def accept_suggestions(self) -> None:
@@ -436,6 +438,7 @@ class AnnotatePanel:
             diff = diff_relations(labels.relations, physics_relations(scene, labels))
             with self._lock:
                 if self.key != key:
+                    self.physics.content = ""
                     return
                 self.physics_text = diff_markdown(labels, diff)
                 self.physics.content = self.physics_text
@@ -632,6 +635,7 @@ class AnnotatePanel:
         self.external_choice.visible = False
 
     def _background(self, title: str, work: Callable[[], None], wait: bool) -> threading.Thread:
+        """Run ``work`` off the event loop with the progress bar shown; errors are told."""
         def run() -> None:
             self.progress.visible = True
             try:
@@ -639,7 +643,7 @@ class AnnotatePanel:
             finally:
                 self.progress.visible = False
         thread = threading.Thread(target=run, name="annotate-work", daemon=True)
-        self.physics.content = f"*{title}*" if "removal" in title else self.physics.content
+        self.physics.content = f"*{title}*"
         thread.start()
         if wait:
             thread.join()
@@ -654,12 +658,6 @@ class AnnotatePanel:
 
     def _clear_node(self, name: str) -> None:
         self.client.scene.add_frame(f"{ROOT}/{name}", show_axes=False).remove()
-
-
-def edits_empty():
-    from annotator import Labels
-
-    return Labels()
 
 
 def _dropdown_id(value: str) -> int | None:
