@@ -10,16 +10,26 @@ STATUSES = ("unlabeled", "labeled", "reviewed")
 @dataclass(frozen=True)
 class Grasp:
     """A planar grasp rectangle in pixels: centre, opening ``w`` (along the gripper),
-    jaw size ``h``, angle in degrees (files) — code converts to radians where it computes."""
+    jaw size ``h``, angle in degrees (files) — code converts to radians where it computes.
+    Simulated grasps also keep the two finger ``contacts`` on the object (world metres, as the
+    scene was captured) and the gripper's ``approach`` direction (world unit vector)."""
 
     cx: float
     cy: float
     w: float
     h: float
     theta_deg: float
+    contacts: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    approach: tuple[float, float, float] | None = None
 
-    def to_dict(self) -> dict[str, float]:
-        return {"cx": self.cx, "cy": self.cy, "w": self.w, "h": self.h, "theta_deg": self.theta_deg}
+    def to_dict(self) -> dict:
+        out: dict = {"cx": self.cx, "cy": self.cy, "w": self.w, "h": self.h,
+                     "theta_deg": self.theta_deg}
+        if self.contacts is not None:  # optional: files without them stay as they were
+            out["contacts"] = [list(c) for c in self.contacts]
+        if self.approach is not None:
+            out["approach"] = list(self.approach)
+        return out
 
 
 @dataclass(frozen=True)

@@ -142,7 +142,29 @@ def _parse_grasp(path: Path, field: str, g: Any) -> Grasp:
         vals.append(float(v))
     if vals[2] <= 0 or vals[3] <= 0:
         raise FormatError(path, field, "positive w and h")
-    return Grasp(*vals)
+    contacts = g.get("contacts")
+    if contacts is not None:
+        pts = _vectors(path, f"{field}.contacts", contacts, 2, "two [x, y, z] points in metres")
+        contacts = (pts[0], pts[1])
+    approach = g.get("approach")
+    if approach is not None:
+        (approach,) = _vectors(path, f"{field}.approach", [approach], 1, "a unit [x, y, z] vector")
+        if abs(float(np.linalg.norm(approach)) - 1.0) > 1e-3:
+            raise FormatError(path, f"{field}.approach", f"a unit [x, y, z] vector, got {g['approach']}")
+    return Grasp(*vals, contacts=contacts, approach=approach)
+
+
+def _vectors(path: Path, field: str, value: Any, n: int, expected: str
+             ) -> list[tuple[float, float, float]]:
+    """``n`` finite 3-vectors, or a FormatError naming ``field``."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        arr = None
+    if (arr is None or arr.shape != (n, 3) or not np.all(np.isfinite(arr))
+            or any(isinstance(v, bool) for row in value for v in row)):
+        raise FormatError(path, field, expected)
+    return [tuple(float(v) for v in row) for row in arr]
 
 
 def parse_labels(path: Path, data: dict, camera: Camera | None = None) -> Labels:

@@ -25,8 +25,22 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         print("stacklens generate: --objects MIN MAX needs 1 ≤ MIN ≤ MAX ≤ 20", file=sys.stderr)
         return 2
     report = generate_dataset(args.out, n=args.n, seed=args.seed, objects=(lo, hi),
-                              split=args.split, workers=args.workers, start=args.start)
+                              split=args.split, workers=args.workers, start=args.start,
+                              grasps=args.per_object if args.grasps else None)
     print(report.summary())
+    return 0
+
+
+def _cmd_label_grasps(args: argparse.Namespace) -> int:
+    from sim.grasp_dataset import label_grasps
+
+    try:
+        stats, wall = label_grasps(args.dir, workers=args.workers, per_object=args.per_object,
+                                   seed=args.seed)
+    except ValueError as exc:
+        print(f"stacklens label-grasps: {exc}", file=sys.stderr)
+        return 1
+    print(stats.summary(wall, args.workers))
     return 0
 
 
@@ -163,7 +177,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="parallel processes")
     p.add_argument("--start", type=int, default=0,
                    help="index of the first scene (to shard one dataset over several runs)")
+    p.add_argument("--grasps", action="store_true",
+                   help="also label grasps by simulated trials with a floating Panda hand")
+    p.add_argument("--per-object", type=int, default=12,
+                   help="with --grasps: simulated grasp trials per object (default 12)")
     p.set_defaults(func=_cmd_generate)
+
+    p = sub.add_parser("label-grasps", help="label grasps of synthetic scenes by simulated "
+                                            "trials with a floating Panda hand")
+    p.add_argument("dir", type=Path, help="a synthetic scene folder or a folder of them")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes")
+    p.add_argument("--per-object", type=int, default=12,
+                   help="simulated grasp trials per object (default 12)")
+    p.add_argument("--seed", type=int, default=0, help="candidate sampling seed")
+    p.set_defaults(func=_cmd_label_grasps)
 
     p = sub.add_parser("train", help="train the detector or a relation head on generated scenes")
     p.add_argument("what", choices=("detector", "relations"))

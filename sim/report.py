@@ -9,6 +9,7 @@ from __future__ import annotations
 import platform
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -88,6 +89,7 @@ class GenerationReport:
     cycles_dropped: int
     stage_seconds: dict[str, float]  # summed over scenes (CPU time of all workers)
     scenes: tuple[SceneStats, ...] = ()
+    grasps: Any = None  # sim.grasp_labels.GraspStats when grasps were simulated (--grasps)
 
     @classmethod
     def from_stats(cls, stats: list[SceneStats], seconds: float, workers: int
@@ -129,7 +131,7 @@ class GenerationReport:
             f"{self.camera_redraws}; objects re-drawn after falling off {self.placement_redraws}; "
             f"mutual-support edges dropped {self.cycles_dropped}",
             f"per scene: {stages}",
-        ])
+        ] + ([f"grasps: {self.grasps.summary(self.seconds, self.workers)}"] if self.grasps else []))
 
 
 def machine() -> str:
