@@ -41,7 +41,7 @@ def _cmd_label_grasps(args: argparse.Namespace) -> int:
         print(f"stacklens label-grasps: {exc}", file=sys.stderr)
         return 1
     print(stats.summary(wall, args.workers))
-    return 0
+    return 1 if stats.skipped else 0
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:

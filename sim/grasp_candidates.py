@@ -3,10 +3,12 @@
 Surface points and normals come from rays cast at the body from all around it, so they lie on
 the exact collision geometry PyBullet simulates (primitive compounds, convex hulls, boxes) and
 only on surface a finger could reach: faces resting on the table or pressed against a
-neighbour are hit by no ray. Two points form a candidate when their normals are near-opposite
-and aligned with the line joining them (inside a friction cone) and they are closer than the
-gripper's opening; the approach direction is perpendicular to that line, from above or from
-the camera's side.
+neighbour are hit by no ray. Each point's partner is where a second ray, cast back at it from
+one gripper opening behind it, first meets the body — where the other finger would touch when
+closing (this finds both faces of a thin bowl wall, which random pairs of samples rarely do).
+A pair is a candidate when both normals lie inside a friction cone around the line joining the
+points and they are closer than the gripper's opening; the approach direction is perpendicular
+to that line, from above or from the camera's side.
 """
 from __future__ import annotations
 
@@ -49,23 +51,23 @@ class Candidate:
 
 
 # -- pure geometry ------------------------------------------------------------------------------
-def antipodal_pairs(points: np.ndarray, normals: np.ndarray, max_width: float = MAX_OPENING_M
-                    - CLEARANCE_M, cone_deg: float = CONE_DEG, min_width: float = MIN_WIDTH_M
-                    ) -> np.ndarray:
-    """Index pairs (K, 2), i < j, of points (N, 3) with outward unit normals (N, 3) that two
-    parallel fingers can squeeze: distance in [min_width, max_width] and both normals within
-    ``cone_deg`` of the line between the points, pointing away from each other."""
-    v = points[None, :, :] - points[:, None, :]  # v[i, j] = p_j − p_i
-    dist = np.linalg.norm(v, axis=2)
+def antipodal_mask(p1: np.ndarray, n1: np.ndarray, p2: np.ndarray, n2: np.ndarray,
+                   max_width: float = MAX_OPENING_M - CLEARANCE_M, cone_deg: float = CONE_DEG,
+                   min_width: float = MIN_WIDTH_M) -> np.ndarray:
+    """Which point pairs (N, 3) with outward unit normals (N, 3) two parallel fingers can
+    squeeze: distance in [min_width, max_width] and both normals within ``cone_deg`` of the
+    line between the points, pointing away from each other."""
+    v = p2 - p1
+    dist = np.linalg.norm(v, axis=-1)
     u = v / np.maximum(dist, 1e-12)[..., None]
     cos_cone = np.cos(np.radians(cone_deg))
-    # The finger at p_i pushes along +u, so p_i's outward normal must point along −u, p_j's
-    # along +u.
-    ok_i = np.einsum("ijk,ik->ij", u, normals) <= -cos_cone
-    ok_j = np.einsum("ijk,jk->ij", u, normals) >= cos_cone
-    good = ok_i & ok_j & (dist >= min_width) & (dist <= max_width)
-    i, j = np.nonzero(np.triu(good | good.T, k=1))
-    return np.stack([i, j], axis=1)
+    # The finger at p1 pushes along +u, so p1's outward normal points along −u, p2's along +u.
+    return ((np.sum(u * n1, axis=-1) <= -cos_cone) & (np.sum(u * n2, axis=-1) >= cos_cone)
+            & (dist >= min_width) & (dist <= max_width))
+
+
+def rotated_about(axis: np.ndarray, direction: np.ndarray, degrees: float) -> np.ndarray:
+    return Rotation.from_rotvec(axis * np.radians(degrees)).apply(direction)
 
 
 def approach_for(axis: np.ndarray, preferred: np.ndarray,
@@ -105,10 +107,13 @@ def preferred_direction(rng: np.random.Generator, towards_object: np.ndarray,
 
 
 # -- on a body in the world -------------------------------------------------------------------
-def surface_samples(client: int, body: int, rng: np.random.Generator, n_rays: int = 768
+def surface_samples(client: int, body: int, rng: np.random.Generator, n_rays: int = 384
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Points (M, 3) and outward unit normals (M, 3) where rays from a sphere around the body,
     aimed at random points of its bounding box, hit it first."""
+    # Rays query the broadphase, whose boxes are only refreshed by collision detection: after a
+    # restoreState or a teleport they would still describe the old poses.
+    p.performCollisionDetection(physicsClientId=client)
     lo, hi = (np.array(v) for v in p.getAABB(body, physicsClientId=client))
     centre = (lo + hi) / 2
     radius = np.linalg.norm(hi - lo) / 2 + RAY_MARGIN_M
@@ -118,12 +123,32 @@ def surface_samples(client: int, body: int, rng: np.random.Generator, n_rays: in
     aims = lo + rng.uniform(size=(n_rays, 3)) * (hi - lo)
     ends = starts + 2 * radius * (aims - starts) / np.linalg.norm(aims - starts, axis=1,
                                                                   keepdims=True)
+    return _hits_on(client, body, starts, ends)
+
+
+def opposite_points(client: int, body: int, points: np.ndarray, normals: np.ndarray,
+                    reach: float = MAX_OPENING_M + 0.01) -> tuple[np.ndarray, np.ndarray,
+                                                                  np.ndarray]:
+    """For each surface point, where the other finger meets the body when closing on it: the
+    first hit of a ray from ``reach`` behind the point (along the inward normal) back towards
+    it. Returns (found mask (M,), points (K, 3), normals (K, 3)) for the points where that
+    first hit is on the body itself."""
+    if len(points) == 0:
+        return np.zeros(0, bool), np.zeros((0, 3)), np.zeros((0, 3))
+    starts = points - reach * normals
+    ends = points + 0.001 * normals
     hits = p.rayTestBatch(starts.tolist(), ends.tolist(), numThreads=1, physicsClientId=client)
-    pts, nrm = [], []
-    for hit in hits:
-        if hit[0] == body:
-            pts.append(hit[3])
-            nrm.append(hit[4])
+    found = np.array([h[0] == body for h in hits])
+    pts = np.array([h[3] for h, f in zip(hits, found) if f], dtype=float).reshape(-1, 3)
+    nrm = np.array([h[4] for h, f in zip(hits, found) if f], dtype=float).reshape(-1, 3)
+    return found, pts, nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+
+
+def _hits_on(client: int, body: int, starts: np.ndarray, ends: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    hits = p.rayTestBatch(starts.tolist(), ends.tolist(), numThreads=1, physicsClientId=client)
+    pts = [h[3] for h in hits if h[0] == body]
+    nrm = [h[4] for h in hits if h[0] == body]
     if not pts:
         return np.zeros((0, 3)), np.zeros((0, 3))
     normals = np.array(nrm, dtype=float)
@@ -132,16 +157,18 @@ def surface_samples(client: int, body: int, rng: np.random.Generator, n_rays: in
 
 
 def sample_candidates(client: int, body: int, rng: np.random.Generator, n: int,
-                      camera_position: np.ndarray, n_rays: int = 768) -> list[Candidate]:
-    """Up to ``n`` distinct antipodal candidates on ``body`` in random order."""
+                      camera_position: np.ndarray, n_rays: int = 384) -> list[Candidate]:
+    """Up to ``n`` distinct antipodal candidates on ``body`` in random order: each surface
+    sample paired with the point opposite it (:func:`opposite_points`)."""
     points, normals = surface_samples(client, body, rng, n_rays)
-    pairs = antipodal_pairs(points, normals)
+    found, opp, opp_normals = opposite_points(client, body, points, normals)
+    points, normals = points[found], normals[found]
+    ok = antipodal_mask(points, normals, opp, opp_normals)
     out: list[Candidate] = []
-    for k in rng.permutation(len(pairs)):
-        i, j = pairs[k]
+    for k in rng.permutation(np.flatnonzero(ok)):
+        p1, p2 = points[k], opp[k]
         if rng.uniform() < 0.5:  # the hand is symmetric; vary which finger takes which point
-            i, j = j, i
-        p1, p2 = points[i], points[j]
+            p1, p2 = p2, p1
         centre = (p1 + p2) / 2
         axis = (p2 - p1) / np.linalg.norm(p2 - p1)
         towards = centre - camera_position

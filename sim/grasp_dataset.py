@@ -10,14 +10,18 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from annotator import find_scenes
+from annotator import FormatError, find_scenes
 
 from .generate import process_client
 from .grasp_labels import PER_OBJECT, GraspStats, label_scene_dir
 
 
 def _label_one(folder: str, seed: int, per_object: int) -> GraspStats:
-    return label_scene_dir(Path(folder), seed, per_object, client=process_client())
+    """One scene's statistics; a scene that cannot be labelled is reported, not fatal."""
+    try:
+        return label_scene_dir(Path(folder), seed, per_object, client=process_client())
+    except (ValueError, FormatError) as exc:
+        return GraspStats(skipped=[str(exc)])
 
 
 def label_grasps(root: Path, workers: int = 1, per_object: int = PER_OBJECT, seed: int = 0,

@@ -26,12 +26,12 @@ from . import world
 from .camera import View, project
 from .grasp_candidates import Candidate, sample_candidates
 from .grasp_trials import SOLVER_ITERATIONS, TrialResult, neighbours, run_trial
-from .panda_hand import MAX_OPENING_M, PAD_WIDTH_M, load_hand
-from .rebuild import rebuild_world, scene_view
+from .panda_hand import MAX_OPENING_M, PAD_WIDTH_M, Hand, load_hand
+from .rebuild import object_spec, rebuild_world, scene_view
 from .render import FAR_AWAY
 
 PER_OBJECT = 12  # simulated trials per object
-CANDIDATE_POOL = 4  # candidates sampled per trial wanted (collisions are rejected cheaply)
+CANDIDATE_POOL = 6  # candidates sampled per trial wanted (collisions are rejected cheaply)
 CLEARANCE_M = 0.01
 
 
@@ -49,6 +49,7 @@ class GraspStats:
     successes: int = 0
     seconds: float = 0.0
     reasons: dict[str, int] = field(default_factory=dict)
+    skipped: list[str] = field(default_factory=list)  # scenes that could not be labelled, why
 
     def add(self, other: "GraspStats") -> None:
         for name in ("scenes", "objects", "objects_with_grasp", "candidates", "rejected",
@@ -56,6 +57,7 @@ class GraspStats:
             setattr(self, name, getattr(self, name) + getattr(other, name))
         for k, v in other.reasons.items():
             self.reasons[k] = self.reasons.get(k, 0) + v
+        self.skipped.extend(other.skipped)
 
     @property
     def share_with_grasp(self) -> float:
@@ -74,7 +76,8 @@ class GraspStats:
                 f"{self.candidates} candidates: {self.rejected} rejected by the collision check, "
                 f"{self.trials} simulated trials, {self.successes} successes "
                 f"({100 * self.successes / max(self.trials, 1):.1f} % of trials)\n"
-                f"outcomes: {reasons}\n{rate}")
+                f"outcomes: {reasons}\n{rate}"
+                + "".join(f"\nskipped {why}" for why in self.skipped))
 
 
 def object_rng(seed: int, scene_id: str, instance: int) -> np.random.Generator:
@@ -103,81 +106,144 @@ def rectangle(view: View, candidate: Candidate, contacts: tuple[np.ndarray, np.n
                  approach=tuple(round(float(v), 5) for v in candidate.approach))
 
 
-def _isolated_state(client: int, far: list[int]) -> int:
-    """A saved state of the current world with the ``far`` bodies parked apart far below the
-    table, where they fall freely and meet nothing (stepping them costs next to nothing)."""
+def _park(client: int, far: list[int]) -> None:
+    """Move bodies apart far below the table, where they fall freely and meet nothing
+    (stepping them costs next to nothing)."""
     for k, b in enumerate(far):
         p.resetBasePositionAndOrientation(b, (FAR_AWAY[0] + 2.0 * k, FAR_AWAY[1], FAR_AWAY[2]),
                                           (0, 0, 0, 1), physicsClientId=client)
-    return p.saveState(physicsClientId=client)
+
+
+def resting_on(labels: Labels, object_id: int) -> set[int]:
+    """Ids of the objects resting on ``object_id``, directly or through others (its children,
+    their children, …)."""
+    children: dict[int, list[int]] = {}
+    for r in labels.relations:
+        children.setdefault(r.parent, []).append(r.child)
+    out: set[int] = set()
+    todo = list(children.get(object_id, []))
+    while todo:
+        k = todo.pop()
+        if k not in out:
+            out.add(k)
+            todo.extend(children.get(k, []))
+    return out
+
+
+@dataclass
+class _Trials:
+    """The simulated world of one scene, ready for trials."""
+
+    client: int
+    hand: Hand
+    state: int  # the rebuilt scene with the parked hand
+    bodies: dict[int, int]  # object id → body
+    view: View
+    table: int = 0  # reset_world's first body
+
+
+def _label_object(world_: _Trials, labels: Labels, object_id: int, rng: np.random.Generator,
+                  per_object: int, clear_above: bool, stats: GraspStats) -> tuple[Grasp, ...]:
+    """Simulated successes on one object, from at most ``per_object`` simulated trials."""
+    client, bodies = world_.client, world_.bodies
+    body = bodies[object_id]
+    p.restoreState(world_.state, physicsClientId=client)
+    # In the grasp order, whatever rests on the object has been picked before it.
+    above = resting_on(labels, object_id) if clear_above else set()
+    _park(client, [bodies[k] for k in sorted(above) if k in bodies])
+    present = [b for k, b in bodies.items() if k not in above and b != body]
+    candidates = sample_candidates(client, body, rng, CANDIDATE_POOL * per_object,
+                                   world_.view.T_world_camera[:3, 3])
+    near = neighbours(client, body, present)
+    _park(client, [b for b in present if b not in near])  # nothing a trial can reach
+    local = p.saveState(physicsClientId=client)
+    others = [world_.table] + near
+    grasps, trials = [], 0
+    try:
+        for cand in candidates:
+            stats.candidates += 1
+            result: TrialResult = run_trial(client, world_.hand, local, body, others, cand)
+            stats.reasons[result.reason] = stats.reasons.get(result.reason, 0) + 1
+            if not result.simulated:
+                stats.rejected += 1
+                continue
+            trials += 1
+            if result.success:
+                grasps.append(rectangle(world_.view, result.candidate, result.contacts))
+            if trials >= per_object:
+                break
+    finally:
+        p.removeState(local, physicsClientId=client)
+    stats.trials += trials
+    stats.successes += len(grasps)
+    stats.objects_with_grasp += bool(grasps)
+    return tuple(grasps)
 
 
 def label_scene(client: int, scene: Scene, labels: Labels, seed: int = 0,
-                per_object: int = PER_OBJECT) -> tuple[Labels, GraspStats]:
+                per_object: int = PER_OBJECT, clear_above: bool = True
+                ) -> tuple[Labels, GraspStats]:
     """Labels with every object's grasps replaced by the simulated successes (at most
-    ``per_object`` simulated trials each). The world of ``client`` is rebuilt from ``scene``."""
+    ``per_object`` simulated trials each). The world of ``client`` is rebuilt from ``scene``.
+    With ``clear_above`` (the default), each object is tried as it would be when its turn
+    comes in the grasp order: with the objects resting on it (labels.relations) removed;
+    otherwise in the scene exactly as captured."""
     t0 = time.perf_counter()
-    bodies = rebuild_world(client, scene)
+    by_instance = rebuild_world(client, scene)
+    bodies = {o.id: by_instance[o.instance] for o in labels.objects
+              if o.instance is not None and o.instance in by_instance}
     hand = load_hand(client)
-    table = 0  # reset_world's first body
     p.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS, physicsClientId=client)
-    state = p.saveState(physicsClientId=client)
-    view = scene_view(scene)
-    camera_position = view.T_world_camera[:3, 3]
+    trials = _Trials(client, hand, p.saveState(physicsClientId=client), bodies,
+                     scene_view(scene))
     stats = GraspStats(scenes=1)
     objects = []
     try:
         for obj in labels.objects:
-            body = bodies.get(obj.instance) if obj.instance is not None else None
-            if body is None:
+            if obj.id not in bodies:
                 objects.append(obj)
                 continue
             stats.objects += 1
             rng = object_rng(seed, scene.id, obj.instance)
-            p.restoreState(state, physicsClientId=client)
-            candidates = sample_candidates(client, body, rng, CANDIDATE_POOL * per_object,
-                                           camera_position)
-            others = [table] + neighbours(client, body, list(bodies.values()))
-            local = _isolated_state(client, [b for b in bodies.values()
-                                             if b != body and b not in others])
-            grasps, trials = [], 0
-            for cand in candidates:
-                stats.candidates += 1
-                result: TrialResult = run_trial(client, hand, local, body, others, cand)
-                stats.reasons[result.reason] = stats.reasons.get(result.reason, 0) + 1
-                if not result.simulated:
-                    stats.rejected += 1
-                    continue
-                trials += 1
-                if result.success:
-                    grasps.append(rectangle(view, cand, result.contacts))
-                if trials >= per_object:
-                    break
-            p.removeState(local, physicsClientId=client)
-            stats.trials += trials
-            stats.successes += len(grasps)
-            stats.objects_with_grasp += bool(grasps)
-            objects.append(replace(obj, grasps=tuple(grasps)))
+            grasps = _label_object(trials, labels, obj.id, rng, per_object, clear_above, stats)
+            objects.append(replace(obj, grasps=grasps))
     finally:
-        p.restoreState(state, physicsClientId=client)
-        p.removeState(state, physicsClientId=client)
+        p.restoreState(trials.state, physicsClientId=client)
+        p.removeState(trials.state, physicsClientId=client)
     stats.seconds = time.perf_counter() - t0
     return replace(labels, objects=tuple(objects)), stats
 
 
+def _check_rebuildable(path: Path, scene: Scene) -> None:
+    """A clear message when the simulator cannot rebuild the scene's world."""
+    if scene.source != "synthetic" or not scene.objects:
+        raise ValueError(f"{path}: grasp labels need a synthetic scene that lists its objects' "
+                         f"assets and poses (source {scene.source!r}, "
+                         f"{len(scene.objects)} object(s))")
+    if "fov_deg" not in scene.generator.get("view", {}):
+        raise ValueError(f"{path}: generator.view.fov_deg is missing (not made by stacklens "
+                         f"generate?)")
+    for k, entry in enumerate(scene.objects):
+        try:
+            object_spec(entry)
+            if entry["asset"].get("kind") not in ("procedural", "pybullet_data"):
+                raise ValueError(entry["asset"].get("kind"))
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise ValueError(f"{path}: objects[{k}] is not an object the simulator can rebuild "
+                             f"(asset, scale, colour, mass and pose expected; {exc!r})") from None
+
+
 def label_scene_dir(folder: Path, seed: int = 0, per_object: int = PER_OBJECT,
-                    client: int | None = None) -> GraspStats:
+                    client: int | None = None, clear_above: bool = True) -> GraspStats:
     """Simulate grasps for the synthetic scene in ``folder`` and rewrite its labels.json."""
     folder = Path(folder)
     scene = load_scene(folder)
-    if scene.source != "synthetic" or not scene.objects:
-        raise ValueError(f"{folder / 'scene.json'}: grasp labels need a synthetic scene with "
-                         f"its objects' assets and poses (source is {scene.source!r})")
+    _check_rebuildable(folder / "scene.json", scene)
     labels = load_labels(folder, scene.camera)
     own = client is None
     client = world.connect() if own else client
     try:
-        new, stats = label_scene(client, scene, labels, seed, per_object)
+        new, stats = label_scene(client, scene, labels, seed, per_object, clear_above)
     finally:
         if own:
             p.disconnect(physicsClientId=client)

@@ -9,20 +9,21 @@ object came along with it.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pybullet as p
 from scipy.spatial.transform import Rotation
 
 from . import world
-from .grasp_candidates import Candidate, hand_pose
+from .grasp_candidates import MAX_APPROACH_TILT_DEG, Candidate, hand_pose, rotated_about
 from .panda_hand import FINGERS, MAX_OPENING_M, Hand
 
-DEPTHS_M = (0.098, 0.104, 0.110)  # grasp centre along the hand's z: deepest first, the tip last
-APPROACH_M = 0.08  # start this far back along the approach direction
-LIFT_M = 0.15
-APPROACH_STEPS, CLOSE_STEPS, LIFT_STEPS, HOLD_STEPS = 36, 60, 72, 24  # at 240 Hz
+DEPTHS_M = (0.100, 0.106)  # grasp centre along the hand's z (the pads span 0.095–0.112)
+APPROACH_TURNS_DEG = (25.0, -25.0, 50.0, -50.0)  # other approaches tried for the same contacts
+APPROACH_M = 0.06  # start this far back along the approach direction
+LIFT_M = 0.12
+APPROACH_STEPS, CLOSE_STEPS, LIFT_STEPS, HOLD_STEPS = 24, 40, 60, 18  # at 240 Hz: 0.6 s
 SOLVER_ITERATIONS = 20  # fewer than the generator's 50: grasps do not need stacks that still
 NEIGHBOUR_M = 0.12  # bodies farther than this from the target cannot meet the hand
 MIN_OPENING = 0.1 * MAX_OPENING_M
@@ -44,6 +45,7 @@ class TrialResult:
     simulated: bool
     contacts: tuple[np.ndarray, np.ndarray] | None = None
     opening: float = 0.0
+    candidate: Candidate | None = None  # as tried (its approach may differ from the sampled)
 
 
 def _collides(client: int, hand: Hand, bodies: list[int]) -> bool:
@@ -87,24 +89,47 @@ def neighbours(client: int, target: int, bodies: list[int], reach: float = NEIGH
     return kept
 
 
+def approach_options(candidate: Candidate) -> list[Candidate]:
+    """The candidate, then the same contacts approached from directions turned about the
+    closing axis (alternating sides, farther each time), as long as they still come from
+    above (:data:`MAX_APPROACH_TILT_DEG` from straight down at most)."""
+    out = [candidate]
+    limit = np.cos(np.radians(MAX_APPROACH_TILT_DEG))
+    for degrees in APPROACH_TURNS_DEG:
+        d = rotated_about(candidate.axis, candidate.approach, degrees)
+        if -d[2] >= limit:
+            out.append(replace(candidate, approach=d))
+    return out
+
+
+def _free_approach(client: int, hand: Hand, candidate: Candidate, bodies: list[int]
+                   ) -> tuple[Candidate, np.ndarray, np.ndarray] | None:
+    """The first (approach, depth) whose grasp and pre-grasp poses are collision-free with the
+    fingers open: (candidate with that approach, hand position, quaternion), or None."""
+    for option in approach_options(candidate):
+        for depth in DEPTHS_M:
+            position, quat = hand_pose(option, depth)
+            hand.place(position, quat, MAX_OPENING_M)
+            if _collides(client, hand, bodies):
+                continue
+            hand.place(position - APPROACH_M * option.approach, quat, MAX_OPENING_M)
+            if not _collides(client, hand, bodies):
+                return option, position, quat
+    return None
+
+
 def run_trial(client: int, hand: Hand, state: int, target: int, others: list[int],
               candidate: Candidate) -> TrialResult:
     """Try ``candidate`` on ``target`` from saved ``state``; ``others`` are every other body
     (table included). The world is left in an arbitrary state: restore ``state`` to reuse it."""
     p.restoreState(state, physicsClientId=client)
     everything = others + [target]
-    for depth in DEPTHS_M:
-        position, quat = hand_pose(candidate, depth)
-        hand.place(position, quat, MAX_OPENING_M)
-        if _collides(client, hand, everything):
-            continue
-        start = position - APPROACH_M * candidate.approach
-        hand.place(start, quat, MAX_OPENING_M)
-        if not _collides(client, hand, everything):
-            break
-    else:
-        p.restoreState(state, physicsClientId=client)
+    free = _free_approach(client, hand, candidate, everything)
+    if free is None:
         return TrialResult(False, COLLISION, simulated=False)
+    candidate, position, quat = free
+    start = position - APPROACH_M * candidate.approach
+    hand.place(start, quat, MAX_OPENING_M)
 
     saved = {b: world.body_pose(client, b) for b in everything}
     for k in range(1, APPROACH_STEPS + 1):
@@ -135,4 +160,5 @@ def run_trial(client: int, hand: Hand, state: int, target: int, others: list[int
     if any(world.body_pose(client, b).position[2] - saved[b].position[2] > DISTURB_M
            for b in others):
         return TrialResult(False, OTHER_LIFTED, simulated=True, opening=opening)
-    return TrialResult(True, HELD, simulated=True, contacts=contacts, opening=opening)
+    return TrialResult(True, HELD, simulated=True, contacts=contacts, opening=opening,
+                       candidate=candidate)

@@ -21,7 +21,7 @@ from .mesh_cache import cache_dir
 
 MAX_OPENING_M = 0.08  # both fingers at their 0.04 m limit
 FINGER_FORCE_N = 20.0  # the URDF's finger effort limit
-FINGER_SPEED = 0.2  # m/s, the URDF's finger velocity limit
+FINGER_SPEED = 0.3  # m/s per finger (the URDF says 0.2; faster closing saves simulated time)
 FINGER_BASE_Z = 0.0584  # finger joints' origin in the hand frame
 FINGERTIP_Z = 0.1122  # tip of the finger pads (finger mesh reaches 0.0538 past the joints)
 PAD_WIDTH_M = 0.021  # finger pad extent along the hand's x axis
