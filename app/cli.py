@@ -36,7 +36,7 @@ def _cmd_label_grasps(args: argparse.Namespace) -> int:
 
     try:
         stats, wall = label_grasps(args.dir, workers=args.workers, per_object=args.per_object,
-                                   seed=args.seed)
+                                   seed=args.seed, clear_above=not args.as_captured)
     except ValueError as exc:
         print(f"stacklens label-grasps: {exc}", file=sys.stderr)
         return 1
@@ -190,6 +190,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--per-object", type=int, default=12,
                    help="simulated grasp trials per object (default 12)")
     p.add_argument("--seed", type=int, default=0, help="candidate sampling seed")
+    p.add_argument("--as-captured", action="store_true",
+                   help="try each object in the scene as captured; by default the objects "
+                        "resting on it are removed first, as in the grasp order")
     p.set_defaults(func=_cmd_label_grasps)
 
     p = sub.add_parser("train", help="train the detector or a relation head on generated scenes")
