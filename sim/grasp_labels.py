@@ -7,7 +7,10 @@ id), instance])`` per object), not on the worker or on the other scenes.
 Rectangle convention (VMRD / Cornell): centre = the projected grasp centre; θ = image angle of
 the projected closing axis; ``w`` = projected length of the opening the fingers need (the
 object's width between the contacts plus 1 cm of clearance each side, at most the 8 cm maximum)
-along the closing axis; ``h`` = projected finger-pad width (the jaw size).
+along the closing axis; ``h`` = projected finger-pad width (the jaw size). ``contacts`` are the
+two surface points the finger pads' centres close on (world metres, the scene as captured;
+the trial checked that both fingers touch the object there); ``approach`` is the direction the
+hand moved in along its fingers.
 """
 from __future__ import annotations
 
@@ -142,22 +145,69 @@ class _Trials:
     table: int = 0  # reset_world's first body
 
 
+def _clear_above(world_: _Trials, labels: Labels, object_id: int, clear_above: bool
+                 ) -> list[int]:
+    """Restore the scene; with ``clear_above``, park what rests on the object (in the grasp
+    order it has been picked before). Returns the other bodies still present."""
+    client, bodies = world_.client, world_.bodies
+    p.restoreState(world_.state, physicsClientId=client)
+    above = resting_on(labels, object_id) if clear_above else set()
+    _park(client, [bodies[k] for k in sorted(above) if k in bodies])
+    return [b for k, b in bodies.items() if k not in above and k != object_id]
+
+
+def _local_state(world_: _Trials, object_id: int, present: list[int]) -> tuple[int, list[int]]:
+    """Park the bodies no trial on the object can reach and save that world: (state, the
+    bodies a trial must watch, table included)."""
+    near = neighbours(world_.client, world_.bodies[object_id], present)
+    _park(world_.client, [b for b in present if b not in near])
+    return p.saveState(physicsClientId=world_.client), [world_.table] + near
+
+
+def _prepare(client: int, scene: Scene, labels: Labels) -> _Trials:
+    """Rebuild the scene's world with a parked hand and save it."""
+    by_instance = rebuild_world(client, scene)
+    bodies = {o.id: by_instance[o.instance] for o in labels.objects
+              if o.instance is not None and o.instance in by_instance}
+    hand = load_hand(client)
+    p.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS, physicsClientId=client)
+    return _Trials(client, hand, p.saveState(physicsClientId=client), bodies, scene_view(scene))
+
+
+def try_grasp(client: int, scene: Scene, labels: Labels, object_id: int, centre: np.ndarray,
+              axis: np.ndarray, approach: np.ndarray, clear_above: bool = True) -> TrialResult:
+    """One simulated trial of a given 3D grasp (e.g. a network's prediction lifted to 3D):
+    grasp ``centre`` (world), closing ``axis`` and ``approach`` (unit, perpendicular), tried
+    from the given approach direction only (the hand may still stop short along it, at the
+    shallower of :data:`~sim.grasp_trials.DEPTHS_M`). A stored label replays as
+    ``centre = mean(contacts)``, ``axis = contacts[1] − contacts[0]``, ``approach``. The world
+    of ``client`` is rebuilt from ``scene``."""
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    centre = np.asarray(centre, float)
+    cand = Candidate(centre - axis * 0.01, centre + axis * 0.01, np.asarray(approach, float))
+    world_ = _prepare(client, scene, labels)
+    try:
+        if object_id not in world_.bodies:
+            raise KeyError(f"scene {scene.id} has no simulated object {object_id}")
+        present = _clear_above(world_, labels, object_id, clear_above)
+        local, others = _local_state(world_, object_id, present)
+        try:
+            return run_trial(client, world_.hand, local, world_.bodies[object_id], others, cand,
+                             search=False)
+        finally:
+            p.removeState(local, physicsClientId=client)
+    finally:
+        p.removeState(world_.state, physicsClientId=client)
+
+
 def _label_object(world_: _Trials, labels: Labels, object_id: int, rng: np.random.Generator,
                   per_object: int, clear_above: bool, stats: GraspStats) -> tuple[Grasp, ...]:
     """Simulated successes on one object, from at most ``per_object`` simulated trials."""
-    client, bodies = world_.client, world_.bodies
-    body = bodies[object_id]
-    p.restoreState(world_.state, physicsClientId=client)
-    # In the grasp order, whatever rests on the object has been picked before it.
-    above = resting_on(labels, object_id) if clear_above else set()
-    _park(client, [bodies[k] for k in sorted(above) if k in bodies])
-    present = [b for k, b in bodies.items() if k not in above and b != body]
+    client, body = world_.client, world_.bodies[object_id]
+    present = _clear_above(world_, labels, object_id, clear_above)
     candidates = sample_candidates(client, body, rng, CANDIDATE_POOL * per_object,
                                    world_.view.T_world_camera[:3, 3])
-    near = neighbours(client, body, present)
-    _park(client, [b for b in present if b not in near])  # nothing a trial can reach
-    local = p.saveState(physicsClientId=client)
-    others = [world_.table] + near
+    local, others = _local_state(world_, object_id, present)
     grasps, trials = [], 0
     try:
         for cand in candidates:
@@ -169,7 +219,11 @@ def _label_object(world_: _Trials, labels: Labels, object_id: int, rng: np.rando
                 continue
             trials += 1
             if result.success:
-                grasps.append(rectangle(world_.view, result.candidate, result.contacts))
+                # The pads' centres close on the candidate's two surface points, which lie
+                # exactly on the object as captured (the simulated contact patches are spread
+                # over the pads and move with the object while it is squeezed).
+                cand = result.candidate
+                grasps.append(rectangle(world_.view, cand, (cand.p1, cand.p2)))
             if trials >= per_object:
                 break
     finally:
@@ -189,13 +243,8 @@ def label_scene(client: int, scene: Scene, labels: Labels, seed: int = 0,
     comes in the grasp order: with the objects resting on it (labels.relations) removed;
     otherwise in the scene exactly as captured."""
     t0 = time.perf_counter()
-    by_instance = rebuild_world(client, scene)
-    bodies = {o.id: by_instance[o.instance] for o in labels.objects
-              if o.instance is not None and o.instance in by_instance}
-    hand = load_hand(client)
-    p.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS, physicsClientId=client)
-    trials = _Trials(client, hand, p.saveState(physicsClientId=client), bodies,
-                     scene_view(scene))
+    trials = _prepare(client, scene, labels)
+    bodies = trials.bodies
     stats = GraspStats(scenes=1)
     objects = []
     try:

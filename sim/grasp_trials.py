@@ -102,11 +102,13 @@ def approach_options(candidate: Candidate) -> list[Candidate]:
     return out
 
 
-def _free_approach(client: int, hand: Hand, candidate: Candidate, bodies: list[int]
-                   ) -> tuple[Candidate, np.ndarray, np.ndarray] | None:
+def _free_approach(client: int, hand: Hand, candidate: Candidate, bodies: list[int],
+                   search: bool = True) -> tuple[Candidate, np.ndarray, np.ndarray] | None:
     """The first (approach, depth) whose grasp and pre-grasp poses are collision-free with the
-    fingers open: (candidate with that approach, hand position, quaternion), or None."""
-    for option in approach_options(candidate):
+    fingers open: (candidate with that approach, hand position, quaternion), or None. Without
+    ``search`` only the candidate's own approach is tried."""
+    options = approach_options(candidate) if search else [candidate]
+    for option in options:
         for depth in DEPTHS_M:
             position, quat = hand_pose(option, depth)
             hand.place(position, quat, MAX_OPENING_M)
@@ -119,12 +121,14 @@ def _free_approach(client: int, hand: Hand, candidate: Candidate, bodies: list[i
 
 
 def run_trial(client: int, hand: Hand, state: int, target: int, others: list[int],
-              candidate: Candidate) -> TrialResult:
+              candidate: Candidate, search: bool = True) -> TrialResult:
     """Try ``candidate`` on ``target`` from saved ``state``; ``others`` are every other body
-    (table included). The world is left in an arbitrary state: restore ``state`` to reuse it."""
+    (table included). Depths along the approach are tried until one is collision-free, and
+    with ``search`` other approach directions about the closing axis (:func:`approach_options`). The world is
+    left in an arbitrary state: restore ``state`` to reuse it."""
     p.restoreState(state, physicsClientId=client)
     everything = others + [target]
-    free = _free_approach(client, hand, candidate, everything)
+    free = _free_approach(client, hand, candidate, everything, search)
     if free is None:
         return TrialResult(False, COLLISION, simulated=False)
     candidate, position, quat = free

@@ -183,3 +183,28 @@ def test_label_grasps_names_a_scene_the_simulator_cannot_rebuild(box_scene, caps
     out = capsys.readouterr().out
     assert "skipped" in out and str(box_scene / "scene.json") in out
     assert (box_scene / "labels.json").read_bytes() == before
+
+
+def test_try_grasp_replays_a_stored_grasp_and_misses_beside_the_object(generated):
+    from annotator import load_scene
+    from sim.grasp_labels import try_grasp
+    from sim.grasp_trials import MISSED
+
+    folder = next(generated.iterdir())
+    scene = load_scene(folder)
+    labels = load_labels(folder, scene.camera)
+    obj = next(o for o in labels.objects if o.grasps)
+    client = world.connect()
+    try:
+        results = []
+        for g in obj.grasps[:4]:
+            a, b = (np.array(c) for c in g.contacts)
+            results.append(try_grasp(client, scene, labels, obj.id, (a + b) / 2, b - a,
+                                     g.approach))
+        assert any(r.success for r in results), [r.reason for r in results]
+        a, b = (np.array(c) for c in obj.grasps[0].contacts)
+        beside = try_grasp(client, scene, labels, obj.id, (a + b) / 2 + [0, 0, 0.25], b - a,
+                           obj.grasps[0].approach)
+        assert not beside.success and beside.reason == MISSED
+    finally:
+        p.disconnect(physicsClientId=client)
