@@ -150,7 +150,8 @@ def _parse_grasp(path: Path, field: str, g: Any) -> Grasp:
     if approach is not None:
         (approach,) = _vectors(path, f"{field}.approach", [approach], 1, "a unit [x, y, z] vector")
         if abs(float(np.linalg.norm(approach)) - 1.0) > 1e-3:
-            raise FormatError(path, f"{field}.approach", f"a unit [x, y, z] vector, got {g['approach']}")
+            raise FormatError(path, f"{field}.approach",
+                              f"a unit [x, y, z] vector, got {g['approach']}")
     return Grasp(*vals, contacts=contacts, approach=approach)
 
 

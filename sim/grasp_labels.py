@@ -53,6 +53,7 @@ class GraspStats:
     seconds: float = 0.0
     reasons: dict[str, int] = field(default_factory=dict)
     skipped: list[str] = field(default_factory=list)  # scenes that could not be labelled, why
+    by_category: dict[str, list[int]] = field(default_factory=dict)  # name → [objects, grasped]
 
     def add(self, other: "GraspStats") -> None:
         for name in ("scenes", "objects", "objects_with_grasp", "candidates", "rejected",
@@ -61,6 +62,10 @@ class GraspStats:
         for k, v in other.reasons.items():
             self.reasons[k] = self.reasons.get(k, 0) + v
         self.skipped.extend(other.skipped)
+        for k, (n, g) in other.by_category.items():
+            mine = self.by_category.setdefault(k, [0, 0])
+            mine[0] += n
+            mine[1] += g
 
     @property
     def share_with_grasp(self) -> float:
@@ -70,6 +75,7 @@ class GraspStats:
         """Counts, outcomes and rates: trials per second of labelling time in one process,
         and with ``wall_seconds`` the rate of the whole run (all workers)."""
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(self.reasons.items())) or "none"
+        categories = ", ".join(f"{k} {g}/{n}" for k, (n, g) in sorted(self.by_category.items()))
         rate = f"{self.trials / self.seconds:.1f} trials/s per process" if self.seconds else ""
         if wall_seconds:
             rate += (f"; {self.trials / wall_seconds:.1f} trials/s overall ({wall_seconds:.1f} s "
@@ -79,7 +85,8 @@ class GraspStats:
                 f"{self.candidates} candidates: {self.rejected} rejected by the collision check, "
                 f"{self.trials} simulated trials, {self.successes} successes "
                 f"({100 * self.successes / max(self.trials, 1):.1f} % of trials)\n"
-                f"outcomes: {reasons}\n{rate}"
+                f"outcomes: {reasons}\n"
+                f"grasped objects by category: {categories}\n{rate}"
                 + "".join(f"\nskipped {why}" for why in self.skipped))
 
 
@@ -110,10 +117,10 @@ def rectangle(view: View, candidate: Candidate, contacts: tuple[np.ndarray, np.n
 
 
 def _park(client: int, far: list[int]) -> None:
-    """Move bodies apart far below the table, where they fall freely and meet nothing
-    (stepping them costs next to nothing)."""
-    for k, b in enumerate(far):
-        p.resetBasePositionAndOrientation(b, (FAR_AWAY[0] + 2.0 * k, FAR_AWAY[1], FAR_AWAY[2]),
+    """Move bodies far below the table, two metres apart (a spot per body id), where they fall
+    freely and meet nothing (stepping them costs next to nothing)."""
+    for b in far:
+        p.resetBasePositionAndOrientation(b, (FAR_AWAY[0] + 2.0 * b, FAR_AWAY[1], FAR_AWAY[2]),
                                           (0, 0, 0, 1), physicsClientId=client)
 
 
@@ -134,7 +141,7 @@ def resting_on(labels: Labels, object_id: int) -> set[int]:
 
 
 @dataclass
-class _Trials:
+class _SceneWorld:
     """The simulated world of one scene, ready for trials."""
 
     client: int
@@ -145,7 +152,7 @@ class _Trials:
     table: int = 0  # reset_world's first body
 
 
-def _clear_above(world_: _Trials, labels: Labels, object_id: int, clear_above: bool
+def _clear_above(world_: _SceneWorld, labels: Labels, object_id: int, clear_above: bool
                  ) -> list[int]:
     """Restore the scene; with ``clear_above``, park what rests on the object (in the grasp
     order it has been picked before). Returns the other bodies still present."""
@@ -156,7 +163,7 @@ def _clear_above(world_: _Trials, labels: Labels, object_id: int, clear_above: b
     return [b for k, b in bodies.items() if k not in above and k != object_id]
 
 
-def _local_state(world_: _Trials, object_id: int, present: list[int]) -> tuple[int, list[int]]:
+def _local_state(world_: _SceneWorld, object_id: int, present: list[int]) -> tuple[int, list[int]]:
     """Park the bodies no trial on the object can reach and save that world: (state, the
     bodies a trial must watch, table included)."""
     near = neighbours(world_.client, world_.bodies[object_id], present)
@@ -164,14 +171,14 @@ def _local_state(world_: _Trials, object_id: int, present: list[int]) -> tuple[i
     return p.saveState(physicsClientId=world_.client), [world_.table] + near
 
 
-def _prepare(client: int, scene: Scene, labels: Labels) -> _Trials:
+def _prepare(client: int, scene: Scene, labels: Labels) -> _SceneWorld:
     """Rebuild the scene's world with a parked hand and save it."""
     by_instance = rebuild_world(client, scene)
     bodies = {o.id: by_instance[o.instance] for o in labels.objects
               if o.instance is not None and o.instance in by_instance}
     hand = load_hand(client)
     p.setPhysicsEngineParameter(numSolverIterations=SOLVER_ITERATIONS, physicsClientId=client)
-    return _Trials(client, hand, p.saveState(physicsClientId=client), bodies, scene_view(scene))
+    return _SceneWorld(client, hand, p.saveState(physicsClientId=client), bodies, scene_view(scene))
 
 
 def try_grasp(client: int, scene: Scene, labels: Labels, object_id: int, centre: np.ndarray,
@@ -200,7 +207,7 @@ def try_grasp(client: int, scene: Scene, labels: Labels, object_id: int, centre:
         p.removeState(world_.state, physicsClientId=client)
 
 
-def _label_object(world_: _Trials, labels: Labels, object_id: int, rng: np.random.Generator,
+def _label_object(world_: _SceneWorld, labels: Labels, object_id: int, rng: np.random.Generator,
                   per_object: int, clear_above: bool, stats: GraspStats) -> tuple[Grasp, ...]:
     """Simulated successes on one object, from at most ``per_object`` simulated trials."""
     client, body = world_.client, world_.bodies[object_id]
@@ -255,6 +262,9 @@ def label_scene(client: int, scene: Scene, labels: Labels, seed: int = 0,
             stats.objects += 1
             rng = object_rng(seed, scene.id, obj.instance)
             grasps = _label_object(trials, labels, obj.id, rng, per_object, clear_above, stats)
+            counts = stats.by_category.setdefault(obj.category, [0, 0])
+            counts[0] += 1
+            counts[1] += bool(grasps)
             objects.append(replace(obj, grasps=grasps))
     finally:
         p.restoreState(trials.state, physicsClientId=client)

@@ -124,8 +124,9 @@ def run_trial(client: int, hand: Hand, state: int, target: int, others: list[int
               candidate: Candidate, search: bool = True) -> TrialResult:
     """Try ``candidate`` on ``target`` from saved ``state``; ``others`` are every other body
     (table included). Depths along the approach are tried until one is collision-free, and
-    with ``search`` other approach directions about the closing axis (:func:`approach_options`). The world is
-    left in an arbitrary state: restore ``state`` to reuse it."""
+    with ``search`` other approach directions about the closing axis too
+    (:func:`approach_options`). The world is left in an arbitrary state: restore ``state`` to
+    reuse it."""
     p.restoreState(state, physicsClientId=client)
     everything = others + [target]
     free = _free_approach(client, hand, candidate, everything, search)
