@@ -1,8 +1,9 @@
 """One simulated grasp trial with the floating Panda hand: approach, close, lift, judge.
 
 Every trial starts from the same saved world state (``p.saveState`` of the rebuilt scene with
-the parked hand in it) and leaves it unchanged for the next, so trials are independent and a
-scene's results depend only on its candidates. Success follows the public simulated benchmarks
+the parked hand in it), so the scene is the same for every trial (to the last bits: Bullet's
+warm-start caches survive ``restoreState``) and a scene's results depend only on its
+candidates, tried in order. Success follows the public simulated benchmarks
 (seed 003's environment, VGN): after lifting, both fingers touch the target and nothing else,
 the fingers are still more than 10 % open, the target came up with the hand, and no other
 object came along with it.
@@ -24,7 +25,7 @@ APPROACH_TURNS_DEG = (25.0, -25.0, 50.0, -50.0)  # other approaches tried for th
 APPROACH_M = 0.06  # start this far back along the approach direction
 LIFT_M = 0.12
 APPROACH_STEPS, CLOSE_STEPS, LIFT_STEPS, HOLD_STEPS = 24, 40, 60, 18  # at 240 Hz: 0.6 s
-SOLVER_ITERATIONS = 20  # fewer than the generator's 50: grasps do not need stacks that still
+SOLVER_ITERATIONS = 20  # the generator's 50 keep stacks still for seconds; a trial is 0.6 s
 NEIGHBOUR_M = 0.12  # bodies farther than this from the target cannot meet the hand
 MIN_OPENING = 0.1 * MAX_OPENING_M
 DISTURB_M = 0.02  # another object moved this far while grasping: the grasp disturbs the scene
@@ -37,8 +38,8 @@ HELD, COLLISION, MISSED, DISTURBED, DROPPED, OTHER_CONTACT, OTHER_LIFTED = (
 @dataclass(frozen=True)
 class TrialResult:
     """``simulated``: False when the hand collided at the pre-grasp or grasp pose, so no physics
-    ran. ``contacts``: one point per finger on the target, in the world as saved (the target's
-    pose before the trial), for successful trials."""
+    ran. ``contacts``: the mean simulated contact point of each finger on the target, moved back
+    to the target's saved pose, for successful trials."""
 
     success: bool
     reason: str
