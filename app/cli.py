@@ -166,6 +166,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8080)
     p.set_defaults(func=_cmd_serve)
 
+    p = sub.add_parser("label-grasps", help="label grasps of synthetic scenes by simulated "
+                                            "trials with a floating Panda hand")
+    p.add_argument("dir", type=Path, help="a synthetic scene folder or a folder of them")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes")
+    p.add_argument("--per-object", type=int, default=12,
+                   help="simulated grasp trials per object (default 12)")
+    p.add_argument("--seed", type=int, default=0, help="candidate sampling seed")
+    p.add_argument("--as-captured", action="store_true",
+                   help="try each object in the scene as captured; by default the objects "
+                        "resting on it are removed first, as in the grasp order")
+    p.set_defaults(func=_cmd_label_grasps)
+
     p = sub.add_parser("generate", help="generate physics-labelled stacked scenes with PyBullet")
     p.add_argument("--out", type=Path, required=True, help="output folder (one sub-folder per scene)")
     p.add_argument("--n", type=int, required=True, help="number of scenes")
@@ -219,18 +231,6 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="check scenes; one line per problem, non-zero exit if any")
     p.add_argument("dir", type=Path, help="a scene folder or a folder of scenes")
     p.set_defaults(func=_cmd_validate)
-
-    p = sub.add_parser("label-grasps", help="label grasps of synthetic scenes by simulated "
-                                            "trials with a floating Panda hand")
-    p.add_argument("dir", type=Path, help="a synthetic scene folder or a folder of them")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes")
-    p.add_argument("--per-object", type=int, default=12,
-                   help="simulated grasp trials per object (default 12)")
-    p.add_argument("--seed", type=int, default=0, help="candidate sampling seed")
-    p.add_argument("--as-captured", action="store_true",
-                   help="try each object in the scene as captured; by default the objects "
-                        "resting on it are removed first, as in the grasp order")
-    p.set_defaults(func=_cmd_label_grasps)
     return parser
 
 
