@@ -179,7 +179,7 @@ class Pipeline:
         second most likely category at that probability."""
         cfg = self.segmenter.config
         semantic, boundary = segment(self.segmenter, rgb, depth, scene.camera)
-        found = instances_from_maps(semantic, boundary)
+        found = instances_from_maps(semantic, boundary, cfg.boundary_threshold)
         h, w = semantic.shape[1:]
         sx, sy = scene.camera.width / w, scene.camera.height / h
         boxes = np.array([mask_box(i.mask, sx, sy) for i in found], dtype=np.float64).reshape(-1, 4)

@@ -27,6 +27,7 @@ from annotator import Camera
 DEPTH_SCALE_M = 2.0
 HEIGHT_SCALE = 2.5  # 1 / 0.4 m: stacks up to 40 cm
 IN_CHANNELS = 5
+BOUNDARY_POS_WEIGHT = 4.0  # object–object boundaries are ~1 % of the pixels
 
 
 @dataclass
@@ -35,6 +36,9 @@ class SegmenterConfig:
     width: int = 320
     height: int = 240
     channels: list[int] = field(default_factory=lambda: [16, 32, 64, 128])
+    # Boundaries are trained with positive weight w = BOUNDARY_POS_WEIGHT, which moves the
+    # even-odds point of the predicted probability from 0.5 to w / (w + 1).
+    boundary_threshold: float = 0.8
 
     @property
     def n_classes(self) -> int:

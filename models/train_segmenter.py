@@ -20,7 +20,7 @@ from annotator import Store
 
 from . import distributed
 from .data import scan_categories
-from .segmenter import SegmenterConfig, build_segmenter, segmenter_input
+from .segmenter import BOUNDARY_POS_WEIGHT, SegmenterConfig, build_segmenter, segmenter_input
 from .checkpoint import state_digest
 from .train import (TrainReport, _finish, _resume, _save_final, _save_state, _time_is_up,
                     seed_everything)
@@ -74,7 +74,7 @@ def segmenter_loss(out: dict, semantic: torch.Tensor, boundary: torch.Tensor,
     """Cross-entropy over categories + positive-weighted BCE on boundaries (they are rare)."""
     ce = F.cross_entropy(out["semantic"], semantic)
     bce = F.binary_cross_entropy_with_logits(out["boundary"], boundary,
-                                             pos_weight=boundary.new_tensor(4.0))
+                                             pos_weight=boundary.new_tensor(BOUNDARY_POS_WEIGHT))
     return ce + boundary_weight * bce
 
 

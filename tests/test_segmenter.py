@@ -97,8 +97,13 @@ def tiny_segmenter(tmp_path_factory) -> tuple[Path, Path]:
         for copy in range(8):
             (data / f"s{k}-{copy}").symlink_to(root / "views" / f"s{k}")
     out = root / "seg.pt"
-    train_segmenter(data, out, epochs=15, batch_size=3, lr=5e-3, channels=[12, 16, 24, 32],
-                    input_size=(160, 120))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny tensors: threads only add synchronisation
+    try:
+        train_segmenter(data, out, epochs=15, batch_size=3, lr=5e-3, channels=[12, 16, 24, 32],
+            input_size=(160, 120))
+    finally:
+        torch.set_num_threads(threads)
     return data, out
 
 
@@ -108,7 +113,7 @@ def test_segmenter_overfits_a_tiny_set(tiny_segmenter):
     store = Store(data)
     scene, labels = store.load("s0-0")
     semantic, boundary = segment(model, scene.rgb(), scene.depth_m(), scene.camera)
-    found = instances_from_maps(semantic, boundary)
+    found = instances_from_maps(semantic, boundary, config.boundary_threshold)
     assert len(found) == len(labels.objects)
     h, w = semantic.shape[1:]
     image = instance_image(found, (scene.camera.height, scene.camera.width))
