@@ -13,7 +13,10 @@ from pathlib import Path
 def _cmd_serve(args: argparse.Namespace) -> int:
     from .server import serve
 
-    serve(args.scenes, host=args.host, port=args.port)
+    if args.models is not None and not args.models.is_dir():
+        print(f"stacklens serve: --models {args.models}: not a folder", file=sys.stderr)
+        return 2
+    serve(args.scenes, host=args.host, port=args.port, models=args.models)
     return 0
 
 
@@ -150,6 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder of scenes (default: the bundled sample scenes)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--models", type=Path, default=None,
+                   help="folder of further checkpoints (*.pt) offered in the Model tab")
     p.set_defaults(func=_cmd_serve)
 
     p = sub.add_parser("generate", help="generate physics-labelled stacked scenes with PyBullet")

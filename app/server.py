@@ -10,6 +10,9 @@ import viser
 
 from annotator import Store
 
+from models.catalog import find_models
+
+from .model_panel import ModelServices
 from .scene_cache import SceneCache
 from .session import ClientSession
 
@@ -24,9 +27,10 @@ class StackLensApp:
     a ClientSession (scene shown, layer toggles, camera)."""
 
     def __init__(self, scenes: Path, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-                 verbose: bool = False) -> None:
+                 verbose: bool = False, models: Path | None = None) -> None:
         self.store = Store(scenes)  # FormatError when the folder does not exist
         self.cache = SceneCache(self.store)
+        self.models = ModelServices(find_models(models))  # shared by all tabs
         self._sessions: dict[int, ClientSession] = {}
         self._lock = threading.Lock()
         self.server = viser.ViserServer(host=host, port=port, label="StackLens", verbose=verbose)
@@ -77,7 +81,7 @@ class StackLensApp:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         try:
-            session = ClientSession(client, self.store, self.cache)
+            session = ClientSession(client, self.store, self.cache, self.models)
         except Exception as exc:  # e.g. the scene folder vanished: say so, keep serving
             log.exception("cannot open a tab for client %s", client.client_id)
             client.add_notification("StackLens cannot open this tab", str(exc), color="red")
@@ -88,7 +92,9 @@ class StackLensApp:
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
-            self._sessions.pop(client.client_id, None)
+            session = self._sessions.pop(client.client_id, None)
+        if session is not None:
+            session.close()
 
     def _set_initial_camera(self) -> None:
         """Frame the first scene for every new tab (before the tab reports its own camera)."""
@@ -106,15 +112,17 @@ class StackLensApp:
 
 
 def serve(scenes: Path | None = None, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-          block: bool = True) -> StackLensApp:
+          block: bool = True, models: Path | None = None) -> StackLensApp:
     """Start StackLens on ``scenes`` (default: the bundled sample scenes) and print its URL.
     With ``block`` it serves until interrupted (Ctrl+C); otherwise it returns the running app."""
     if scenes is None:
         import sample_scenes
 
         scenes = sample_scenes.path()
-    app = StackLensApp(Path(scenes), host=host, port=port)
+    app = StackLensApp(Path(scenes), host=host, port=port, models=models)
     print(f"StackLens is serving {len(app.store.keys())} scene(s) from {app.store.root}")
+    for problem in app.models.catalog.problems:
+        print(f"warning: {problem}")
     print(f"Open {app.url}", flush=True)
     if not block:
         return app

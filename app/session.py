@@ -14,10 +14,12 @@ import threading
 import viser
 
 from annotator import FormatError, Store
+from models.catalog import find_models
 
 from .browsing import neighbours, step_key
 from .images_panel import ImagesPanel
 from .layers_panel import COLOR_MODE_LABELS, LayersPanel
+from .model_panel import ModelPanel, ModelServices, ModelTab
 from .scene_cache import SceneCache
 from .scene_layers import LayerState, SceneLayers
 from .scene_view import Framing, FrustumView, same_viewpoint
@@ -29,7 +31,8 @@ IMAGES_PANEL_WIDTH = 320  # CSS pixels
 
 
 class ClientSession:
-    def __init__(self, client: viser.ClientHandle, store: Store, cache: SceneCache) -> None:
+    def __init__(self, client: viser.ClientHandle, store: Store, cache: SceneCache,
+                 models: ModelServices | None = None) -> None:
         self.client = client
         self.store = store
         self.cache = cache
@@ -47,7 +50,11 @@ class ClientSession:
         tabs = gui.add_tab_group()
         with tabs.add_tab("Scenes", viser.Icon.STACK_2):
             self.scenes = ScenesPanel(gui, self._keys)
-        # Later panels (Annotate, Model, Robot, Evaluate) become further tabs here.
+        models = models or ModelServices(find_models())
+        with tabs.add_tab("Model", viser.Icon.BRAIN):
+            self.model = ModelTab(client, store, cache, models, lambda: self.current_key,
+                                  ModelPanel(gui, models.catalog))
+        # Later panels (Annotate, Robot, Evaluate) become further tabs here.
         state = LayerState()
         self.layers_panel = LayersPanel(gui, state)
         images = gui.add_panel()
@@ -87,6 +94,7 @@ class ClientSession:
                     self.frame(view.framing)
                 self._shown_from = view.frustum
             self.last_error = None
+        self.model.scene_shown(key)
         self.cache.prefetch(neighbours(self._keys, key))
         return True
 
@@ -116,6 +124,10 @@ class ClientSession:
                 self._show_empty()
         finally:
             self.started.set()
+
+    def close(self) -> None:
+        """The tab went away: stop its background work."""
+        self.model.close()
 
     def set_layer(self, layer: str, visible: bool) -> None:
         with self._lock:

@@ -88,8 +88,10 @@ class Pipeline:
         self.categories = self.detector_config.categories if self.detector_config else None
 
     @torch.no_grad()
-    def predict(self, scene: Scene, labels: Labels | None = None) -> Prediction:
-        """Predict on ``scene``; with no detector, ``labels`` supplies the boxes."""
+    def predict(self, scene: Scene, labels: Labels | None = None,
+                score_threshold: float = SCORE_THRESHOLD) -> Prediction:
+        """Predict on ``scene``; with no detector, ``labels`` supplies the boxes. Detections
+        scoring at most ``score_threshold`` are dropped before the relation stage."""
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         features = image_size = None
@@ -110,7 +112,7 @@ class Pipeline:
         t = time.perf_counter()
         if self.detector is not None:
             all_dets = self._detect(images, features, img.shape[1:])
-            keep = all_dets[1] > SCORE_THRESHOLD
+            keep = all_dets[1] > score_threshold
             boxes, scores = all_dets[0][keep], all_dets[1][keep]
             cats = [c for c, k in zip(all_dets[2], keep) if k]
             object_ids = list(range(1, len(boxes) + 1))

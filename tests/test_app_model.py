@@ -1,0 +1,247 @@
+"""The Model tab against a real ViserServer, driven by the headless websocket client: running
+models from the button, the drawn prediction, target highlighting, bad checkpoints, a model that
+raises, a scene without depth, and two tabs running models at once."""
+from __future__ import annotations
+
+import threading
+import urllib.request
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from app.model_panel import RUN
+from app.model_view import HIGHLIGHT
+from app.probe import ViserProbe
+from app.server import StackLensApp
+from models.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from models.loading import bundled
+from models.relations import RelationConfig, RelationNet
+from scene_factory import make_box_scene
+
+
+def _bad_checkpoints(folder: Path) -> None:
+    folder.mkdir()
+    (folder / "corrupt.pt").write_bytes(b"\x80\x02not a checkpoint at all")
+    det = load_checkpoint(bundled("detector"))
+    fewer = dict(det.config, categories=det.config["categories"][:3])  # weights for 14 classes
+    save_checkpoint(folder / "three-classes.pt", replace(det, config=fewer))
+    # A consistent head, but for 64-channel feature maps: no bundled detector makes those.
+    config = RelationConfig(arch="vmrn", in_channels=64, depth_geometry=True)
+    torch.manual_seed(0)
+    head = RelationNet(config)
+    save_checkpoint(folder / "narrow-head.pt",
+                    Checkpoint("relations", config.to_dict(), head.state_dict(), {}))
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("model-tab")
+    scenes = root / "scenes"
+    make_box_scene(scenes, n_objects=4, scene_id="a-four")
+    make_box_scene(scenes, n_objects=3, scene_id="b-three")
+    flat = make_box_scene(scenes, n_objects=3, scene_id="c-no-depth")
+    (flat / "depth.png").unlink()  # as a capture without depth (VMRD) has none
+    _bad_checkpoints(root / "models")
+    return root
+
+
+@pytest.fixture(scope="module")
+def app(root: Path):
+    stacklens = StackLensApp(root / "scenes", port=0, models=root / "models")
+    yield stacklens
+    stacklens.stop()
+
+
+@pytest.fixture
+def tab(app: StackLensApp):
+    before = app.newest_client_id()
+    probe = ViserProbe(app.url)
+    session = app.wait_for_session(newer_than=before)
+    yield probe, session
+    probe.close()
+
+
+def _choose(session, detector: str, relations: str) -> None:
+    session.model.panel.detector.value = detector
+    session.model.panel.relations.value = relations
+
+
+def _markdown(probe: ViserProbe, text: str, start: int = 0, timeout: float = 30.0):
+    return probe.wait_for(lambda m: text in str(m.fields.get("updates", {}).get("_markdown", ""))
+                          or text in str(m.fields.get("props", {}).get("_markdown", "")),
+                          start=start, timeout=timeout)
+
+
+def _notification(probe: ViserProbe, start: int):
+    return probe.wait_for(lambda m: m.type == "NotificationShowMessage", start=start,
+                          timeout=30)
+
+
+def test_catalog_lists_bundled_and_extra_models(app: StackLensApp):
+    catalog = app.models.catalog
+    assert [e.name for e in catalog.detectors][:2] == ["GT boxes", "detector (bundled)"]
+    assert {"GSAGED (bundled)", "GVMRN (bundled)", "VMRN (bundled)", "geometric"} <= \
+        {e.name for e in catalog.relations}
+    assert "three-classes.pt" in [e.name for e in catalog.detectors]
+    assert "narrow-head.pt" in [e.name for e in catalog.relations]
+    # the unreadable file is offered in both lists, and its problem is kept for the log
+    assert "corrupt.pt" in [e.name for e in catalog.detectors]
+    assert "corrupt.pt" in [e.name for e in catalog.relations]
+    assert any("corrupt.pt" in p for p in catalog.problems)
+
+
+def test_run_button_draws_the_prediction(tab):
+    probe, session = tab
+    _choose(session, "GT boxes", "geometric")
+    uuid = probe.gui_uuid("GuiButtonMessage", RUN)
+    start = len(probe.messages())
+    probe.send_gui_value(uuid, True)  # a click, as the browser sends it
+    order = _markdown(probe, "Predicted order:", start)
+    assert "#" in str(order.fields)
+    probe.wait_for(lambda m: m.type == "ArrowMessage" and m.fields["name"] == "/model/arrows",
+                   start=start)
+    probe.wait_for(lambda m: m.type == "LineSegmentsMessage"
+                   and m.fields["name"] == "/model/boxes", start=start)
+    result = session.model.result
+    assert result.key == "a-four" and result.gt_boxes
+    assert result.prediction.object_ids == [1, 2, 3, 4]
+    _markdown(probe, "Stages:", start)
+    assert {"relations", "graph", "total", "draw"} <= set(result.prediction.timings_ms)
+
+
+def test_learned_head_with_the_bundled_detector(tab):
+    probe, session = tab
+    _choose(session, "detector (bundled)", "GSAGED (bundled)")
+    result = session.model.run().result(timeout=60)
+    assert result is not None, session.model.last_error
+    assert not result.gt_boxes and result.detector == "detector (bundled)"
+    assert session.model.panel.order.content.startswith("Predicted order:")
+    assert {"features", "detection", "relations", "total"} <= set(result.prediction.timings_ms)
+
+
+def test_second_run_reuses_the_loaded_pipeline(app, tab):
+    _, session = tab
+    _choose(session, "GT boxes", "VMRN (bundled)")
+    first = session.model.run().result(timeout=60)
+    catalog = app.models.catalog
+    assert app.models.pipelines.cached(catalog.detector("GT boxes"),
+                                       catalog.relation("VMRN (bundled)"))
+    second = session.model.run().result(timeout=60)
+    assert first is not None and second is not None
+    assert second.prediction.timings_ms["load"] < 50  # no checkpoint read the second time
+
+
+def test_target_highlights_its_grasp_sequence(tab):
+    _, session = tab
+    _choose(session, "GT boxes", "geometric")
+    result = session.model.run().result(timeout=60)
+    pred = result.prediction
+    target = pred.order[-1]  # the last object to grasp: everything above it comes first
+    session.model.set_target(target)
+    view = session.model.view
+    assert view.sequence == tuple(pred.sequence_to(target)) and view.sequence[-1] == target
+    lit = [tuple(c) == HIGHLIGHT for c in view.arrow_colors]
+    on = set(view.sequence)
+    assert lit == [r.child in on and r.parent in on for r in pred.graph.relations]
+    assert "**To grasp" in session.model.panel.tree.content
+    session.model.set_target(None)
+    assert session.model.view.sequence == ()
+
+
+@pytest.mark.parametrize("detector, relations, expected", [
+    ("GT boxes", "corrupt.pt", "corrupt.pt"),
+    ("three-classes.pt", "geometric", "three-classes.pt"),
+    ("detector (bundled)", "narrow-head.pt", "64-channel"),
+])
+def test_bad_checkpoint_notifies_and_the_app_keeps_serving(app, tab, detector, relations,
+                                                           expected):
+    probe, session = tab
+    _choose(session, detector, relations)
+    start = len(probe.messages())
+    assert session.model.run().result(timeout=60) is None
+    note = _notification(probe, start)
+    body = note.fields["props"]["body"]
+    assert expected in body and "Traceback" not in body
+    assert session.model.last_error == body
+    with urllib.request.urlopen(app.url, timeout=5) as response:
+        assert response.status == 200
+    _choose(session, "GT boxes", "geometric")
+    assert session.model.run().result(timeout=60) is not None  # the tab still works
+
+
+def test_a_model_that_raises_is_reported(app, tab, monkeypatch):
+    probe, session = tab
+    _choose(session, "GT boxes", "geometric")
+    catalog = app.models.catalog
+    pipeline = app.models.pipelines.get(catalog.detector("GT boxes"), catalog.relation("geometric"))
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("out of cheese")
+
+    monkeypatch.setattr(pipeline, "predict", broken)
+    start = len(probe.messages())
+    assert session.model.run().result(timeout=60) is None
+    note = _notification(probe, start)
+    assert note.fields["props"]["title"] == "The model failed"
+    assert "RuntimeError: out of cheese" in note.fields["props"]["body"]
+
+
+def test_scene_without_depth_names_the_cause(tab):
+    probe, session = tab
+    session.show("c-no-depth")  # the 3D view cannot show it either; the model tab must say why
+    _choose(session, "GT boxes", "geometric")
+    start = len(probe.messages())
+    assert session.model.run("c-no-depth").result(timeout=60) is None
+    note = probe.wait_for(lambda m: m.type == "NotificationShowMessage"
+                          and m.fields["props"]["title"] == "The model needs depth", start=start)
+    assert "no depth image" in note.fields["props"]["body"]
+    assert "c-no-depth" in note.fields["props"]["body"]
+
+
+def test_switching_scene_drops_the_old_prediction_and_every_scene_reruns(tab):
+    _, session = tab
+    session.show("a-four")
+    _choose(session, "GT boxes", "geometric")
+    assert session.model.run().result(timeout=60).key == "a-four"
+    session.show("b-three")
+    assert session.model.result is None and session.model.panel.order.content == ""
+    session.model.panel.every_scene.value = True
+    try:
+        session.show("a-four")
+        session.model._worker.submit(lambda: None).result(timeout=60)  # the queued run is done
+        assert session.model.result is not None and session.model.result.key == "a-four"
+    finally:
+        session.model.panel.every_scene.value = False
+
+
+def test_two_tabs_run_models_at_once_without_mixing(app, tab):
+    _, first = tab
+    other_probe = ViserProbe(app.url)
+    try:
+        second = app.wait_for_session(newer_than=first.client.client_id)
+        first.show("a-four")
+        second.show("b-three")
+        _choose(first, "GT boxes", "GSAGED (bundled)")
+        _choose(second, "GT boxes", "geometric")
+        futures = {}
+        threads = [threading.Thread(target=lambda s=s: futures.setdefault(s, s.model.run()))
+                   for s in (first, second)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        a, b = futures[first].result(timeout=60), futures[second].result(timeout=60)
+        assert (a.key, a.relations, len(a.prediction.object_ids)) == ("a-four", "GSAGED (bundled)", 4)
+        assert (b.key, b.relations, len(b.prediction.object_ids)) == ("b-three", "geometric", 3)
+        assert first.model.result is a and second.model.result is b
+    finally:
+        other_probe.close()
+
+
+def test_serve_rejects_a_models_path_that_is_not_a_folder(tmp_path, capsys):
+    from app.cli import main
+
+    assert main(["serve", "--models", str(tmp_path / "nope")]) == 2
+    assert "not a folder" in capsys.readouterr().err
