@@ -24,12 +24,15 @@ import viser
 from annotator import Camera, FormatError, Labels, Scene, Store
 from models.catalog import GT_BOXES, ModelCatalog, PipelineCache, depth_problem
 from models.checkpoint import CheckpointError
+from models.diff import SceneDiff, diff_prediction
 from models.pipeline import SCORE_THRESHOLD, Prediction
 
 from .image_views import placeholder_image
 from .model_view import (PredictedObject, PredictionView, build_prediction_view,
                          predicted_objects, timings_line)
+from .diff_view import DiffView, build_diff_view
 from .scene_cache import SceneCache
+from .scene_view import SceneViewData
 from .text_views import _escape
 
 log = logging.getLogger(__name__)
@@ -37,6 +40,8 @@ log = logging.getLogger(__name__)
 ROOT = "/model"
 NO_TARGET = "(no target)"
 NO_PAIR = "(no pair)"
+PREDICTION, DIFF = "Prediction", "Diff against the labels"
+MODES = (PREDICTION, DIFF)
 RUN = "Run model"
 
 
@@ -60,6 +65,8 @@ class RunResult:
     rgb: np.ndarray
     camera: Camera
     size: float  # viewing distance of the scene, scales arrows
+    scene_view: SceneViewData
+    diff: SceneDiff | None  # None when the scene has no labelled objects
 
     @property
     def gt_boxes(self) -> bool:
@@ -81,12 +88,14 @@ class ModelPanel:
                                         initial_value=SCORE_THRESHOLD)
         self.run = gui.add_button(RUN, icon=viser.Icon.PLAYER_PLAY)
         self.every_scene = gui.add_checkbox("On every scene", initial_value=False)
-        self.show = gui.add_checkbox("Show prediction", initial_value=True)
+        self.show = gui.add_checkbox("Show in 3D", initial_value=True)
+        self.mode = gui.add_dropdown("View", options=MODES, initial_value=PREDICTION)
         self.status = gui.add_markdown("Choose the models and press **Run model**.")
         self.order = gui.add_markdown("")
         self.timings = gui.add_markdown("")
         self.target = gui.add_dropdown("Target object", options=[NO_TARGET])
         self.tree = gui.add_markdown("")
+        self.diff = gui.add_markdown("")
         self.image = gui.add_image(placeholder_image(text="no prediction"),
                                    label="Prediction · boxes · scores · order", format="jpeg")
         with gui.add_folder("Pair heatmap", expand_by_default=False):
@@ -110,6 +119,7 @@ class ModelTab:
         self.panel = panel
         self.result: RunResult | None = None
         self.view: PredictionView | None = None
+        self.diff_view: DiffView | None = None
         self.last_error: str | None = None
         self.target: int | None = None
         self._lock = threading.RLock()  # guards the fields above and the tab's /model nodes
@@ -187,6 +197,10 @@ class ModelTab:
             depth = None if gt else scene.depth_m()
             objects = predicted_objects(pred, view, depth, scene.camera, gt)
             pred.timings_ms["3d"] = (time.perf_counter() - t) * 1e3
+            t = time.perf_counter()
+            diff = diff_prediction(labels, pred, "gt" if gt else "detected") \
+                if labels.objects else None
+            pred.timings_ms["diff"] = (time.perf_counter() - t) * 1e3
         except FormatError as exc:
             return self._fail("Cannot read the scene", str(exc))
         except Exception as exc:
@@ -194,7 +208,7 @@ class ModelTab:
             return self._fail("The model failed", f"{type(exc).__name__}: {exc}")
         pred.timings_ms["load"] = load_ms
         result = RunResult(key, detector, relations, pred, objects, labels, scene, scene.rgb(),
-                           scene.camera, view.size)
+                           scene.camera, view.size, view, diff)
         with self._lock:
             if ticket != self._latest or key != self._current_key():
                 return None  # superseded: a newer run, or the user moved on
@@ -224,7 +238,8 @@ class ModelTab:
                  for b in pred.object_ids[k + 1:]]
         p.pair.options = pairs or [NO_PAIR]
         p.status.content = (f"**{r.relations}** on {'GT boxes' if r.gt_boxes else r.detector}"
-                            f" · scene `{r.key}` · {len(pred.object_ids)} object(s)")
+                            f" · scene `{r.key}` · {len(pred.object_ids)} object(s)"
+                            + (f"  \n{r.diff.verdict}" if r.diff is not None else ""))
         self._draw()
 
     def _draw(self) -> None:
@@ -234,31 +249,71 @@ class ModelTab:
         t = time.perf_counter()
         view = build_prediction_view(r.prediction, r.objects, r.rgb, r.camera, r.size,
                                      self.target)
+        diff = build_diff_view(r.diff, r.labels, r.objects, r.scene_view, r.camera) \
+            if r.diff is not None else None
         scene = self.client.scene
         with self.client.atomic():
             self._remove_nodes()
             visible = self.panel.show.value
             nodes = self._nodes
             nodes.append(scene.add_frame(ROOT, show_axes=False, visible=visible))
+            mode = self.panel.mode.value
+            nodes.append(scene.add_frame(f"{ROOT}/prediction", show_axes=False,
+                                         visible=mode == PREDICTION))
+            nodes.append(scene.add_frame(f"{ROOT}/diff", show_axes=False, visible=mode == DIFF))
             if len(view.box_segments):
-                nodes.append(scene.add_line_segments(f"{ROOT}/boxes", view.box_segments,
+                nodes.append(scene.add_line_segments(f"{ROOT}/prediction/boxes", view.box_segments,
                                                      view.box_colors, thickness=3.0,
                                                      thickness_units="screen"))
             if len(view.arrows):
                 a = view.arrow_style
-                nodes.append(scene.add_arrows(f"{ROOT}/arrows", view.arrows, view.arrow_colors,
+                nodes.append(scene.add_arrows(f"{ROOT}/prediction/arrows", view.arrows,
+                                              view.arrow_colors,
                                               shaft_radius=0.7 * a.shaft_radius,
                                               head_radius=0.7 * a.head_radius,
                                               head_length=a.head_length))
             for k, (text, position) in enumerate(view.labels):
-                nodes.append(scene.add_label(f"{ROOT}/labels/{k}", text, position=position,
-                                             anchor="bottom-right", font_screen_scale=0.8))
+                nodes.append(scene.add_label(f"{ROOT}/prediction/labels/{k}", text,
+                                             position=position, anchor="bottom-right",
+                                             font_screen_scale=0.8))
+            if diff is not None:
+                self._draw_diff(diff)
+            self.panel.diff.content = diff.markdown if diff is not None else \
+                "_No labelled objects: nothing to compare with._"
             self.panel.image.image = view.overlay
             self.panel.order.content = view.order_line
             self.panel.tree.content = view.tree_markdown
         r.prediction.timings_ms["draw"] = (time.perf_counter() - t) * 1e3
         self.panel.timings.content = "Stages: " + timings_line(r.prediction.timings_ms)
         self.view = view
+        self.diff_view = diff
+
+    def _draw_diff(self, diff: DiffView) -> None:
+        scene, nodes = self.client.scene, self._nodes
+        if len(diff.arrows):
+            a = diff.arrow_style
+            nodes.append(scene.add_arrows(f"{ROOT}/diff/arrows", diff.arrows, diff.arrow_colors,
+                                          shaft_radius=a.shaft_radius,
+                                          head_radius=a.head_radius,
+                                          head_length=a.head_length))
+        if len(diff.box_segments):
+            nodes.append(scene.add_line_segments(f"{ROOT}/diff/boxes", diff.box_segments,
+                                                 diff.box_colors, thickness=4.0,
+                                                 thickness_units="screen"))
+        for k, (text, position) in enumerate(diff.labels):
+            nodes.append(scene.add_label(f"{ROOT}/diff/labels/{k}", text, position=position,
+                                         anchor="top-left", font_screen_scale=0.8))
+
+    def set_mode(self, mode: str) -> None:
+        """Show the prediction or its diff against the labels in 3D."""
+        if mode not in MODES:
+            raise ValueError(f"view must be one of {', '.join(MODES)}")
+        with self._lock:
+            if self.panel.mode.value != mode:
+                self.panel.mode.value = mode
+            if len(self._nodes) >= 3:
+                self._nodes[1].visible = mode == PREDICTION
+                self._nodes[2].visible = mode == DIFF
 
     def _remove_nodes(self) -> None:
         for node in reversed(self._nodes):  # children before the root that holds them
@@ -268,10 +323,10 @@ class ModelTab:
     def _clear(self) -> None:
         with self.client.atomic():
             self._remove_nodes()
-            self.result = self.view = None
+            self.result = self.view = self.diff_view = None
             self.target = None
             p = self.panel
-            p.order.content = p.tree.content = p.timings.content = ""
+            p.order.content = p.tree.content = p.timings.content = p.diff.content = ""
             p.status.content = "Scene changed: press **Run model**."
             p.target.options = [NO_TARGET]
             p.pair.options = [NO_PAIR]
@@ -284,6 +339,7 @@ class ModelTab:
         p.threshold.on_update(lambda _: self.result is not None and not self.result.gt_boxes
                               and self.run())
         p.show.on_update(lambda e: self._set_visible(bool(e.target.value)))
+        p.mode.on_update(lambda e: self.set_mode(e.target.value))
         p.target.on_update(lambda e: self._target_from_name(e.target.value))
 
     def _set_visible(self, visible: bool) -> None:

@@ -3,6 +3,7 @@ models from the button, the drawn prediction, target highlighting, bad checkpoin
 raises, a scene without depth, and two tabs running models at once."""
 from __future__ import annotations
 
+import json
 import threading
 import urllib.request
 from dataclasses import replace
@@ -43,6 +44,11 @@ def root(tmp_path_factory) -> Path:
     make_box_scene(scenes, n_objects=3, scene_id="b-three")
     flat = make_box_scene(scenes, n_objects=3, scene_id="c-no-depth")
     (flat / "depth.png").unlink()  # as a capture without depth (VMRD) has none
+    flipped = make_box_scene(scenes, n_objects=4, scene_id="d-flipped")
+    labels = json.loads((flipped / "labels.json").read_text())
+    labels["relations"][0] = {"child": labels["relations"][0]["parent"],
+                              "parent": labels["relations"][0]["child"]}
+    (flipped / "labels.json").write_text(json.dumps(labels))
     _bad_checkpoints(root / "models")
     return root
 
@@ -100,10 +106,10 @@ def test_run_button_draws_the_prediction(tab):
     probe.send_gui_value(uuid, True)  # a click, as the browser sends it
     order = _markdown(probe, "Predicted order:", start)
     assert "#" in str(order.fields)
-    probe.wait_for(lambda m: m.type == "ArrowMessage" and m.fields["name"] == "/model/arrows",
+    probe.wait_for(lambda m: m.type == "ArrowMessage" and m.fields["name"] == "/model/prediction/arrows",
                    start=start)
     probe.wait_for(lambda m: m.type == "LineSegmentsMessage"
-                   and m.fields["name"] == "/model/boxes", start=start)
+                   and m.fields["name"] == "/model/prediction/boxes", start=start)
     result = session.model.result
     assert result.key == "a-four" and result.gt_boxes
     assert result.prediction.object_ids == [1, 2, 3, 4]
@@ -131,6 +137,30 @@ def test_second_run_reuses_the_loaded_pipeline(app, tab):
     second = session.model.run().result(timeout=60)
     assert first is not None and second is not None
     assert second.prediction.timings_ms["load"] < 50  # no checkpoint read the second time
+
+
+def test_diff_against_wrong_labels_is_drawn_and_listed(tab):
+    probe, session = tab
+    session.show("d-flipped")
+    _choose(session, "GT boxes", "geometric")
+    start = len(probe.messages())
+    result = session.model.run().result(timeout=60)
+    diff = result.diff
+    assert diff.counts["reversed"] >= 1 and not diff.correct
+    assert diff.verdict in session.model.panel.status.content
+    listing = session.model.panel.diff.content
+    assert "**reversed**" in listing and "Order, step by step" in listing
+    session.model.set_mode("Diff against the labels")
+    arrows = probe.wait_for(lambda m: m.type == "ArrowMessage"
+                            and m.fields["name"] == "/model/diff/arrows", start=start)
+    probe.wait_for(lambda m: m.type == "SetSceneNodeVisibilityMessage"
+                   and m.fields["name"] == "/model/diff" and m.fields["visible"], start=start)
+    assert session.model.view is not None and len(session.model.diff_view.arrows) >= 1
+    from app.diff_view import KIND_COLORS
+    colors = {tuple(c) for c in session.model.diff_view.arrow_colors}
+    assert KIND_COLORS["reversed"] in colors
+    session.model.set_mode("Prediction")
+    session.show("a-four")
 
 
 def test_target_highlights_its_grasp_sequence(tab):
