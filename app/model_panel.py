@@ -22,9 +22,10 @@ import numpy as np
 import viser
 
 from annotator import Camera, FormatError, Labels, Scene, Store
-from models.catalog import GT_BOXES, ModelCatalog, PipelineCache, depth_problem
+from models.catalog import GT_BOXES, ModelCatalog, ModelEntry, PipelineCache, depth_problem
 from models.checkpoint import CheckpointError
 from models.diff import SceneDiff, diff_prediction
+from models.evaluate import EvalCache
 from models.pipeline import SCORE_THRESHOLD, Prediction
 
 from .image_views import placeholder_image
@@ -51,6 +52,7 @@ class ModelServices:
 
     catalog: ModelCatalog
     pipelines: PipelineCache = field(default_factory=PipelineCache)
+    eval_cache: EvalCache = field(default_factory=EvalCache)  # scene results of Evaluate tabs
 
 
 @dataclass(frozen=True)
@@ -159,6 +161,12 @@ class ModelTab:
                 raise ValueError(f"object {object_id} is not in the prediction")
             self.target = object_id
             self._draw()
+
+    def chosen_models(self) -> tuple[ModelEntry, ModelEntry]:
+        """The (detector, relation head) entries chosen in the dropdowns."""
+        catalog = self.services.catalog
+        return (catalog.detector(self.panel.detector.value),
+                catalog.relation(self.panel.relations.value))
 
     def close(self) -> None:
         self._worker.shutdown(wait=False, cancel_futures=True)

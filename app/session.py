@@ -19,7 +19,8 @@ from models.catalog import find_models
 from .browsing import neighbours, step_key
 from .images_panel import ImagesPanel
 from .layers_panel import COLOR_MODE_LABELS, LayersPanel
-from .model_panel import ModelPanel, ModelServices, ModelTab
+from .evaluate_panel import EvaluatePanel, EvaluateTab
+from .model_panel import DIFF, ModelPanel, ModelServices, ModelTab
 from .scene_cache import SceneCache
 from .scene_layers import LayerState, SceneLayers
 from .scene_view import Framing, FrustumView, same_viewpoint
@@ -54,7 +55,10 @@ class ClientSession:
         with tabs.add_tab("Model", viser.Icon.BRAIN):
             self.model = ModelTab(client, store, cache, models, lambda: self.current_key,
                                   ModelPanel(gui, models.catalog))
-        # Later panels (Annotate, Robot, Evaluate) become further tabs here.
+        with tabs.add_tab("Evaluate", viser.Icon.CHART_BAR):
+            self.evaluate = EvaluateTab(client, store, models, self.model.chosen_models,
+                                        self.open_with_diff, EvaluatePanel(gui, str(store.root)))
+        # Later panels (Annotate, Robot) become further tabs here.
         state = LayerState()
         self.layers_panel = LayersPanel(gui, state)
         images = gui.add_panel()
@@ -125,9 +129,17 @@ class ClientSession:
         finally:
             self.started.set()
 
+    def open_with_diff(self, key: str) -> None:
+        """Show scene ``key`` and run the chosen models on it, drawn as a diff against the
+        labels (a scene picked from the Evaluate tab)."""
+        if self.show(key):
+            self.model.set_mode(DIFF)
+            self.model.run(key)
+
     def close(self) -> None:
         """The tab went away: stop its background work."""
         self.model.close()
+        self.evaluate.close()
 
     def set_layer(self, layer: str, visible: bool) -> None:
         with self._lock:
