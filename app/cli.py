@@ -16,7 +16,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     if args.models is not None and not args.models.is_dir():
         print(f"stacklens serve: --models {args.models}: not a folder", file=sys.stderr)
         return 2
-    serve(args.scenes, host=args.host, port=args.port, models=args.models)
+    serve(args.scenes, host=args.host, port=args.port, user=args.user, models=args.models)
     return 0
 
 
@@ -163,6 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8080)
     p.add_argument("--models", type=Path, default=None,
                    help="folder of further checkpoints (*.pt) offered in the Model tab")
+    p.add_argument("--user", default=None,
+                   help="your name, written as updated_by into the labels you edit")
     p.set_defaults(func=_cmd_serve)
 
     p = sub.add_parser("generate", help="generate physics-labelled stacked scenes with PyBullet")

@@ -12,6 +12,7 @@ from annotator import Store
 
 from models.catalog import find_models
 
+from .editors import EditorRegistry
 from .model_panel import ModelServices
 from .scene_cache import SceneCache
 from .session import ClientSession
@@ -27,9 +28,11 @@ class StackLensApp:
     a ClientSession (scene shown, layer toggles, camera)."""
 
     def __init__(self, scenes: Path, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-                 verbose: bool = False, models: Path | None = None) -> None:
+                 verbose: bool = False, user: str | None = None,
+                 models: Path | None = None) -> None:
         self.store = Store(scenes)  # FormatError when the folder does not exist
         self.cache = SceneCache(self.store)
+        self.editors = EditorRegistry(self.store, user)  # one editor per open scene, all tabs
         self.models = ModelServices(find_models(models))  # shared by all tabs
         self._sessions: dict[int, ClientSession] = {}
         self._lock = threading.Lock()
@@ -78,10 +81,12 @@ class StackLensApp:
     def stop(self) -> None:
         self.server.stop()
         self.cache.close()
+        self.editors.close()
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         try:
-            session = ClientSession(client, self.store, self.cache, self.models)
+            session = ClientSession(client, self.store, self.cache, self.editors,
+                                    models=self.models)
         except Exception as exc:  # e.g. the scene folder vanished: say so, keep serving
             log.exception("cannot open a tab for client %s", client.client_id)
             client.add_notification("StackLens cannot open this tab", str(exc), color="red")
@@ -112,14 +117,15 @@ class StackLensApp:
 
 
 def serve(scenes: Path | None = None, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-          block: bool = True, models: Path | None = None) -> StackLensApp:
+          block: bool = True, user: str | None = None,
+          models: Path | None = None) -> StackLensApp:
     """Start StackLens on ``scenes`` (default: the bundled sample scenes) and print its URL.
     With ``block`` it serves until interrupted (Ctrl+C); otherwise it returns the running app."""
     if scenes is None:
         import sample_scenes
 
         scenes = sample_scenes.path()
-    app = StackLensApp(Path(scenes), host=host, port=port, models=models)
+    app = StackLensApp(Path(scenes), host=host, port=port, user=user, models=models)
     print(f"StackLens is serving {len(app.store.keys())} scene(s) from {app.store.root}")
     for problem in app.models.catalog.problems:
         print(f"warning: {problem}")
