@@ -16,7 +16,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import viser
@@ -40,7 +40,6 @@ log = logging.getLogger(__name__)
 
 ROOT = "/model"
 NO_TARGET = "(no target)"
-NO_PAIR = "(no pair)"
 PREDICTION, DIFF = "Prediction", "Diff against the labels"
 MODES = (PREDICTION, DIFF)
 RUN = "Run model"
@@ -100,13 +99,6 @@ class ModelPanel:
         self.diff = gui.add_markdown("")
         self.image = gui.add_image(placeholder_image(text="no prediction"),
                                    label="Prediction · boxes · scores · order", format="jpeg")
-        with gui.add_folder("Pair heatmap", expand_by_default=False):
-            self.pair = gui.add_dropdown("Pair", options=[NO_PAIR])
-            self.heatmap_button = gui.add_button("Show heatmap", icon=viser.Icon.FLAME)
-            self.heatmap_text = gui.add_markdown("")
-            blank = placeholder_image(224, 224, "union box")
-            self.union_image = gui.add_image(blank, label="Union box", format="jpeg")
-            self.heatmap_image = gui.add_image(blank, label="Grad-CAM", format="jpeg")
 
 
 class ModelTab:
@@ -128,6 +120,7 @@ class ModelTab:
         self._nodes: list[viser.SceneNodeHandle] = []
         self._tickets = itertools.count(1)
         self._latest = 0
+        self.listeners: list[Callable[[RunResult | None], None]] = []  # told of each new result
         self._worker = ThreadPoolExecutor(max_workers=1,
                                           thread_name_prefix=f"model-{client.client_id}")
         self._wire()
@@ -161,6 +154,10 @@ class ModelTab:
                 raise ValueError(f"object {object_id} is not in the prediction")
             self.target = object_id
             self._draw()
+
+    def shown_key(self) -> str | None:
+        """The scene the session shows now."""
+        return self._current_key()
 
     def chosen_models(self) -> tuple[ModelEntry, ModelEntry]:
         """The (detector, relation head) entries chosen in the dropdowns."""
@@ -242,13 +239,30 @@ class ModelTab:
         p = self.panel
         p.target.options = [NO_TARGET] + [names[i] for i in pred.object_ids]
         p.target.value = NO_TARGET
-        pairs = [f"{names[a]} · {names[b]}" for k, a in enumerate(pred.object_ids)
-                 for b in pred.object_ids[k + 1:]]
-        p.pair.options = pairs or [NO_PAIR]
         p.status.content = (f"**{r.relations}** on {'GT boxes' if r.gt_boxes else r.detector}"
                             f" · scene `{r.key}` · {len(pred.object_ids)} object(s)"
                             + (f"  \n{r.diff.verdict}" if r.diff is not None else ""))
         self._draw()
+        self._tell(r)
+
+    def _tell(self, result: RunResult | None) -> None:
+        for listener in self.listeners:
+            try:
+                listener(result)
+            except Exception:  # a listener's bug must not lose the prediction
+                log.exception("model result listener failed")
+
+    def relabelled(self, labels: Labels) -> None:
+        """The shown scene's labels changed (an accepted prediction): diff again, no rerun."""
+        with self._lock:
+            r = self.result
+            if r is None:
+                return
+            view = self.cache.get(r.key)
+            diff = diff_prediction(labels, r.prediction, "gt" if r.gt_boxes else "detected") \
+                if labels.objects else None
+            self.result = replace(r, labels=labels, scene_view=view, diff=diff)
+            self._show_result()
 
     def _draw(self) -> None:
         r = self.result
@@ -337,8 +351,8 @@ class ModelTab:
             p.order.content = p.tree.content = p.timings.content = p.diff.content = ""
             p.status.content = "Scene changed: press **Run model**."
             p.target.options = [NO_TARGET]
-            p.pair.options = [NO_PAIR]
             p.image.image = placeholder_image(text="no prediction")
+        self._tell(None)
 
     # -- events -------------------------------------------------------------------------------
     def _wire(self) -> None:

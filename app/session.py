@@ -22,6 +22,7 @@ from .editors import EditorRegistry
 from .images_panel import ImagesPanel
 from .layers_panel import COLOR_MODE_LABELS, LayersPanel
 from .evaluate_panel import EvaluatePanel, EvaluateTab
+from .model_assist import AssistPanel, ModelAssist
 from .model_panel import DIFF, ModelPanel, ModelServices, ModelTab
 from .scene_cache import SceneCache
 from .scene_layers import LayerState, SceneLayers
@@ -58,10 +59,13 @@ class ClientSession:
             self.scenes = ScenesPanel(gui, self._keys)
             self.workflow = WorkflowPanel(gui)
         annotate_tab = tabs.add_tab("Annotate", viser.Icon.PENCIL)
+        self.editors = editors or EditorRegistry(store, watch_interval=None)
         models = models or ModelServices(find_models())
         with tabs.add_tab("Model", viser.Icon.BRAIN):
             self.model = ModelTab(client, store, cache, models, lambda: self.current_key,
                                   ModelPanel(gui, models.catalog))
+            self.assist = ModelAssist(client, self.model, self.editors, self.open_and_run,
+                                      AssistPanel(gui))
         with tabs.add_tab("Evaluate", viser.Icon.CHART_BAR):
             self.evaluate = EvaluateTab(client, store, models, self.model.chosen_models,
                                         self.open_with_diff, EvaluatePanel(gui, str(store.root)))
@@ -74,7 +78,6 @@ class ClientSession:
         images.dock_left()
         images.set_width(IMAGES_PANEL_WIDTH)
         self.layers = SceneLayers(client.scene, state)
-        self.editors = editors or EditorRegistry(store, watch_interval=None)
         with annotate_tab:
             self.annotate = AnnotatePanel(client, self.editors, cache, self.layers, self.images,
                                           on_view=self._labels_changed)
@@ -143,6 +146,11 @@ class ClientSession:
         finally:
             self.started.set()
 
+    def open_and_run(self, key: str) -> None:
+        """Show scene ``key`` and run the chosen models on it."""
+        if self.show(key):
+            self.model.run(key)
+
     def open_with_diff(self, key: str) -> None:
         """Show scene ``key`` and run the chosen models on it, drawn as a diff against the
         labels (a scene picked from the Evaluate tab)."""
@@ -154,6 +162,7 @@ class ClientSession:
         """The tab went away: stop its background work."""
         self.annotate.close()
         self.model.close()
+        self.assist.close()
         self.evaluate.close()
 
     def set_layer(self, layer: str, visible: bool) -> None:

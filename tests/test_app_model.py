@@ -4,6 +4,7 @@ raises, a scene without depth, and two tabs running models at once."""
 from __future__ import annotations
 
 import json
+import shutil
 import threading
 import urllib.request
 from dataclasses import replace
@@ -49,6 +50,12 @@ def root(tmp_path_factory) -> Path:
     labels["relations"][0] = {"child": labels["relations"][0]["parent"],
                               "parent": labels["relations"][0]["child"]}
     (flipped / "labels.json").write_text(json.dumps(labels))
+    shutil.copytree(flipped, scenes / "e-to-fix")
+    for k in (1, 2):
+        fresh = make_box_scene(scenes, n_objects=2 + k, scene_id=f"u-unlabelled-{k}")
+        data = json.loads((fresh / "labels.json").read_text())
+        data.update(status="unlabeled", relations=[])
+        (fresh / "labels.json").write_text(json.dumps(data))
     _bad_checkpoints(root / "models")
     return root
 
@@ -275,3 +282,81 @@ def test_serve_rejects_a_models_path_that_is_not_a_folder(tmp_path, capsys):
 
     assert main(["serve", "--models", str(tmp_path / "nope")]) == 2
     assert "not a folder" in capsys.readouterr().err
+
+
+def _relations_on_disk(root: Path, key: str) -> set[tuple[int, int]]:
+    data = json.loads((root / "scenes" / key / "labels.json").read_text())
+    return {(r["child"], r["parent"]) for r in data["relations"]}
+
+
+def test_accept_prediction_is_one_undoable_edit(root, tab):
+    probe, session = tab
+    session.show("e-to-fix")
+    _choose(session, "GT boxes", "geometric")
+    result = session.model.run().result(timeout=60)
+    before = _relations_on_disk(root, "e-to-fix")
+    predicted = {(r.child, r.parent) for r in result.prediction.graph.relations}
+    assert before != predicted and not result.diff.correct
+    uuid = probe.gui_uuid("GuiButtonGroupMessage", "Labels")
+    start = len(probe.messages())
+    probe.send_gui_value(uuid, "Accept prediction")  # the click, as the browser sends it
+    probe.wait_for(lambda m: m.type == "NotificationShowMessage"
+                   and m.fields["props"]["title"] == "Labels updated", start=start)
+    assert _relations_on_disk(root, "e-to-fix") == predicted
+    assert session.model.result.diff.correct  # the diff is redone against the new labels
+    editor = session.editors.get("e-to-fix")
+    assert editor.undo_description.startswith("accept the prediction")
+    assert session.assist.undo()
+    assert _relations_on_disk(root, "e-to-fix") == before
+    assert not session.model.result.diff.correct
+
+
+def test_accept_this_edge_fixes_one_pair(root, tab):
+    _, session = tab
+    session.show("e-to-fix")
+    _choose(session, "GT boxes", "geometric")
+    session.model.run().result(timeout=60)
+    wrong = [text for text in session.assist.pairs if text.endswith("— reversed")]
+    assert wrong, list(session.assist.pairs)
+    session.assist.panel.pair.value = wrong[0]
+    before = session.model.result.diff.counts["reversed"]
+    assert session.assist.accept_edge()
+    assert session.model.result.diff.counts["reversed"] == before - 1
+    session.assist.undo()
+
+
+def test_pair_heatmap_from_the_button(tab):
+    probe, session = tab
+    session.show("a-four")
+    _choose(session, "GT boxes", "VMRN (bundled)")
+    session.model.run().result(timeout=60)
+    session.assist.panel.pair.value = next(iter(session.assist.pairs))
+    uuid = probe.gui_uuid("GuiButtonGroupMessage", "Pair actions")
+    start = len(probe.messages())
+    probe.send_gui_value(uuid, "Show heatmap")
+    _markdown(probe, "what the head looked at", start, timeout=60)
+    heat = session.assist.heatmap
+    assert heat is not None and heat.heatmap.shape == (480, 640)
+
+
+def test_heatmap_of_the_geometric_baseline_says_why_not(tab):
+    probe, session = tab
+    session.show("a-four")
+    _choose(session, "GT boxes", "geometric")
+    session.model.run().result(timeout=60)
+    start = len(probe.messages())
+    assert session.assist.show_heatmap(next(iter(session.assist.pairs.values()))).result(60) is None
+    note = _notification(probe, start)
+    assert "learned relation head" in note.fields["props"]["body"]
+
+
+def test_most_uncertain_first_ranks_the_unlabelled_scenes(tab):
+    _, session = tab
+    _choose(session, "detector (bundled)", "GSAGED (bundled)")
+    ranking = session.assist.rank_uncertain().result(timeout=120)
+    assert [k for k, _ in ranking] and {k for k, _ in ranking} == {"u-unlabelled-1",
+                                                                   "u-unlabelled-2"}
+    entropies = [h for _, h in ranking]
+    assert entropies == sorted(entropies, reverse=True)
+    rows = session.assist.panel.uncertain.options
+    assert rows[1].startswith(ranking[0][0])
