@@ -1,0 +1,92 @@
+"""The Model and Evaluate tabs in headless Chromium, as a person uses them on bundled sample
+scenes: open "Model", press "Run model", read "Predicted order:"; open "Evaluate", press
+"Evaluate", pick the worst scene and see its diff against the labels.
+
+Set ``STACKLENS_MODEL_SCREENSHOTS=docs`` to also write ``model.png``, ``evaluate.png`` and ``diff.png`` there.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+
+import sample_scenes
+from app.server import StackLensApp
+from test_browser import CHROMIUM, CHROMIUM_ARGS, _dismiss_webgl_notice
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not Path(CHROMIUM).exists() and not os.environ.get("CI"),
+                       reason="needs Debian's /usr/bin/chromium"),
+]
+
+SCENES = ("test-s2-00001", "test-s3-00002", "val-s1-00004")
+
+
+@pytest.fixture
+def app(tmp_path: Path):
+    root = tmp_path / "scenes"
+    for key in SCENES:  # copies: the app may write its index and history beside the scenes
+        shutil.copytree(sample_scenes.path() / key, root / key)
+    stacklens = StackLensApp(root, port=0)
+    yield stacklens
+    stacklens.stop()
+
+
+def click(locator) -> None:
+    """A person's click, with time to spare: software WebGL on a shared machine can keep the
+    page busy for a while."""
+    locator.click(timeout=90_000)
+
+
+def test_run_model_then_evaluate_in_chromium(app: StackLensApp, tmp_path: Path):
+    sync_api = pytest.importorskip("playwright.sync_api")
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(app.url)
+            page.get_by_text("Next ▶").wait_for(timeout=30_000)
+            session = app.wait_for_session(timeout=30)
+            try:
+                _dismiss_webgl_notice(page)
+            except sync_api.TimeoutError:
+                pass  # a busy machine: the notice only covers a corner of the screenshot
+
+            click(page.get_by_role("tab", name="Model"))
+            click(page.get_by_role("button", name="Run model"))
+            page.get_by_text("Predicted order:").first.wait_for(timeout=60_000)
+            page.get_by_text("Stages:").first.wait_for(timeout=10_000)
+            body = page.locator("body").inner_text()
+            assert "Predicted order: 1." in body and "Traceback" not in body
+            assert session.model.result is not None and session.model.result.key == SCENES[0]
+            time.sleep(2.5)  # let software WebGL draw the prediction
+            page.screenshot(path=str(tmp_path / "model.png"))
+
+            click(page.get_by_role("tab", name="Evaluate"))
+            click(page.get_by_role("button", name="Evaluate"))
+            page.get_by_text(f"{len(SCENES)} scene(s) evaluated").wait_for(timeout=60_000)
+            assert "| mAP | OR | OP | IA |" not in page.locator("body").inner_text()  # rendered
+            page.get_by_text("IA by object count").first.wait_for(timeout=20_000)
+            worst = session.evaluate.panel.scenes.options[1]
+            click(page.get_by_role("combobox", name="Open scene"))
+            click(page.get_by_role("option", name=worst))
+            page.wait_for_timeout(500)
+            page.screenshot(path=str(tmp_path / "evaluate.png"))
+            click(page.get_by_role("tab", name="Model"))
+            page.get_by_text("Against the labels:").first.wait_for(timeout=60_000)
+            assert session.current_key == worst.split(" · ")[0]
+            assert session.model.panel.mode.value == "Diff against the labels"
+            time.sleep(2.5)
+            page.screenshot(path=str(tmp_path / "diff.png"))
+            assert "Traceback" not in page.locator("body").inner_text()
+        finally:
+            browser.close()
+    target = os.environ.get("STACKLENS_MODEL_SCREENSHOTS")
+    if target:
+        Path(target).mkdir(parents=True, exist_ok=True)
+        for name in ("model.png", "evaluate.png", "diff.png"):
+            shutil.copyfile(tmp_path / name, Path(target) / name)
