@@ -21,9 +21,9 @@ from annotator.edits import object_name
 from annotator.relation_diff import diff_markdown, diff_relations
 from annotator.segmentation import Segment, add_instance, segment_rectangle, write_instances
 
-from .annotate_view import (Selection, box_highlight_colors, drawn_relations, highlight_colors,
-                            objects_markdown, prompt_markdown, relabel_view, status_markdown,
-                            valid_selection)
+from .annotate_view import (Selection, box_highlight_colors, draw_grasps, drawn_relations,
+                            grasp_segments, highlight_colors, objects_markdown, prompt_markdown,
+                            relabel_view, status_markdown, valid_selection)
 from .editors import EditorRegistry
 from .image_views import draw_overlay, resize_to_width
 from .images_panel import ImagesPanel
@@ -62,8 +62,11 @@ class AnnotatePanel:
         self._base: SceneViewData | None = None
         self._view: SceneViewData | None = None
         self._rgb: np.ndarray | None = None
+        self._depth: np.ndarray | None = None
+        self._camera = None
         self._unsubscribe: Callable[[], None] | None = None
-        self._targets: list[viser.SceneNodeHandle] = []
+        self._targets: dict[int, tuple[tuple, viser.SceneNodeHandle]] = {}  # object → box
+        self._handles: dict[tuple[int, int], viser.SceneNodeHandle] = {}  # relation → ball
         self._lock = threading.RLock()
         self._build_gui(client.gui)
         self._wire(client)
@@ -81,7 +84,8 @@ class AnnotatePanel:
             self.object_dropdown = gui.add_dropdown("Object", options=(NONE,))
             self.parent_dropdown = gui.add_dropdown("Rests on", options=(NONE,))
             self.object_actions = gui.add_button_group(
-                "Object", ("Clear relations", "Delete object", "Grasp by hand"))
+                "Object", ("Clear relations", "Delete object"))
+            self.grasp_actions = gui.add_button_group("Grasp", ("Grasp by hand", "Delete last"))
             self.category = gui.add_text("Category", initial_value="")
             self.relation_actions = gui.add_button_group("Relation", ("Flip", "Delete"))
             self.objects = gui.add_markdown("")
@@ -131,8 +135,10 @@ class AnnotatePanel:
         self.parent_dropdown.on_update(lambda e: self._guard(
             lambda: self._relate_from_list(_dropdown_id(e.target.value))))
         self.object_actions.on_click(lambda e: self._guard({
-            "Clear relations": self.clear_selected, "Delete object": self.delete_selected_object,
-            "Grasp by hand": self.start_grasp}[e.target.value]))
+            "Clear relations": self.clear_selected,
+            "Delete object": self.delete_selected_object}[e.target.value]))
+        self.grasp_actions.on_click(lambda e: self._guard(
+            self.start_grasp if e.target.value == "Grasp by hand" else self.delete_last_grasp))
         self.category.on_update(lambda e: self._guard(lambda: self.set_category(e.target.value)))
         self.relation_actions.on_click(lambda e: self._guard(
             self.flip_selected if e.target.value == "Flip" else self.delete_selected))
@@ -169,11 +175,13 @@ class AnnotatePanel:
             self.proposal_actions.visible = False
             try:
                 self.editor = self.editors.get(key)
-                self._rgb = self.cache.store.load(key)[0].rgb()
+                scene = self.cache.store.load(key)[0]
+                self._rgb, self._depth, self._camera = scene.rgb(), scene.depth_m(), scene.camera
             except Exception as exc:
                 self.editor = None
                 self._say(f"cannot edit {key}: {exc}")
                 return
+            self._remove_targets()
             self._unsubscribe = self.editor.subscribe(self._on_editor_event)
             self.drawn_version = -1
             self.redraw(force=True)
@@ -184,9 +192,7 @@ class AnnotatePanel:
                 self._unsubscribe()
                 self._unsubscribe = None
             self.editor, self.key, self._base = None, None, None
-            for t in self._targets:
-                t.remove()
-            self._targets = []
+            self._remove_targets()
 
     def close(self) -> None:
         self.clear()
@@ -221,14 +227,16 @@ class AnnotatePanel:
             self._view = view
             with self.client.atomic():
                 self.layers.draw_labels(view)
-                self._draw_targets(view, relations)
                 self._update_texts(labels)
-                if self._rgb is not None:
-                    order = {o.id: o.order for o in view.objects}
-                    self.images.rgb.image = resize_to_width(
-                        draw_overlay(self._rgb, labels, order), PANEL_IMAGE_WIDTH)
-            if self.on_view is not None:
-                self.on_view(view)
+                if self.on_view is not None:
+                    self.on_view(view)
+                self._draw_targets(view, relations)
+                self._draw_grasps(labels)
+            if self._rgb is not None:  # the 2D overlay last: the 3D view and texts come first
+                order = {o.id: o.order for o in view.objects}
+                overlay = draw_grasps(draw_overlay(self._rgb, labels, order), labels,
+                                      self.selection.object)
+                self.images.rgb.image = resize_to_width(overlay, PANEL_IMAGE_WIDTH)
             ext = self.editor.external_change
             if ext is not None:
                 self._show_external(str(ext))
@@ -252,16 +260,19 @@ class AnnotatePanel:
 
     def _draw_targets(self, view: SceneViewData, relations) -> None:
         """Click targets: a faint box per object (point clouds take no clicks) and a small
-        ball at the middle of each arrow."""
-        for t in self._targets:
-            t.remove()
-        self._targets = []
-        s = self.client.scene
-        for obj in view.objects:
-            if obj.box is None:
-                continue
-            import viser.transforms as vtf
+        ball at the middle of each arrow. Only targets that changed are sent again."""
+        import viser.transforms as vtf
 
+        s = self.client.scene
+        boxes = {o.id: o for o in view.objects if o.box is not None}
+        for obj_id in [i for i in self._targets if i not in boxes]:
+            self._targets.pop(obj_id)[1].remove()
+        for obj in boxes.values():
+            shape = (tuple(np.round(obj.box.center, 5)), tuple(np.round(obj.box.extents, 5)))
+            if obj.id in self._targets and self._targets[obj.id][0] == shape:
+                continue
+            if obj.id in self._targets:
+                self._targets.pop(obj.id)[1].remove()
             box = s.add_box(f"{ROOT}/targets/{obj.id}", color=obj.color,
                             dimensions=tuple(obj.box.extents + 0.01 * view.size),
                             opacity=0.07, position=obj.box.center,
@@ -270,16 +281,27 @@ class AnnotatePanel:
             box.on_click(lambda e, i=obj.id: self._guard(lambda: self.click_object(i, e)))
             box.on_click(modifier="shift")(
                 lambda e, i=obj.id: self._guard(lambda: self.click_object(i, e, extra=True)))
-            self._targets.append(box)
-        r = max(2.0 * view.arrow_style.head_radius, 1e-3)
-        for k, rel in enumerate(relations):
+            self._targets[obj.id] = (shape, box)
+        wanted = {(r.child, r.parent): k for k, r in enumerate(relations)}
+        for rel in [r for r in self._handles if r not in wanted]:
+            self._handles.pop(rel).remove()
+        radius = max(2.0 * view.arrow_style.head_radius, 1e-3)
+        for (c, p), k in wanted.items():
             mid = view.arrows[k].mean(axis=0)
-            ball = s.add_icosphere(f"{ROOT}/handles/{rel.child}-{rel.parent}", radius=r,
-                                   color=tuple(int(c) for c in view.arrow_colors[k]),
-                                   position=mid, cast_shadow=False, receive_shadow=False)
-            ball.on_click(lambda e, c=rel.child, p=rel.parent: self._guard(
-                lambda: self.select_relation(c, p)))
-            self._targets.append(ball)
+            color = tuple(int(v) for v in view.arrow_colors[k])
+            ball = self._handles.get((c, p))
+            if ball is None:
+                ball = s.add_icosphere(f"{ROOT}/handles/{c}-{p}", radius=radius, color=color,
+                                       position=mid, cast_shadow=False, receive_shadow=False)
+                ball.on_click(lambda e, c=c, p=p: self._guard(lambda: self.select_relation(c, p)))
+                self._handles[(c, p)] = ball
+            else:
+                if tuple(ball.color) != color:
+                    ball.color = color
+                if not np.allclose(ball.position, mid):
+                    ball.position = mid
+                if ball.radius != radius:
+                    ball.radius = radius
 
     # -- actions (the programmatic API used by tests and the benchmark) ------------------------
     def click_object(self, obj: int, event=None, extra: bool = False) -> None:
@@ -478,9 +500,11 @@ class AnnotatePanel:
             self.proposal = None
             self.proposal_actions.visible = False
             self._clear_node("proposal")
-        scene, _ = self.cache.store.load(self._key())
+        scene, labels = self.cache.store.load(self._key())
         category = self.new_category.value.strip() or "object"
-        image, instance = add_instance(scene.instances(), segment.mask)
+        image, instance = add_instance(scene.instances(), segment.mask,
+                                       keep=[o.instance for o in labels.objects
+                                             if o.instance is not None])
         write_instances(scene.root / "instances.png", image)
         new_id: list[int] = []
 
@@ -529,6 +553,23 @@ class AnnotatePanel:
         grasp = grasp_from_contacts(scene.camera, *self._grasp_contacts)
         self.mode, self._grasp_contacts = "relate", []
         self.add_grasp(obj, grasp)
+
+    def delete_last_grasp(self) -> None:
+        obj = self._selected_object()
+        n = len(self._editor().labels.object(obj).grasps)
+        if n == 0:
+            raise ValueError(f"#{obj} has no grasp to delete")
+        self._apply(f"delete grasp of #{obj}", lambda l: edits.remove_grasp(l, obj, n - 1))
+
+    def _draw_grasps(self, labels) -> None:
+        if self._depth is None or self._camera is None:
+            return
+        segs, colors = grasp_segments(labels, self._depth, self._camera, self.selection.object)
+        if len(segs):
+            self.client.scene.add_line_segments(f"{ROOT}/grasps", segs, colors, thickness=3.0,
+                                                thickness_units="screen")
+        else:
+            self._clear_node("grasps")
 
     def add_grasp(self, obj: int, grasp: Grasp) -> None:
         self._apply(f"grasp on #{obj}", lambda l: edits.add_grasp(l, obj, grasp))
@@ -603,6 +644,13 @@ class AnnotatePanel:
         if wait:
             thread.join()
         return thread
+
+    def _remove_targets(self) -> None:
+        for _, handle in self._targets.values():
+            handle.remove()
+        for handle in self._handles.values():
+            handle.remove()
+        self._targets, self._handles = {}, {}
 
     def _clear_node(self, name: str) -> None:
         self.client.scene.add_frame(f"{ROOT}/{name}", show_axes=False).remove()
