@@ -134,6 +134,21 @@ def test_learned_head_with_the_bundled_detector(tab):
     assert {"features", "detection", "relations", "total"} <= set(result.prediction.timings_ms)
 
 
+def test_score_threshold_slider_runs_again_with_fewer_detections(tab):
+    _, session = tab
+    session.show("a-four")
+    _choose(session, "detector (bundled)", "geometric")
+    session.model.panel.threshold.value = 0.05
+    session.model.run().result(timeout=60)
+    low = session.model.result.prediction
+    session.model.panel.threshold.value = 0.9  # the slider's update runs the model again
+    session.model._worker.submit(lambda: None).result(timeout=60)
+    high = session.model.result.prediction
+    assert high is not low and len(high.object_ids) <= len(low.object_ids)
+    assert all(s > 0.9 for s in high.scores) and all(s > 0.05 for s in low.scores)
+    session.model.panel.threshold.value = 0.5
+
+
 def test_second_run_reuses_the_loaded_pipeline(app, tab):
     _, session = tab
     _choose(session, "GT boxes", "VMRN (bundled)")
