@@ -45,11 +45,13 @@ def bench_run_model(app: StackLensApp, runs: int) -> None:
         for head in HEADS:
             model.panel.detector.value = "detector (bundled)"
             model.panel.relations.value = head
-            totals, stages = [], {s: [] for s in STAGES}
+            totals, overhead, stages = [], [], {s: [] for s in STAGES}
             first = None
             for k, key in enumerate([keys[0]] + keys):
                 session.show(key)
                 probe.sync(session.client)
+                app.cache.wait_idle()  # the neighbours' prefetch is done, as after a look
+                time.sleep(0.5)
                 t0 = time.perf_counter()
                 probe.send_gui_value(uuid, True)  # the click
                 deadline = time.monotonic() + 60
@@ -64,12 +66,15 @@ def bench_run_model(app: StackLensApp, runs: int) -> None:
                     first = (arrived, timings.get("load", 0.0))
                     continue
                 totals.append(arrived)
+                overhead.append(arrived - timings["total"] / 1e3)  # all but the pipeline
                 for s in STAGES:
                     stages[s].append(timings.get(s, 0.0))
             med = statistics.median(totals)
             print(f"\nRun model, detector + {head}: first click {first[0]:.2f} s "
                   f"(of which loading {first[1] / 1e3:.2f} s); then {len(totals)} scenes: "
-                  f"median {med:.2f} s, max {max(totals):.2f} s click → all drawn")
+                  f"median {med:.2f} s, max {max(totals):.2f} s click → all drawn; "
+                  f"app overhead (everything but Pipeline.predict) median "
+                  f"{statistics.median(overhead):.2f} s")
             print("  stages (median ms): " + " · ".join(
                 f"{s} {statistics.median(v):.0f}" for s, v in stages.items()))
     finally:
