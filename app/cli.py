@@ -13,7 +13,10 @@ from pathlib import Path
 def _cmd_serve(args: argparse.Namespace) -> int:
     from .server import serve
 
-    serve(args.scenes, host=args.host, port=args.port, user=args.user)
+    if args.models is not None and not args.models.is_dir():
+        print(f"stacklens serve: --models {args.models}: not a folder", file=sys.stderr)
+        return 2
+    serve(args.scenes, host=args.host, port=args.port, user=args.user, models=args.models)
     return 0
 
 
@@ -274,6 +277,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder of scenes (default: the bundled sample scenes)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--models", type=Path, default=None,
+                   help="folder of further checkpoints (*.pt) offered in the Model tab")
     p.add_argument("--user", default=None,
                    help="your name, written as updated_by into the labels you edit")
     p.set_defaults(func=_cmd_serve)

@@ -11,8 +11,11 @@ import viser
 
 from annotator import Store
 
+from models.catalog import find_models
+
 from .access import AccessPolicy, install
 from .editors import EditorRegistry
+from .model_panel import ModelServices
 from .scene_cache import SceneCache
 from .session import ClientSession
 
@@ -27,11 +30,12 @@ class StackLensApp:
     a ClientSession (scene shown, layer toggles, camera)."""
 
     def __init__(self, scenes: Path, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-                 verbose: bool = False, token: str | None = None,
-                 user: str | None = None) -> None:
+                 verbose: bool = False, user: str | None = None,
+                 models: Path | None = None, token: str | None = None) -> None:
         self.store = Store(scenes)  # FormatError when the folder does not exist
         self.cache = SceneCache(self.store)
         self.editors = EditorRegistry(self.store, user)  # one editor per open scene, all tabs
+        self.models = ModelServices(find_models(models))  # shared by all tabs
         self._sessions: dict[int, ClientSession] = {}
         self._lock = threading.Lock()
         self.server = viser.ViserServer(host=host, port=port, label="StackLens", verbose=verbose)
@@ -87,7 +91,8 @@ class StackLensApp:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         try:
-            session = ClientSession(client, self.store, self.cache, self.editors)
+            session = ClientSession(client, self.store, self.cache, self.editors,
+                                    models=self.models)
         except Exception as exc:  # e.g. the scene folder vanished: say so, keep serving
             log.exception("cannot open a tab for client %s", client.client_id)
             client.add_notification("StackLens cannot open this tab", str(exc), color="red")
@@ -100,7 +105,7 @@ class StackLensApp:
         with self._lock:
             session = self._sessions.pop(client.client_id, None)
         if session is not None:
-            session.annotate.close()
+            session.close()
 
     def _set_initial_camera(self) -> None:
         """Frame the first scene for every new tab (before the tab reports its own camera)."""
@@ -118,15 +123,18 @@ class StackLensApp:
 
 
 def serve(scenes: Path | None = None, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-          block: bool = True, user: str | None = None) -> StackLensApp:
+          block: bool = True, user: str | None = None,
+          models: Path | None = None) -> StackLensApp:
     """Start StackLens on ``scenes`` (default: the bundled sample scenes) and print its URL.
     With ``block`` it serves until interrupted (Ctrl+C); otherwise it returns the running app."""
     if scenes is None:
         import sample_scenes
 
         scenes = sample_scenes.path()
-    app = StackLensApp(Path(scenes), host=host, port=port, user=user)
+    app = StackLensApp(Path(scenes), host=host, port=port, user=user, models=models)
     print(f"StackLens is serving {len(app.store.keys())} scene(s) from {app.store.root}")
+    for problem in app.models.catalog.problems:
+        print(f"warning: {problem}")
     if app.access.token:
         print(f"warning: {host} is not a loopback address: anyone who can reach this machine "
               "and has the token below can read and edit these labels, over plain http "

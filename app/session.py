@@ -14,12 +14,16 @@ import threading
 import viser
 
 from annotator import FormatError, Store
+from models.catalog import find_models
 
 from .annotate_panel import AnnotatePanel
 from .browsing import neighbours, step_key
 from .editors import EditorRegistry
 from .images_panel import ImagesPanel
 from .layers_panel import COLOR_MODE_LABELS, LayersPanel
+from .evaluate_panel import EvaluatePanel, EvaluateTab
+from .model_assist import AssistPanel, ModelAssist
+from .model_panel import DIFF, ModelPanel, ModelServices, ModelTab
 from .scene_cache import SceneCache
 from .scene_layers import LayerState, SceneLayers
 from .scene_view import Framing, FrustumView, same_viewpoint
@@ -34,7 +38,8 @@ IMAGES_PANEL_WIDTH = 320  # CSS pixels
 
 class ClientSession:
     def __init__(self, client: viser.ClientHandle, store: Store, cache: SceneCache,
-                 editors: EditorRegistry | None = None) -> None:
+                 editors: EditorRegistry | None = None,
+                 models: ModelServices | None = None) -> None:
         self.client = client
         self.store = store
         self.cache = cache
@@ -54,7 +59,17 @@ class ClientSession:
             self.scenes = ScenesPanel(gui, self._keys)
             self.workflow = WorkflowPanel(gui)
         annotate_tab = tabs.add_tab("Annotate", viser.Icon.PENCIL)
-        # Later panels (Model, Robot, Evaluate) become further tabs here.
+        self.editors = editors or EditorRegistry(store, watch_interval=None)
+        models = models or ModelServices(find_models())
+        with tabs.add_tab("Model", viser.Icon.BRAIN):
+            self.model = ModelTab(client, store, cache, models, lambda: self.current_key,
+                                  ModelPanel(gui, models.catalog))
+            self.assist = ModelAssist(client, self.model, self.editors, self.open_and_run,
+                                      AssistPanel(gui))
+        with tabs.add_tab("Evaluate", viser.Icon.CHART_BAR):
+            self.evaluate = EvaluateTab(client, store, models, self.model.chosen_models,
+                                        self.open_with_diff, EvaluatePanel(gui, str(store.root)))
+        # Later panels (Robot) become further tabs here.
         state = LayerState()
         self.layers_panel = LayersPanel(gui, state)
         images = gui.add_panel()
@@ -63,7 +78,6 @@ class ClientSession:
         images.dock_left()
         images.set_width(IMAGES_PANEL_WIDTH)
         self.layers = SceneLayers(client.scene, state)
-        self.editors = editors or EditorRegistry(store, watch_interval=None)
         with annotate_tab:
             self.annotate = AnnotatePanel(client, self.editors, cache, self.layers, self.images,
                                           on_view=self._labels_changed)
@@ -99,6 +113,7 @@ class ClientSession:
                 self._shown_from = view.frustum
             self.annotate.show(key, view)
             self.last_error = None
+        self.model.scene_shown(key)
         self.cache.prefetch(neighbours(self._keys, key))
         return True
 
@@ -130,6 +145,25 @@ class ClientSession:
                 self._show_empty()
         finally:
             self.started.set()
+
+    def open_and_run(self, key: str) -> None:
+        """Show scene ``key`` and run the chosen models on it."""
+        if self.show(key):
+            self.model.run(key)
+
+    def open_with_diff(self, key: str) -> None:
+        """Show scene ``key`` and run the chosen models on it, drawn as a diff against the
+        labels (a scene picked from the Evaluate tab)."""
+        if self.show(key):
+            self.model.set_mode(DIFF)
+            self.model.run(key)
+
+    def close(self) -> None:
+        """The tab went away: stop its background work."""
+        self.annotate.close()
+        self.model.close()
+        self.assist.close()
+        self.evaluate.close()
 
     def set_layer(self, layer: str, visible: bool) -> None:
         with self._lock:

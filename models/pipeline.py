@@ -110,8 +110,10 @@ class Pipeline:
         self.categories = config.categories if config else None
 
     @torch.no_grad()
-    def predict(self, scene: Scene, labels: Labels | None = None) -> Prediction:
-        """Predict on ``scene``; with no detector, ``labels`` supplies the boxes."""
+    def predict(self, scene: Scene, labels: Labels | None = None,
+                score_threshold: float = SCORE_THRESHOLD) -> Prediction:
+        """Predict on ``scene``; with no detector, ``labels`` supplies the boxes. Detections
+        scoring at most ``score_threshold`` are dropped before the relation stage."""
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         features = image_size = None
@@ -131,9 +133,9 @@ class Pipeline:
             timings["features"] = (time.perf_counter() - t0) * 1e3
         t = time.perf_counter()
         if self.segmenter is not None:
-            objects = self._segment(rgb, depth, scene)
+            objects = self._segment(rgb, depth, scene, score_threshold)
         elif self.detector is not None:
-            objects = self._detect(images, features, img.shape[1:])
+            objects = self._detect(images, features, img.shape[1:], score_threshold)
         else:
             if labels is None:
                 raise ValueError("a pipeline without a detector needs the scene's labels for boxes")
@@ -161,7 +163,7 @@ class Pipeline:
                           tree.pair_labels, tree.graph, order, timings, tree.dropped,
                           objects.all_detections, objects.instance_image)
 
-    def _detect(self, images, features, original_size) -> Objects:
+    def _detect(self, images, features, original_size, score_threshold: float) -> Objects:
         det = self.detector
         proposals, _ = det.rpn(images, features)
         out, _ = det.roi_heads(features, proposals, images.image_sizes)
@@ -169,27 +171,32 @@ class Pipeline:
         boxes = out["boxes"].numpy().astype(np.float64)
         scores = out["scores"].numpy()
         cats = [self.detector_config.categories[int(k) - 1] for k in out["labels"]]
-        keep = scores > SCORE_THRESHOLD
+        keep = scores > score_threshold
         return Objects(boxes[keep], scores[keep], [c for c, k in zip(cats, keep) if k],
                        list(range(1, int(keep.sum()) + 1)), None, None, (boxes, scores, cats))
 
-    def _segment(self, rgb: np.ndarray, depth: np.ndarray, scene: Scene) -> Objects:
-        """Every segmented instance is an object (the foreground map decided that); its score
-        is its category's probability. For mAP each instance also counts as a detection of its
-        second most likely category at that probability."""
+    def _segment(self, rgb: np.ndarray, depth: np.ndarray, scene: Scene,
+                 score_threshold: float) -> Objects:
+        """Each segmented instance whose category probability (its score) is above
+        ``score_threshold`` is an object. For mAP every instance also counts as a detection of
+        its first and second most likely categories at their probabilities."""
         cfg = self.segmenter.config
         semantic, boundary = segment(self.segmenter, rgb, depth, scene.camera)
-        found = instances_from_maps(semantic, boundary, cfg.boundary_threshold)
+        every = instances_from_maps(semantic, boundary, cfg.boundary_threshold)
         h, w = semantic.shape[1:]
         sx, sy = scene.camera.width / w, scene.camera.height / h
-        boxes = np.array([mask_box(i.mask, sx, sy) for i in found], dtype=np.float64).reshape(-1, 4)
+        every_boxes = np.array([mask_box(i.mask, sx, sy) for i in every],
+                               dtype=np.float64).reshape(-1, 4)
+        guesses = [(k, int(c)) for k, i in enumerate(every)
+                   for c in np.argsort(i.class_probs)[::-1][:2]]
+        all_boxes = every_boxes[[k for k, _ in guesses]].reshape(-1, 4)
+        all_scores = np.array([float(every[k].class_probs[c]) for k, c in guesses])
+        all_cats = [cfg.categories[c] for _, c in guesses]
+        keep = [k for k, i in enumerate(every) if i.score > score_threshold]
+        found = [every[k] for k in keep]
+        boxes = every_boxes[keep]
         scores = np.array([i.score for i in found])
         cats = [cfg.categories[i.category] for i in found]
-        second = [int(np.argsort(i.class_probs)[-2]) for i in found] if len(cfg.categories) > 1 \
-            else []
-        all_boxes = np.concatenate([boxes, boxes[:len(second)]])
-        all_scores = np.concatenate([scores, [i.class_probs[k] for i, k in zip(found, second)]])
-        all_cats = cats + [cfg.categories[k] for k in second]
         image = instance_image(found, (scene.camera.height, scene.camera.width))
         ids = list(range(1, len(found) + 1))
         return Objects(boxes, scores, cats, ids, ids, image, (all_boxes, all_scores, all_cats))
