@@ -1,0 +1,51 @@
+"""``stacklens eval grasps``: top-1 grasp rectangle accuracy per image and per object.
+
+Image level: the best rectangle of the image matches any ground-truth rectangle of the image.
+Object level: each object with ground-truth grasps is scored on its own top-1 (the grasps whose
+centre lies on its instance mask, or its best pixel), against its own rectangles.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from annotator import Store
+
+from .geometric import usable_instance_image
+from .grasp_metrics import matches_any
+from .grasp_predict import GraspPredictor
+
+
+def evaluate_grasps(store: Store, predictor: GraspPredictor, limit: int | None = None,
+                    progress: bool = True) -> dict:
+    keys = store.keys()[:limit] if limit else store.keys()
+    image_hits = object_hits = n_images = n_objects = 0
+    total_ms = 0.0
+    for key in tqdm(keys, desc="eval grasps", unit="scene", file=sys.stderr, disable=not progress):
+        scene, labels = store.load(key)
+        labelled = [o for o in labels.objects if o.grasps]
+        if not labelled:
+            continue
+        boxes = np.array([o.bbox for o in labels.objects], dtype=np.float64).reshape(-1, 4)
+        instance_ids = [o.instance for o in labels.objects]
+        instances = usable_instance_image(scene, instance_ids)
+        rgb = scene.rgb() if predictor.config.input == "rgbd" else None
+        depth = scene.depth_m()
+        t = time.perf_counter()
+        pred = predictor.predict(rgb, depth, None, boxes, labels.object_ids, instances, instance_ids)
+        total_ms += (time.perf_counter() - t) * 1e3
+        n_images += 1
+        top = pred.top1
+        image_hits += matches_any(top.rect if top else None, [g for o in labelled for g in o.grasps])
+        for o in labelled:
+            n_objects += 1
+            mine = pred.top1_of(o.id)
+            object_hits += matches_any(mine.rect if mine else None, o.grasps)
+    return {"accuracy_image": image_hits / n_images if n_images else None,
+            "accuracy_object": object_hits / n_objects if n_objects else None,
+            "n": n_images, "n_objects": n_objects,
+            "ms_per_image": total_ms / n_images if n_images else None,
+            "arch": predictor.config.arch}

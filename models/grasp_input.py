@@ -1,0 +1,120 @@
+"""The grasp networks' input: a square crop of the scene resampled to the network size.
+
+The crop is the union of the objects' boxes (ground truth or detections) grown by a margin, so
+objects fill the small CPU-sized input. Rectangles move between image and network pixels with
+the crop's similarity transform (network = (image − origin) · scale).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from annotator import Grasp
+
+MIN_CROP_PX = 64.0  # a crop never zooms in further than this many image pixels
+DEPTH_GAIN = 10.0  # centred depth in decimetres: a few centimetres of relief ≈ 0.3
+RGB_MEAN = 0.5
+
+
+@dataclass(frozen=True)
+class CropWindow:
+    """Square window of ``side`` image pixels with its top-left corner at (x0, y0), resampled
+    to ``size`` network pixels."""
+
+    x0: float
+    y0: float
+    side: float
+    size: int
+
+    @property
+    def scale(self) -> float:
+        return self.size / self.side
+
+    def to_network(self, g: Grasp) -> Grasp:
+        s = self.scale
+        return Grasp((g.cx - self.x0) * s, (g.cy - self.y0) * s, g.w * s, g.h * s, g.theta_deg)
+
+    def to_image(self, g: Grasp) -> Grasp:
+        s = self.scale
+        return Grasp(g.cx / s + self.x0, g.cy / s + self.y0, g.w / s, g.h / s, g.theta_deg)
+
+    def affine(self) -> np.ndarray:
+        """2×3 image → network matrix for cv2.warpAffine (pixel centres at integers)."""
+        s = self.scale
+        return np.array([[s, 0.0, -self.x0 * s], [0.0, s, -self.y0 * s]])
+
+    def jittered(self, rng: np.random.Generator, zoom: float = 0.15, shift: float = 0.1
+                 ) -> "CropWindow":
+        """Training augmentation: scale the side by 1 ± ``zoom`` and move by ± ``shift`` sides."""
+        side = self.side * rng.uniform(1 - zoom, 1 + zoom)
+        cx = self.x0 + self.side / 2 + rng.uniform(-shift, shift) * self.side
+        cy = self.y0 + self.side / 2 + rng.uniform(-shift, shift) * self.side
+        return CropWindow(cx - side / 2, cy - side / 2, side, self.size)
+
+
+def scene_crop(boxes: np.ndarray, image_size: tuple[int, int], size: int, margin: float = 0.15
+               ) -> CropWindow:
+    """The square window around the union of ``boxes`` (n, 4) grown by ``margin``; the whole
+    image (its longer side) when there are no boxes."""
+    h, w = image_size
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    boxes = boxes[np.isfinite(boxes).all(axis=1)]
+    if len(boxes) == 0:
+        side = float(max(h, w))
+        return CropWindow((w - side) / 2, (h - side) / 2, side, size)
+    x1, y1 = boxes[:, 0].min(), boxes[:, 1].min()
+    x2, y2 = boxes[:, 2].max(), boxes[:, 3].max()
+    side = max(x2 - x1, y2 - y1, MIN_CROP_PX) * (1 + 2 * margin)
+    return CropWindow((x1 + x2) / 2 - side / 2, (y1 + y2) / 2 - side / 2, float(side), size)
+
+
+def valid_depth(depth_m: np.ndarray) -> np.ndarray:
+    return np.isfinite(depth_m) & (depth_m > 0)
+
+
+def network_input(rgb: np.ndarray | None, depth_m: np.ndarray, window: CropWindow,
+                  kind: str) -> np.ndarray:
+    """(C, S, S) float32: depth alone ("depth") or RGB then depth ("rgbd"). Depth is centred
+    on the crop's mean and missing readings (0, NaN) take the crop's farthest valid depth, so
+    holes look like background rather than like a deep pit; a crop with no valid depth is 0."""
+    S = window.size
+    M = window.affine()
+    d = np.where(valid_depth(depth_m), depth_m, np.nan).astype(np.float32)
+    d = cv2.warpAffine(d, M, (S, S), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                       borderValue=float("nan"))
+    ok = np.isfinite(d)
+    if ok.any():
+        d = np.where(ok, d, d[ok].max())
+        d = np.clip((d - d.mean()) * DEPTH_GAIN, -1.5, 1.5)
+    else:
+        d = np.zeros((S, S), np.float32)
+    channels = [d.astype(np.float32)]
+    if kind == "rgbd":
+        if rgb is None:
+            raise ValueError("RGB-D input needs an RGB image")
+        c = cv2.warpAffine(np.ascontiguousarray(rgb), M, (S, S), flags=cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        channels = [*(c.astype(np.float32).transpose(2, 0, 1) / 255.0 - RGB_MEAN), channels[0]]
+    elif kind != "depth":
+        raise ValueError(f"input kind: expected 'depth' or 'rgbd', got {kind!r}")
+    return np.stack(channels).astype(np.float32)
+
+
+def augment(x: np.ndarray, target: np.ndarray, k: int, flip: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Rotate input and target maps by ``k`` quarter turns and optionally mirror them. The
+    angle maps follow inside the grasps: a mirror negates sin 2θ; a quarter turn adds 180° to
+    2θ (negates both). The background keeps the targets' angle 0."""
+    if flip:
+        x, target = x[..., ::-1], target[..., ::-1]
+    if k % 4:
+        x, target = np.rot90(x, k, axes=(1, 2)), np.rot90(target, k, axes=(1, 2))
+    x, t = np.ascontiguousarray(x), np.ascontiguousarray(target).copy()
+    inside = t[0] > 0
+    if flip:
+        t[2][inside] = -t[2][inside]
+    if k % 2:
+        t[1][inside] = -t[1][inside]
+        t[2][inside] = -t[2][inside]
+    return x, t

@@ -1,0 +1,188 @@
+"""Grasp prediction on a scene: network maps → rectangles → per object, lifted to 3D.
+
+Each rectangle belongs to the object under its centre (the instance mask with ground-truth
+objects; otherwise the smallest box containing it, as for detections). An object that no
+quality peak falls on still gets its best pixel (``from_peak`` False), so every visible object
+has a top-1 grasp to show and to score.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from annotator import Camera, Grasp
+
+from .checkpoint import CheckpointError, load_checkpoint, load_state_strict
+from .grasp_input import CropWindow, network_input, scene_crop
+from .grasp_maps import GraspMaps, PostprocessConfig, detect_grasps, grasp_at, postprocess
+from .grasp_nets import ARCHS, GraspNetConfig, build_grasp_net
+from .grasp_pose import GraspLiftError, GripperPose, lift_grasp
+from .loading import CHECKPOINT_DIR
+
+GRASPS_PER_OBJECT = 3
+
+
+def bundled_grasp_net(name: str) -> Path:
+    return CHECKPOINT_DIR / f"{name}.pt"
+
+
+def load_grasp_net(path: Path | str) -> tuple[torch.nn.Module, GraspNetConfig, dict]:
+    """A grasp checkpoint by path, or a bundled one by arch name ("grconvnet", "ggcnn")."""
+    path = bundled_grasp_net(str(path)) if str(path) in ARCHS else Path(path)
+    ckpt = load_checkpoint(path, "grasps")
+    try:
+        config = GraspNetConfig(**ckpt.config)
+        model = build_grasp_net(config)
+    except (TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: config: does not describe a grasp network ({exc})") from None
+    load_state_strict(model, ckpt, path)
+    return model.eval(), config, ckpt.metadata
+
+
+@dataclass
+class PredictedGrasp:
+    rect: Grasp  # image pixels
+    quality: float
+    object_id: int | None  # None: the centre lies on no object
+    from_peak: bool = True  # False: the object's best pixel, below the peak threshold
+    pose: GripperPose | None = None
+    lift_error: str | None = None
+
+    def to_dict(self) -> dict:
+        r = self.rect
+        return {"rect": {"cx": round(r.cx, 2), "cy": round(r.cy, 2), "w": round(r.w, 2),
+                         "h": round(r.h, 2), "theta_deg": round(r.theta_deg, 2)},
+                "quality": round(self.quality, 4), "object": self.object_id,
+                "from_peak": self.from_peak,
+                "pose": self.pose.to_dict() if self.pose is not None else None,
+                **({"lift_error": self.lift_error} if self.lift_error else {})}
+
+
+@dataclass
+class GraspPrediction:
+    grasps: list[PredictedGrasp]  # every quality peak, best first
+    per_object: dict[int, list[PredictedGrasp]]  # best first; [] when the object is not visible
+    window: CropWindow
+    maps: GraspMaps  # network resolution, post-processed
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def top1(self) -> PredictedGrasp | None:
+        return self.grasps[0] if self.grasps else None
+
+    def top1_of(self, object_id: int) -> PredictedGrasp | None:
+        found = self.per_object.get(object_id) or []
+        return found[0] if found else None
+
+    def to_dict(self) -> dict:
+        return {str(k): [g.to_dict() for g in v] for k, v in self.per_object.items()}
+
+
+class GraspPredictor:
+    """A grasp network with its input cropping and reference post-processing."""
+
+    def __init__(self, model: torch.nn.Module, config: GraspNetConfig,
+                 post: PostprocessConfig = PostprocessConfig(), approach: str = "table") -> None:
+        self.model, self.config, self.post, self.approach = model.eval(), config, post, approach
+
+    @classmethod
+    def load(cls, path: Path | str = "grconvnet", **kwargs) -> "GraspPredictor":
+        model, config, _ = load_grasp_net(path)
+        return cls(model, config, **kwargs)
+
+    @torch.no_grad()
+    def maps(self, rgb: np.ndarray | None, depth_m: np.ndarray, window: CropWindow) -> GraspMaps:
+        x = network_input(rgb, depth_m, window, self.config.input)
+        out = self.model(torch.from_numpy(x)[None])[0].numpy()
+        return postprocess(out, self.post, self.config.max_width_px)
+
+    def predict(self, rgb: np.ndarray | None, depth_m: np.ndarray, camera: Camera | None,
+                boxes: np.ndarray, object_ids: list[int], instances: np.ndarray | None = None,
+                instance_ids: list[int | None] | None = None) -> GraspPrediction:
+        """Grasps for the objects ``object_ids`` with ``boxes`` (n, 4); ``instances`` (an
+        instance image) and ``instance_ids`` assign them by mask instead of by box. With a
+        camera, every kept grasp is lifted to a 3D pose."""
+        t0 = time.perf_counter()
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        depth_m = np.asarray(depth_m, dtype=np.float32)
+        window = scene_crop(boxes, depth_m.shape, self.config.input_size, self.config.crop_margin)
+        maps = self.maps(rgb, depth_m, window)
+        t_net = time.perf_counter()
+        owner = _owner_image(depth_m.shape, boxes, object_ids, instances, instance_ids)
+        found = [PredictedGrasp(window.to_image(g), q, None) for g, q in detect_grasps(maps, self.post)]
+        for g in found:
+            g.object_id = _owner_at(owner, g.rect)
+        if not found:  # nothing above the threshold: the best pixel is still the top-1
+            r, c = np.unravel_index(int(np.argmax(maps.quality)), maps.quality.shape)
+            found = [PredictedGrasp(window.to_image(grasp_at(maps, r, c)), float(maps.quality[r, c]),
+                                    None, from_peak=False)]
+            found[0].object_id = _owner_at(owner, found[0].rect)
+        per_object: dict[int, list[PredictedGrasp]] = {}
+        for oid in object_ids:
+            mine = [g for g in found if g.object_id == oid][:GRASPS_PER_OBJECT]
+            if not mine:
+                best = _best_pixel_on(maps, window, owner == oid)
+                if best is not None:
+                    mine = [PredictedGrasp(best[0], best[1], oid, from_peak=False)]
+            per_object[oid] = mine
+        if camera is not None:
+            for g in {id(g): g for gs in [found, *per_object.values()] for g in gs}.values():
+                try:
+                    g.pose = lift_grasp(g.rect, depth_m, camera, self.approach)
+                except GraspLiftError as exc:
+                    g.lift_error = str(exc)
+        t1 = time.perf_counter()
+        return GraspPrediction(found, per_object, window, maps,
+                               {"network": (t_net - t0) * 1e3, "grasps": (t1 - t0) * 1e3})
+
+
+def _owner_image(shape: tuple[int, int], boxes: np.ndarray, object_ids: list[int],
+                 instances: np.ndarray | None, instance_ids: list[int | None] | None) -> np.ndarray:
+    """(H, W) object id per pixel, 0 = none: from the instance masks when every object has one,
+    else from the boxes (a pixel in several boxes goes to the smallest)."""
+    owner = np.zeros(shape, np.int64)
+    if instances is not None and instance_ids is not None and all(i is not None for i in instance_ids):
+        for oid, inst in zip(object_ids, instance_ids):
+            owner[instances == inst] = oid
+        return owner
+    h, w = shape
+    order = np.argsort([-(b[2] - b[0]) * (b[3] - b[1]) for b in boxes], kind="stable")
+    for k in order:  # largest first, so smaller boxes overwrite
+        x1, y1, x2, y2 = boxes[k]
+        if not np.isfinite(boxes[k]).all():
+            continue
+        owner[max(int(np.ceil(y1)), 0):min(int(np.ceil(y2)), h),
+              max(int(np.ceil(x1)), 0):min(int(np.ceil(x2)), w)] = object_ids[k]
+    return owner
+
+
+def _owner_at(owner: np.ndarray, g: Grasp) -> int | None:
+    x, y = int(round(g.cx)), int(round(g.cy))
+    h, w = owner.shape
+    if 0 <= x < w and 0 <= y < h and owner[y, x] > 0:
+        return int(owner[y, x])
+    return None
+
+
+def _best_pixel_on(maps: GraspMaps, window: CropWindow, mask: np.ndarray) -> tuple[Grasp, float] | None:
+    """The object's highest-quality pixel inside the crop, or None when none of it is there."""
+    if not mask.any():
+        return None
+    S = window.size
+    m = cv2.warpAffine(mask.astype(np.uint8), window.affine(), (S, S), flags=cv2.INTER_NEAREST,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    if not m.any():  # smaller than a network pixel: its centre pixel
+        ys, xs = np.nonzero(mask)
+        g = window.to_network(Grasp(float(xs.mean()), float(ys.mean()), 1, 1, 0))
+        r, c = int(round(g.cy)), int(round(g.cx))
+        if not (0 <= r < S and 0 <= c < S):
+            return None
+        m[r, c] = True
+    q = np.where(m, maps.quality, -np.inf)
+    r, c = np.unravel_index(int(np.argmax(q)), q.shape)
+    return window.to_image(grasp_at(maps, r, c)), float(maps.quality[r, c])

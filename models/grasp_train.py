@@ -1,0 +1,133 @@
+"""``stacklens train grasps``: GR-ConvNet or GG-CNN on the grasp rectangles of labelled scenes.
+
+Adam, batch 8 (reference), targets as reference/grasp-nets.md; augmentation by crop zoom and
+shift, quarter turns and mirroring. Deterministic given the seed and resumable like the other
+training commands (models.train): a state file next to the output is written every epoch.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from annotator import Grasp, Store
+
+from .grasp_input import CropWindow, augment, network_input, scene_crop
+from .grasp_maps import grasp_targets
+from .grasp_nets import GraspNetConfig, build_grasp_net, grasp_loss
+from .train import TrainReport, _finish, _resume, _save_final, _save_state, seed_everything
+
+JITTER_EXTENT = 1.45  # stored region around the crop: room for the largest zoom and shift
+
+
+@dataclass
+class GraspSample:
+    """One scene's training material, cut to the region that jittered crops can reach."""
+
+    key: str
+    rgb: np.ndarray | None  # (h, w, 3) uint8 region, None for depth-only networks
+    depth_m: np.ndarray  # (h, w) float32 region
+    window: CropWindow  # the scene crop, in region coordinates
+    grasps: list[Grasp]  # region coordinates
+
+
+def load_grasp_sample(store: Store, key: str, config: GraspNetConfig) -> GraspSample | None:
+    """The scene's sample, or None when it has no grasp labels."""
+    scene, labels = store.load(key)
+    grasps = [g for o in labels.objects for g in o.grasps]
+    if not grasps:
+        return None
+    boxes = np.array([o.bbox for o in labels.objects], dtype=np.float64).reshape(-1, 4)
+    depth = scene.depth_m()
+    win = scene_crop(boxes, depth.shape, config.input_size, config.crop_margin)
+    half = win.side * JITTER_EXTENT / 2
+    cx, cy = win.x0 + win.side / 2, win.y0 + win.side / 2
+    h, w = depth.shape
+    x0, y0 = max(int(cx - half), 0), max(int(cy - half), 0)
+    x1, y1 = min(int(np.ceil(cx + half)), w), min(int(np.ceil(cy + half)), h)
+    rgb = scene.rgb()[y0:y1, x0:x1].copy() if config.input == "rgbd" else None
+    shift = lambda g: Grasp(g.cx - x0, g.cy - y0, g.w, g.h, g.theta_deg)  # noqa: E731
+    return GraspSample(key, rgb, depth[y0:y1, x0:x1].copy(),
+                       CropWindow(win.x0 - x0, win.y0 - y0, win.side, win.size),
+                       [shift(g) for g in grasps])
+
+
+def load_grasp_samples(data: Path, config: GraspNetConfig) -> list[GraspSample]:
+    store = Store(data)
+    samples = [load_grasp_sample(store, k, config)
+               for k in tqdm(store.keys(), desc="load grasps", unit="scene", file=sys.stderr)]
+    samples = [s for s in samples if s is not None]
+    if not samples:
+        raise ValueError(f"{data}: no scene has grasp labels (labels.json objects[].grasps); "
+                         f"run `stacklens label-grasps {data}` first")
+    return samples
+
+
+def training_pair(s: GraspSample, config: GraspNetConfig, rng: np.random.Generator | None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """(input, target) of one sample; augmented when ``rng`` is given."""
+    win = s.window.jittered(rng) if rng is not None else s.window
+    x = network_input(s.rgb, s.depth_m, win, config.input)
+    S = config.input_size
+    t = grasp_targets([win.to_network(g) for g in s.grasps], (S, S), config.max_width_px)
+    if rng is not None:
+        x, t = augment(x, t, int(rng.integers(4)), bool(rng.integers(2)))
+    return x, t
+
+
+def fit_grasp_net(samples: list[GraspSample], config: GraspNetConfig, out: Path, epochs: int,
+                  seed: int = 0, lr: float = 1e-3, batch_size: int = 8, data: Path | str = "",
+                  command: str = "", limit_minutes: float | None = None, augmentation: bool = True,
+                  progress: bool = True) -> TrainReport:
+    gen = seed_everything(seed)
+    net = build_grasp_net(config)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs))
+    start_epoch, history = _resume(out, net, opt, sched, gen)
+    t0 = time.perf_counter()
+    for epoch in range(start_epoch, epochs):
+        net.train()
+        rng = np.random.default_rng([seed, epoch]) if augmentation else None  # resumable
+        order = torch.randperm(len(samples), generator=gen).tolist()
+        running: list[float] = []
+        bar = tqdm(range(0, len(order), batch_size), desc=f"{config.arch} epoch {epoch + 1}/{epochs}",
+                   file=sys.stderr, disable=not progress)
+        for start in bar:
+            pairs = [training_pair(samples[i], config, rng) for i in order[start:start + batch_size]]
+            x = torch.from_numpy(np.stack([p[0] for p in pairs]))
+            y = torch.from_numpy(np.stack([p[1] for p in pairs]))
+            loss = grasp_loss(net(x), y, config.arch)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            running.append(float(loss.detach()))
+            bar.set_postfix(loss=f"{np.mean(running[-20:]):.4f}")
+        sched.step()
+        history.append(float(np.mean(running)))
+        _save_state(out, {"model": net.state_dict(), "optimizer": opt.state_dict(),
+                          "scheduler": sched.state_dict(), "generator": gen.get_state(),
+                          "torch_rng": torch.get_rng_state(), "epoch": epoch + 1, "history": history})
+        _save_final(out, "grasps", config.to_dict(), net, Path(data), command, seed, history,
+                    time.perf_counter() - t0, epoch + 1, {"n_scenes": len(samples)})
+        if limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes:
+            print(f"stopping after epoch {epoch + 1}: time limit of {limit_minutes} min reached",
+                  file=sys.stderr)
+            break
+    _finish(out, 0, len(history), epochs)
+    return TrainReport(out, len(history), time.perf_counter() - t0,
+                       history[-1] if history else 0.0, history)
+
+
+def train_grasps(data: Path, out: Path, arch: str = "grconvnet", epochs: int = 30, seed: int = 0,
+                 channels: int = 16, input_size: int = 160, lr: float = 1e-3, command: str = "",
+                 limit_minutes: float | None = None) -> TrainReport:
+    config = GraspNetConfig(arch=arch, channels=channels, input_size=input_size)
+    build_grasp_net(config)  # an unknown arch fails before the data is read
+    samples = load_grasp_samples(data, config)
+    return fit_grasp_net(samples, config, out, epochs, seed, lr, data=data, command=command,
+                         limit_minutes=limit_minutes)
