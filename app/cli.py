@@ -60,6 +60,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.what == "grasps":
+        return _train_grasps(args)
     if args.what == "detector":
         report = train_detector(args.data, args.out, input_kind=args.input, epochs=args.epochs,
                                 seed=args.seed, command=_command_line(),
@@ -67,7 +69,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
         reports = [report]
     else:
         detector = args.detector or bundled("detector")
-        archs = ("vmrn", "gvmrn", "gsaged") if args.arch == "all" else (args.arch,)
+        arch = args.arch or "vmrn"
+        if arch not in ("vmrn", "gvmrn", "gsaged", "all"):
+            print(f"stacklens train relations: --arch {arch} is a grasp network", file=sys.stderr)
+            return 2
+        archs = ("vmrn", "gvmrn", "gsaged") if arch == "all" else (arch,)
         if len(archs) > 1:
             args.out.mkdir(parents=True, exist_ok=True)
         outs = {a: args.out / f"{a}.pt" if len(archs) > 1 else args.out for a in archs}
@@ -77,6 +83,45 @@ def _cmd_train(args: argparse.Namespace) -> int:
     for report in reports:
         print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} "
               f"min, final loss {report.final_loss:.4f}")
+    return 0
+
+
+def _train_grasps(args: argparse.Namespace) -> int:
+    from models.grasp_nets import ARCHS
+    from models.grasp_train import train_grasps
+
+    arch = args.arch or "grconvnet"
+    if arch not in ARCHS:
+        print(f"stacklens train grasps: --arch: expected one of {', '.join(ARCHS)}", file=sys.stderr)
+        return 2
+    try:
+        report = train_grasps(args.data, args.out, arch=arch, epochs=args.epochs, seed=args.seed,
+                              channels=args.channels, input_size=args.input_size,
+                              command=_command_line(), limit_minutes=args.limit_minutes)
+    except ValueError as exc:  # no grasp labels in the data
+        print(f"stacklens train grasps: {exc}", file=sys.stderr)
+        return 1
+    print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} min, "
+          f"final loss {report.final_loss:.4f}")
+    return 0
+
+
+def _eval_grasps(args: argparse.Namespace) -> int:
+    from annotator import Store
+    from models.grasp_eval import evaluate_grasps
+    from models.grasp_predict import GraspPredictor
+
+    metrics = evaluate_grasps(Store(args.data), GraspPredictor.load(args.model or "grconvnet"),
+                              limit=args.limit)
+    fmt = lambda v: "—" if v is None else f"{100 * v:.1f} %"  # noqa: E731
+    print(f"{metrics['arch']}: top-1 accuracy per image {fmt(metrics['accuracy_image'])}, "
+          f"per object {fmt(metrics['accuracy_object'])} ({metrics['n']} images, "
+          f"{metrics['n_objects']} objects, {metrics['ms_per_image'] or 0:.1f} ms/image)")
+    if args.json:
+        from annotator.atomic import write_json_atomic
+
+        write_json_atomic(args.json, metrics)
+        print(f"wrote {args.json}")
     return 0
 
 
@@ -90,6 +135,8 @@ def _pipeline(args: argparse.Namespace):
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
+    if args.what == "grasps":
+        return _eval_grasps(args)
 
     from annotator import Store
     from models.evaluate import evaluate_relations
@@ -165,13 +212,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="index of the first scene (to shard one dataset over several runs)")
     p.set_defaults(func=_cmd_generate)
 
-    p = sub.add_parser("train", help="train the detector or a relation head on generated scenes")
-    p.add_argument("what", choices=("detector", "relations"))
+    p = sub.add_parser("train", help="train the detector, a relation head or a grasp network")
+    p.add_argument("what", choices=("detector", "relations", "grasps"))
     p.add_argument("--data", type=Path, required=True, help="folder of training scenes")
     p.add_argument("--out", type=Path, required=True, help="checkpoint to write")
-    p.add_argument("--arch", choices=("vmrn", "gvmrn", "gsaged", "all"), default="vmrn",
-                   help="relation head; 'all' trains the three on features pooled once, "
-                        "writing OUT/<arch>.pt")
+    p.add_argument("--arch", choices=("vmrn", "gvmrn", "gsaged", "all", "grconvnet", "ggcnn"),
+                   default=None,
+                   help="relation head (default vmrn; 'all' trains the three on features pooled "
+                        "once, writing OUT/<arch>.pt) or grasp network (default grconvnet)")
+    p.add_argument("--channels", type=int, default=16, help="grasps: GR-ConvNet width")
+    p.add_argument("--input-size", type=int, default=160, help="grasps: network input pixels")
     p.add_argument("--input", choices=("rgb", "rgbd"), default="rgb", help="detector input")
     p.add_argument("--detector", type=Path, default=None,
                    help="detector whose features the relation head pools (default: bundled)")
@@ -184,8 +234,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after the epoch that passes this wall time")
     p.set_defaults(func=_cmd_train)
 
-    p = sub.add_parser("eval", help="evaluate relation models with the reference metrics")
-    p.add_argument("what", choices=("relations",))
+    p = sub.add_parser("eval", help="evaluate relation or grasp models with the reference metrics")
+    p.add_argument("what", choices=("relations", "grasps"))
+    p.add_argument("--model", default=None,
+                   help="grasps: checkpoint, or bundled grconvnet (default) / ggcnn")
     p.add_argument("--data", type=Path, required=True, help="folder of labelled scenes")
     _model_options(p)
     p.add_argument("--json", type=Path, default=None, help="write the metrics here")

@@ -35,7 +35,8 @@ def evaluate_grasps(store: Store, predictor: GraspPredictor, limit: int | None =
         rgb = scene.rgb() if predictor.config.input == "rgbd" else None
         depth = scene.depth_m()
         t = time.perf_counter()
-        pred = predictor.predict(rgb, depth, None, boxes, labels.object_ids, instances, instance_ids)
+        pred = predictor.predict(rgb, depth, scene.camera, boxes, labels.object_ids, instances,
+                                 instance_ids, lift=False)
         total_ms += (time.perf_counter() - t) * 1e3
         n_images += 1
         top = pred.top1

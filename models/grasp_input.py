@@ -11,10 +11,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from annotator import Grasp
+from annotator import Camera, Grasp
 
 MIN_CROP_PX = 64.0  # a crop never zooms in further than this many image pixels
-DEPTH_GAIN = 10.0  # centred depth in decimetres: a few centimetres of relief ≈ 0.3
+HEIGHT_GAIN = 10.0  # height above the table in decimetres: objects of 2–15 cm ≈ 0.2–1.5
 RGB_MEAN = 0.5
 
 
@@ -74,32 +74,37 @@ def valid_depth(depth_m: np.ndarray) -> np.ndarray:
     return np.isfinite(depth_m) & (depth_m > 0)
 
 
-def network_input(rgb: np.ndarray | None, depth_m: np.ndarray, window: CropWindow,
-                  kind: str) -> np.ndarray:
-    """(C, S, S) float32: depth alone ("depth") or RGB then depth ("rgbd"). Depth is centred
-    on the crop's mean and missing readings (0, NaN) take the crop's farthest valid depth, so
-    holes look like background rather than like a deep pit; a crop with no valid depth is 0."""
+def height_map(depth_m: np.ndarray, camera: Camera, window: CropWindow) -> np.ndarray:
+    """(S, S) height above the table (world z, metres) of the crop's pixels; NaN where the
+    depth is missing. With an oblique camera the raw depth is dominated by the table's slope
+    across the view; the height shows the objects' relief as a top-down depth camera would."""
     S = window.size
-    M = window.affine()
     d = np.where(valid_depth(depth_m), depth_m, np.nan).astype(np.float32)
-    d = cv2.warpAffine(d, M, (S, S), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
-                       borderValue=float("nan"))
-    ok = np.isfinite(d)
-    if ok.any():
-        d = np.where(ok, d, d[ok].max())
-        d = np.clip((d - d.mean()) * DEPTH_GAIN, -1.5, 1.5)
-    else:
-        d = np.zeros((S, S), np.float32)
-    channels = [d.astype(np.float32)]
-    if kind == "rgbd":
-        if rgb is None:
-            raise ValueError("RGB-D input needs an RGB image")
-        c = cv2.warpAffine(np.ascontiguousarray(rgb), M, (S, S), flags=cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        channels = [*(c.astype(np.float32).transpose(2, 0, 1) / 255.0 - RGB_MEAN), channels[0]]
-    elif kind != "depth":
+    d = cv2.warpAffine(d, window.affine(), (S, S), flags=cv2.INTER_NEAREST,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=float("nan"))
+    n = (np.arange(S) / window.scale).astype(np.float64)
+    u, v = np.meshgrid(window.x0 + n, window.y0 + n)  # image pixel of each network pixel
+    K, T = camera.K, camera.T_world_camera
+    ray_z = T[2, 0] * (u - K[0, 2]) / K[0, 0] + T[2, 1] * (v - K[1, 2]) / K[1, 1] + T[2, 2]
+    return (d * ray_z + T[2, 3]).astype(np.float32)
+
+
+def network_input(rgb: np.ndarray | None, depth_m: np.ndarray, camera: Camera,
+                  window: CropWindow, kind: str) -> np.ndarray:
+    """(C, S, S) float32: the height channel alone ("depth") or RGB then height ("rgbd").
+    Height is in decimetres above the table; missing readings (0, NaN) read as the table."""
+    if kind not in ("depth", "rgbd"):
         raise ValueError(f"input kind: expected 'depth' or 'rgbd', got {kind!r}")
-    return np.stack(channels).astype(np.float32)
+    h = height_map(depth_m, camera, window)
+    h = np.clip(np.nan_to_num(h, nan=0.0) * HEIGHT_GAIN, -0.5, 2.0).astype(np.float32)
+    if kind == "depth":
+        return h[None]
+    if rgb is None:
+        raise ValueError("RGB-D input needs an RGB image")
+    S = window.size
+    c = cv2.warpAffine(np.ascontiguousarray(rgb), window.affine(), (S, S), flags=cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return np.concatenate([c.astype(np.float32).transpose(2, 0, 1) / 255.0 - RGB_MEAN, h[None]])
 
 
 def augment(x: np.ndarray, target: np.ndarray, k: int, flip: bool) -> tuple[np.ndarray, np.ndarray]:

@@ -108,7 +108,7 @@ def lift_grasp(g: Grasp, depth_m: np.ndarray, camera: Camera, approach: str = "t
     depth under its centre or the rectangle is degenerate."""
     if approach not in APPROACHES:
         raise ValueError(f"approach: expected one of {APPROACHES}, got {approach!r}")
-    if not (np.isfinite(g.w) and g.w > 0 and np.isfinite(g.theta_deg)):
+    if not (np.isfinite(g.w) and g.w >= 0 and np.isfinite(g.theta_deg)):
         raise GraspLiftError(f"degenerate grasp rectangle (w={g.w}, θ={g.theta_deg})")
     z = robust_depth(depth_m, g.cx, g.cy)
     K, T = camera.K, camera.T_world_camera

@@ -96,22 +96,23 @@ class GraspPredictor:
         return cls(model, config, **kwargs)
 
     @torch.no_grad()
-    def maps(self, rgb: np.ndarray | None, depth_m: np.ndarray, window: CropWindow) -> GraspMaps:
-        x = network_input(rgb, depth_m, window, self.config.input)
+    def maps(self, rgb: np.ndarray | None, depth_m: np.ndarray, camera: Camera,
+             window: CropWindow) -> GraspMaps:
+        x = network_input(rgb, depth_m, camera, window, self.config.input)
         out = self.model(torch.from_numpy(x)[None])[0].numpy()
         return postprocess(out, self.post, self.config.max_width_px)
 
-    def predict(self, rgb: np.ndarray | None, depth_m: np.ndarray, camera: Camera | None,
+    def predict(self, rgb: np.ndarray | None, depth_m: np.ndarray, camera: Camera,
                 boxes: np.ndarray, object_ids: list[int], instances: np.ndarray | None = None,
-                instance_ids: list[int | None] | None = None) -> GraspPrediction:
+                instance_ids: list[int | None] | None = None, lift: bool = True) -> GraspPrediction:
         """Grasps for the objects ``object_ids`` with ``boxes`` (n, 4); ``instances`` (an
-        instance image) and ``instance_ids`` assign them by mask instead of by box. With a
-        camera, every kept grasp is lifted to a 3D pose."""
+        instance image) and ``instance_ids`` assign them by mask instead of by box. With
+        ``lift``, every kept grasp is also lifted to a 3D pose."""
         t0 = time.perf_counter()
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         depth_m = np.asarray(depth_m, dtype=np.float32)
         window = scene_crop(boxes, depth_m.shape, self.config.input_size, self.config.crop_margin)
-        maps = self.maps(rgb, depth_m, window)
+        maps = self.maps(rgb, depth_m, camera, window)
         t_net = time.perf_counter()
         owner = _owner_image(depth_m.shape, boxes, object_ids, instances, instance_ids)
         found = [PredictedGrasp(window.to_image(g), q, None) for g, q in detect_grasps(maps, self.post)]
@@ -130,7 +131,7 @@ class GraspPredictor:
                 if best is not None:
                     mine = [PredictedGrasp(best[0], best[1], oid, from_peak=False)]
             per_object[oid] = mine
-        if camera is not None:
+        if lift:
             for g in {id(g): g for gs in [found, *per_object.values()] for g in gs}.values():
                 try:
                     g.pose = lift_grasp(g.rect, depth_m, camera, self.approach)

@@ -8,14 +8,14 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from annotator import Grasp, Store
+from annotator import Camera, Grasp, Store
 
 from .grasp_input import CropWindow, augment, network_input, scene_crop
 from .grasp_maps import grasp_targets
@@ -30,6 +30,7 @@ class GraspSample:
     """One scene's training material, cut to the region that jittered crops can reach."""
 
     key: str
+    camera: Camera  # of the region: the principal point moved with the cut
     rgb: np.ndarray | None  # (h, w, 3) uint8 region, None for depth-only networks
     depth_m: np.ndarray  # (h, w) float32 region
     window: CropWindow  # the scene crop, in region coordinates
@@ -51,8 +52,12 @@ def load_grasp_sample(store: Store, key: str, config: GraspNetConfig) -> GraspSa
     x0, y0 = max(int(cx - half), 0), max(int(cy - half), 0)
     x1, y1 = min(int(np.ceil(cx + half)), w), min(int(np.ceil(cy + half)), h)
     rgb = scene.rgb()[y0:y1, x0:x1].copy() if config.input == "rgbd" else None
+    K = scene.camera.K.copy()
+    K[0, 2] -= x0
+    K[1, 2] -= y0
+    camera = replace(scene.camera, K=K, width=x1 - x0, height=y1 - y0)
     shift = lambda g: Grasp(g.cx - x0, g.cy - y0, g.w, g.h, g.theta_deg)  # noqa: E731
-    return GraspSample(key, rgb, depth[y0:y1, x0:x1].copy(),
+    return GraspSample(key, camera, rgb, depth[y0:y1, x0:x1].copy(),
                        CropWindow(win.x0 - x0, win.y0 - y0, win.side, win.size),
                        [shift(g) for g in grasps])
 
@@ -72,7 +77,7 @@ def training_pair(s: GraspSample, config: GraspNetConfig, rng: np.random.Generat
                   ) -> tuple[np.ndarray, np.ndarray]:
     """(input, target) of one sample; augmented when ``rng`` is given."""
     win = s.window.jittered(rng) if rng is not None else s.window
-    x = network_input(s.rgb, s.depth_m, win, config.input)
+    x = network_input(s.rgb, s.depth_m, s.camera, win, config.input)
     S = config.input_size
     t = grasp_targets([win.to_network(g) for g in s.grasps], (S, S), config.max_width_px)
     if rng is not None:

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from annotator import Grasp
-from models.grasp_input import CropWindow, augment, network_input, scene_crop
+from models.grasp_input import CropWindow, augment, height_map, network_input, scene_crop
 from models.grasp_maps import detect_grasps, grasp_targets, peak_local_max, postprocess
 from models.grasp_metrics import angle_difference_deg, grasp_matches, matches_any, rectangle_iou
 from models.grasp_pose import GraspLiftError, lift_grasp, project_pose, robust_depth
@@ -123,20 +123,35 @@ def test_crop_window_round_trip_and_empty_boxes():
     assert full.side == 640 and full.y0 == -80
 
 
-def test_network_input_handles_nan_zero_and_missing_depth():
-    depth = np.full((60, 80), 0.8, np.float32)
-    depth[10:20, 10:20] = np.nan
-    depth[30:40, 30:40] = 0.0
-    depth[45:50, 60:70] = 0.75
-    win = CropWindow(0, 0, 80, 40)
-    x = network_input(None, depth, win, "depth")
-    assert x.shape == (1, 40, 40) and np.isfinite(x).all()
-    assert x[0, 23, 32] < x[0, 5, 5]  # the raised block is nearer than the holes
-    assert np.allclose(network_input(None, np.zeros_like(depth), win, "depth"), 0)
-    rgbd = network_input(np.zeros((60, 80, 3), np.uint8), depth, win, "rgbd")
-    assert rgbd.shape == (4, 40, 40)
+def test_height_map_reads_the_table_and_the_boxes(box_scene):
+    from annotator import load_scene
+
+    scene = load_scene(box_scene)
+    depth, inst = scene.depth_m(), scene.instances()
+    win = CropWindow(0, 0, scene.camera.width, scene.camera.width)  # network = image pixels
+    h = height_map(depth, scene.camera, win)[:scene.camera.height]
+    table = (inst == 0) & (depth > 0)
+    assert np.abs(h[table]).max() < 0.005  # mm depth quantisation
+    top = scene.objects[0]["asset"]["hi"][2]  # the bottom box of the tower, 5 cm high
+    assert np.median(h[inst == 1]) == pytest.approx(top, abs=0.01)
+
+
+def test_network_input_handles_nan_zero_and_missing_depth(box_scene):
+    from annotator import load_scene
+
+    scene = load_scene(box_scene)
+    depth = scene.depth_m().copy()
+    depth[100:200, 100:200] = np.nan
+    depth[300:400, 300:400] = 0.0
+    win = CropWindow(0, 0, 640, 64)
+    x = network_input(None, depth, scene.camera, win, "depth")
+    assert x.shape == (1, 64, 64) and np.isfinite(x).all()
+    assert x[0, 15, 15] == 0 and x[0, 35, 35] == 0  # holes read as the table
+    assert np.allclose(network_input(None, np.full_like(depth, np.nan), scene.camera, win, "depth"), 0)
+    rgbd = network_input(scene.rgb(), depth, scene.camera, win, "rgbd")
+    assert rgbd.shape == (4, 64, 64) and rgbd[3].max() > 0.5  # boxes stand 5–15 cm high
     with pytest.raises(ValueError, match="RGB"):
-        network_input(None, depth, win, "rgbd")
+        network_input(None, depth, scene.camera, win, "rgbd")
 
 
 # -- 3D lift ----------------------------------------------------------------------------------
@@ -193,4 +208,4 @@ def test_lift_fails_clearly_without_depth_or_outside_the_image():
     with pytest.raises(GraspLiftError, match="outside"):
         lift_grasp(Grasp(-5, 10, 30, 10, 0), _plane_depth(camera), camera)
     with pytest.raises(GraspLiftError, match="degenerate"):
-        lift_grasp(Grasp(50, 50, 0, 10, 0), _plane_depth(camera), camera)
+        lift_grasp(Grasp(50, 50, float("nan"), 10, 0), _plane_depth(camera), camera)

@@ -1,0 +1,163 @@
+"""Grasp networks: shapes, overfitting a tiny set, edge cases of prediction, resume, CLI."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from annotator import Store, load_labels, load_scene
+from models.grasp_eval import evaluate_grasps
+from models.grasp_nets import GraspNetConfig, build_grasp_net, grasp_loss
+from models.grasp_predict import GraspPredictor, load_grasp_net
+from models.grasp_train import fit_grasp_net, load_grasp_samples, training_pair
+from models.checkpoint import CheckpointError
+from tests.grasp_scenes import make_grasp_scene
+from tests.scene_factory import default_camera
+
+torch.set_num_threads(1)
+
+
+@pytest.mark.parametrize("arch,params", [("ggcnn", 62_420), ("grconvnet", 479_156)])
+def test_reference_sizes_and_output_shape(arch, params):
+    net = build_grasp_net(GraspNetConfig(arch=arch, channels=16, input_size=72))
+    assert sum(p.numel() for p in net.parameters()) == params
+    x = torch.zeros(2, 1 if arch == "ggcnn" else 4, 72, 72)
+    assert net.eval()(x).shape == (2, 4, 72, 72)
+
+
+def test_unknown_arch_is_refused():
+    with pytest.raises(ValueError, match="arch"):
+        build_grasp_net(GraspNetConfig(arch="resnet"))
+
+
+@pytest.fixture(scope="module")
+def tiny_set(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("grasp-scenes")
+    make_grasp_scene(root, 3, "a")
+    make_grasp_scene(root, 4, "b", camera=default_camera(eye=(0.5, 0.3, 0.65)))
+    return root
+
+
+@pytest.mark.parametrize("arch,lr", [("ggcnn", 2e-3), ("grconvnet", 3e-3)])
+def test_each_network_overfits_a_tiny_set(tiny_set, arch, lr):
+    torch.manual_seed(0)
+    config = GraspNetConfig(arch=arch, channels=8, input_size=64, dropout=0.0)
+    samples = load_grasp_samples(tiny_set, config)
+    assert len(samples) == 2
+    pairs = [training_pair(s, config, None) for s in samples]
+    x = torch.from_numpy(np.stack([p[0] for p in pairs]))
+    y = torch.from_numpy(np.stack([p[1] for p in pairs]))
+    net = build_grasp_net(config)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    predictor = GraspPredictor(net, config)
+
+    def score() -> dict:
+        net.eval()
+        return evaluate_grasps(Store(tiny_set), predictor, progress=False)
+
+    for step in range(600):
+        if step % 25 == 0 and step and (m := score())["accuracy_image"] == 1.0 \
+                and m["accuracy_object"] >= 6 / 7:
+            break
+        net.train()
+        loss = grasp_loss(net(x), y, arch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    m = score()
+    assert m["n"] == 2 and m["n_objects"] == 7
+    assert m["accuracy_image"] == 1.0 and m["accuracy_object"] >= 6 / 7, (step, m)
+
+
+def test_training_resumes_to_the_same_weights(tiny_set, tmp_path):
+    config = GraspNetConfig(arch="ggcnn", input_size=48)
+    samples = load_grasp_samples(tiny_set, config)
+    fit_grasp_net(samples, config, tmp_path / "a.pt", epochs=2, progress=False)
+    fit_grasp_net(samples, config, tmp_path / "b.pt", epochs=2, progress=False, limit_minutes=0)
+    assert (tmp_path / "b.pt.train-state").exists()
+    fit_grasp_net(samples, config, tmp_path / "b.pt", epochs=2, progress=False)
+    assert not (tmp_path / "b.pt.train-state").exists()
+    a, b = load_grasp_net(tmp_path / "a.pt")[0], load_grasp_net(tmp_path / "b.pt")[0]
+    for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(va, vb), k
+
+
+def test_no_grasp_labels_is_a_clear_error(tmp_path):
+    from tests.scene_factory import make_box_scene
+
+    make_box_scene(tmp_path)
+    with pytest.raises(ValueError, match="no scene has grasp labels"):
+        load_grasp_samples(tmp_path, GraspNetConfig())
+
+
+def _untrained(arch="grconvnet") -> GraspPredictor:
+    torch.manual_seed(0)
+    config = GraspNetConfig(arch=arch, channels=8, input_size=64)
+    return GraspPredictor(build_grasp_net(config), config)
+
+
+def test_prediction_lifts_grasps_and_assigns_objects(box_scene):
+    scene = load_scene(box_scene)
+    labels = load_labels(box_scene, scene.camera)
+    boxes = np.array([o.bbox for o in labels.objects], float)
+    pred = _untrained().predict(scene.rgb(), scene.depth_m(), scene.camera, boxes, labels.object_ids,
+                                scene.instances(), [o.instance for o in labels.objects])
+    assert set(pred.per_object) == set(labels.object_ids)
+    for oid, grasps in pred.per_object.items():
+        assert grasps, f"object {oid} has no grasp"
+        g = grasps[0]
+        assert g.object_id == oid and g.pose is not None
+        assert 0 < g.pose.position[2] < 0.3  # on the boxes, above the table
+    assert pred.top1 is not None and "grasps" in pred.timings_ms
+    json.dumps(pred.to_dict())
+
+
+def test_edge_cases_give_results_not_crashes(box_scene):
+    scene = load_scene(box_scene)
+    camera = scene.camera
+    H, W = camera.height, camera.width
+    p = _untrained("ggcnn")
+    # no objects at all: the image top-1 still exists, nothing per object
+    pred = p.predict(None, scene.depth_m(), camera, np.zeros((0, 4)), [])
+    assert pred.per_object == {} and pred.top1 is not None
+    # an empty mask and a one-pixel mask
+    inst = np.zeros((H, W), np.uint16)
+    inst[200, 300] = 2
+    pred = p.predict(None, scene.depth_m(), camera, np.array([[0, 0, 1, 1], [300, 200, 301, 201]], float),
+                     [1, 2], inst, [1, 2])
+    assert pred.per_object[1] == []
+    assert len(pred.per_object[2]) == 1
+    # NaN and zero depth everywhere: grasps in 2D, each with a clear lift error
+    for bad in (np.full((H, W), np.nan, np.float32), np.zeros((H, W), np.float32)):
+        pred = p.predict(None, bad, camera, np.array([[250, 150, 350, 250]], float), [1])
+        g = pred.per_object[1][0]
+        assert g.pose is None and "no depth reading" in g.lift_error
+    # an object cut by the image border
+    pred = p.predict(None, scene.depth_m(), camera, np.array([[0, 100, 40, 220]], float), [7])
+    g = pred.per_object[7][0]
+    assert 0 <= g.rect.cx < 40 and g.object_id == 7
+
+
+def test_a_checkpoint_of_another_kind_is_refused(tmp_path):
+    from models.loading import bundled
+
+    if not bundled("detector").exists():
+        pytest.skip("no bundled detector")
+    with pytest.raises(CheckpointError, match="grasps"):
+        load_grasp_net(bundled("detector"))
+
+
+def test_cli_train_and_eval_grasps(tiny_set, tmp_path, capsys):
+    from app.cli import main
+
+    out = tmp_path / "g.pt"
+    assert main(["train", "grasps", "--data", str(tiny_set), "--out", str(out), "--arch", "ggcnn",
+                 "--epochs", "1", "--input-size", "48"]) == 0
+    js = tmp_path / "eval.json"
+    assert main(["eval", "grasps", "--data", str(tiny_set), "--model", str(out), "--json", str(js)]) == 0
+    metrics = json.loads(js.read_text())
+    for key in ("accuracy_image", "accuracy_object", "n", "ms_per_image"):
+        assert key in metrics
+    assert metrics["n"] == 2
+    assert "accuracy" in capsys.readouterr().out
