@@ -145,7 +145,9 @@ def _pipeline(args: argparse.Namespace):
     relations = "geometric" if args.geometric else (args.relations or "gsaged")
     use_detector = getattr(args, "boxes", "detected") == "detected"
     detector = (args.detector or "bundled") if use_detector else None
-    return Pipeline(detector=detector, relations=relations)
+    grasps = getattr(args, "grasps", None)
+    return Pipeline(detector=detector, relations=relations,
+                    grasps=None if grasps in (None, "none") else grasps)
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -178,6 +180,11 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     print("order: " + " → ".join(names[i] for i in pred.order))
     for r in pred.graph.relations:
         print(f"  {names[r.child]} rests on {names[r.parent]}")
+    for i, gs in (pred.grasps or {}).items():
+        pose = gs[0].pose if gs else None
+        print(f"  grasp {names[i]}: " + (f"at {', '.join(f'{v:.3f}' for v in pose.position)} m, "
+                                         f"opening {100 * pose.opening_m:.1f} cm" if pose else
+                                         (gs[0].lift_error if gs else "not visible")))
     print(f"{pred.timings_ms['total']:.0f} ms")
     if args.json:
         from annotator.atomic import write_json_atomic
@@ -274,6 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("predict", help="predict objects, relations and the grasp order of a scene")
     p.add_argument("scene_dir", type=Path)
     _model_options(p)
+    p.add_argument("--grasps", default="grconvnet",
+                   help="grasp network: bundled grconvnet (default) or ggcnn, a checkpoint, or none")
     p.add_argument("--json", type=Path, default=None, help="write the prediction here")
     p.set_defaults(func=_cmd_predict)
 

@@ -40,6 +40,7 @@ class Prediction:
     dropped: tuple = ()
     # every detection above the detector's low score threshold, for mAP: (boxes, scores, cats)
     all_detections: tuple | None = None
+    grasps: dict | None = None  # object id → [models.grasp_predict.PredictedGrasp], best first
 
     def sequence_to(self, target: int) -> list[int]:
         return self.graph.sequence_to(target)
@@ -54,6 +55,8 @@ class Prediction:
             "pair_probabilities": np.round(self.pair_probs, 4).tolist(),
             "dropped_to_break_cycles": [r.to_dict() for r in self.dropped],
             "timings_ms": {k: round(v, 2) for k, v in self.timings_ms.items()},
+            **({"grasps": {str(k): [g.to_dict() for g in v] for k, v in self.grasps.items()}}
+               if self.grasps is not None else {}),
         }
 
 
@@ -65,9 +68,17 @@ class Pipeline:
     """
 
     def __init__(self, detector: Path | str | None = "bundled",
-                 relations: Path | str = DEFAULT_RELATIONS, threads: int | None = None) -> None:
+                 relations: Path | str = DEFAULT_RELATIONS, threads: int | None = None,
+                 grasps: Path | str | None = None) -> None:
+        """``grasps``: a grasp network checkpoint or bundled "grconvnet" / "ggcnn" for the
+        optional grasp stage (2D rectangles and 3D gripper poses per object); None skips it."""
         if threads:
             torch.set_num_threads(threads)
+        self.grasps = None
+        if grasps is not None:
+            from .grasp_predict import GraspPredictor
+
+            self.grasps = GraspPredictor.load(grasps)
         self.detector = self.detector_config = None
         if detector is not None:
             path = bundled("detector") if detector == "bundled" else Path(detector)
@@ -139,9 +150,16 @@ class Pipeline:
         tree = probabilities_to_graph(object_ids, probs, tie)
         order = tree.graph.manipulation_order()
         timings["graph"] = (time.perf_counter() - t) * 1e3
+        grasps = None
+        if self.grasps is not None:  # masks for labelled objects, boxes for detections
+            g = self.grasps.predict(scene.rgb() if self.grasps.config.input == "rgbd" else None,
+                                    depth if depth is not None else scene.depth_m(), scene.camera,
+                                    boxes, object_ids, usable_instance_image(scene, instance_ids),
+                                    instance_ids)
+            grasps, timings["grasps"] = g.per_object, g.timings_ms["grasps"]
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return Prediction(boxes, scores, cats, object_ids, probs, tree.pair_labels, tree.graph,
-                          order, timings, tree.dropped, all_dets)
+                          order, timings, tree.dropped, all_dets, grasps=grasps)
 
     def _detect(self, images, features, original_size) -> tuple[np.ndarray, np.ndarray, list[str]]:
         det = self.detector

@@ -161,3 +161,23 @@ def test_cli_train_and_eval_grasps(tiny_set, tmp_path, capsys):
         assert key in metrics
     assert metrics["n"] == 2
     assert "accuracy" in capsys.readouterr().out
+
+
+def test_pipeline_grasp_stage(box_scene, tmp_path):
+    from annotator import load_labels, load_scene
+    from models.checkpoint import Checkpoint, save_checkpoint
+    from models.pipeline import Pipeline
+
+    p = _untrained()
+    path = tmp_path / "g.pt"
+    save_checkpoint(path, Checkpoint("grasps", p.config.to_dict(), p.model.state_dict()))
+    scene = load_scene(box_scene)
+    labels = load_labels(box_scene, scene.camera)
+    pred = Pipeline(detector=None, relations="geometric", grasps=path).predict(scene, labels)
+    assert set(pred.grasps) == set(labels.object_ids) and "grasps" in pred.timings_ms
+    top = pred.grasps[labels.object_ids[0]][0]
+    assert top.object_id == labels.object_ids[0] and top.pose is not None
+    d = json.loads(json.dumps(pred.to_dict()))
+    assert set(d["grasps"]) == {str(i) for i in labels.object_ids}
+    assert len(d["grasps"][str(top.object_id)][0]["pose"]["position"]) == 3
+    assert "grasps" not in Pipeline(detector=None, relations="geometric").predict(scene, labels).to_dict()
