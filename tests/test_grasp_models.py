@@ -181,3 +181,18 @@ def test_pipeline_grasp_stage(box_scene, tmp_path):
     assert set(d["grasps"]) == {str(i) for i in labels.object_ids}
     assert len(d["grasps"][str(top.object_id)][0]["pose"]["position"]) == 3
     assert "grasps" not in Pipeline(detector=None, relations="geometric").predict(scene, labels).to_dict()
+
+
+def test_cli_predict_returns_grasps_per_object(box_scene, tmp_path, capsys):
+    from app.cli import main
+    from models.checkpoint import Checkpoint, save_checkpoint
+
+    p = _untrained("ggcnn")
+    path = tmp_path / "g.pt"
+    save_checkpoint(path, Checkpoint("grasps", p.config.to_dict(), p.model.state_dict()))
+    out = tmp_path / "pred.json"
+    assert main(["predict", str(box_scene), "--boxes", "gt", "--geometric", "--grasps", str(path),
+                 "--json", str(out)]) == 0
+    pred = json.loads(out.read_text())
+    assert set(pred["grasps"]) == {str(o["id"]) for o in pred["objects"]}
+    assert "grasp " in capsys.readouterr().out

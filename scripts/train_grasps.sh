@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Rebuilds the bundled grasp networks (models/checkpoints/grconvnet.pt, ggcnn.pt) and their
+# evaluation JSON: generate scenes with simulated grasp labels (train split; held-out test-split
+# objects), train both nets with one torch thread each, evaluate on the test split.
+# Usage: bash scripts/train_grasps.sh [WORK]   (about 40 min on the shared 2-core CPU)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+work=${1:-data/grasps}
+ck=models/checkpoints
+sl=${STACKLENS:-.venv/bin/stacklens}
+mkdir -p "$work" "$ck/eval"
+
+[ -d "$work/train" ] || $sl generate --out "$work/train" --n 200 --split train --objects 1 3 \
+  --grasps --per-object 20 --workers 2 --seed 11
+[ -d "$work/test" ] || $sl generate --out "$work/test" --n 60 --split test --objects 1 3 \
+  --grasps --per-object 20 --workers 1 --seed 12
+
+$sl train grasps --data "$work/train" --out "$ck/grconvnet.pt" --arch grconvnet --channels 16 \
+  --input-size 96 --epochs 10 --seed 0 --threads 1 --limit-minutes 14 &
+$sl train grasps --data "$work/train" --out "$ck/ggcnn.pt" --arch ggcnn --input-size 96 \
+  --epochs 20 --seed 0 --threads 1 --limit-minutes 14 &
+wait
+
+for arch in grconvnet ggcnn; do
+  $sl eval grasps --data "$work/test" --model "$ck/$arch.pt" --json "$ck/eval/$arch-test.json"
+done
