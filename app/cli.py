@@ -111,7 +111,8 @@ def _train_grasps(args: argparse.Namespace) -> int:
     try:
         report = train_grasps(args.data, args.out, arch=arch, epochs=args.epochs, seed=args.seed,
                               channels=args.channels, input_size=args.input_size,
-                              command=_command_line(), limit_minutes=args.limit_minutes)
+                              command=_command_line(), limit_minutes=args.limit_minutes,
+                              grasp_pixels_only=args.grasp_pixels_only)
     except ValueError as exc:  # no grasp labels in the data
         print(f"stacklens train grasps: {exc}", file=sys.stderr)
         return 1
@@ -256,6 +257,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "once, writing OUT/<arch>.pt) or grasp network (default grconvnet)")
     p.add_argument("--channels", type=int, default=16, help="grasps: GR-ConvNet width")
     p.add_argument("--input-size", type=int, default=160, help="grasps: network input pixels")
+    p.add_argument("--grasp-pixels-only", action="store_true",
+                   help="grasps: angle and width losses on grasp pixels only (not the reference)")
     p.add_argument("--input", choices=("rgb", "rgbd"), default="rgb", help="detector input")
     p.add_argument("--detector", type=Path, default=None,
                    help="detector whose features the relation head pools (default: bundled)")

@@ -23,6 +23,10 @@ class GraspNetConfig:
     dropout: float = 0.1  # GR-ConvNet, before the heads
     max_width_px: float = 150.0  # width target normalisation, network pixels
     crop_margin: float = 0.15  # scene crop: union of object boxes grown by this share
+    # False: the reference loss, every map on every pixel. True: cos 2θ, sin 2θ and width only
+    # where a grasp is (quality still everywhere) — with few positives and short CPU training
+    # the reference loss learns angle 0 everywhere (the background's target), see the notes.
+    grasp_pixels_only: bool = False
 
     @property
     def input(self) -> str:
@@ -112,7 +116,15 @@ def build_grasp_net(config: GraspNetConfig) -> nn.Module:
     raise ValueError(f"arch: expected one of {', '.join(ARCHS)}, got {config.arch!r}")
 
 
-def grasp_loss(pred: Tensor, target: Tensor, arch: str) -> Tensor:
-    """Sum of the four per-map losses: MSE (GG-CNN) or smooth L1 (GR-ConvNet)."""
+def grasp_loss(pred: Tensor, target: Tensor, arch: str, grasp_pixels_only: bool = False) -> Tensor:
+    """Sum of the four per-map losses: MSE (GG-CNN) or smooth L1 (GR-ConvNet); with
+    ``grasp_pixels_only`` the angle and width terms average over grasp pixels only."""
     fn = F.mse_loss if arch == "ggcnn" else F.smooth_l1_loss
-    return sum(fn(pred[:, k], target[:, k]) for k in range(4))
+    loss = fn(pred[:, 0], target[:, 0])
+    inside = target[:, 0] > 0
+    for k in range(1, 4):
+        if not grasp_pixels_only:
+            loss = loss + fn(pred[:, k], target[:, k])
+        elif inside.any():
+            loss = loss + fn(pred[:, k][inside], target[:, k][inside])
+    return loss

@@ -106,7 +106,7 @@ def fit_grasp_net(samples: list[GraspSample], config: GraspNetConfig, out: Path,
             pairs = [training_pair(samples[i], config, rng) for i in order[start:start + batch_size]]
             x = torch.from_numpy(np.stack([p[0] for p in pairs]))
             y = torch.from_numpy(np.stack([p[1] for p in pairs]))
-            loss = grasp_loss(net(x), y, config.arch)
+            loss = grasp_loss(net(x), y, config.arch, config.grasp_pixels_only)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -130,8 +130,9 @@ def fit_grasp_net(samples: list[GraspSample], config: GraspNetConfig, out: Path,
 
 def train_grasps(data: Path, out: Path, arch: str = "grconvnet", epochs: int = 30, seed: int = 0,
                  channels: int = 16, input_size: int = 160, lr: float = 1e-3, command: str = "",
-                 limit_minutes: float | None = None) -> TrainReport:
-    config = GraspNetConfig(arch=arch, channels=channels, input_size=input_size)
+                 limit_minutes: float | None = None, grasp_pixels_only: bool = False) -> TrainReport:
+    config = GraspNetConfig(arch=arch, channels=channels, input_size=input_size,
+                            grasp_pixels_only=grasp_pixels_only)
     build_grasp_net(config)  # an unknown arch fails before the data is read
     samples = load_grasp_samples(data, config)
     return fit_grasp_net(samples, config, out, epochs, seed, lr, data=data, command=command,
