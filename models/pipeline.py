@@ -45,6 +45,7 @@ class Prediction:
     all_detections: tuple | None = None
     # (H, W) uint16 predicted masks, value = object id (segmenter only; None otherwise)
     instance_image: np.ndarray | None = None
+    grasps: dict | None = None  # object id → [models.grasp_predict.PredictedGrasp], best first
 
     def sequence_to(self, target: int) -> list[int]:
         return self.graph.sequence_to(target)
@@ -59,6 +60,8 @@ class Prediction:
             "pair_probabilities": np.round(self.pair_probs, 4).tolist(),
             "dropped_to_break_cycles": [r.to_dict() for r in self.dropped],
             "timings_ms": {k: round(v, 2) for k, v in self.timings_ms.items()},
+            **({"grasps": {str(k): [g.to_dict() for g in v] for k, v in self.grasps.items()}}
+               if self.grasps is not None else {}),
         }
 
 
@@ -84,9 +87,17 @@ class Pipeline:
     """
 
     def __init__(self, detector: Path | str | None = "bundled",
-                 relations: Path | str = DEFAULT_RELATIONS, threads: int | None = None) -> None:
+                 relations: Path | str = DEFAULT_RELATIONS, threads: int | None = None,
+                 grasps: Path | str | None = None) -> None:
+        """``grasps``: a grasp network checkpoint or bundled "grconvnet" / "ggcnn" for the
+        optional grasp stage (2D rectangles and 3D gripper poses per object); None skips it."""
         if threads:
             torch.set_num_threads(threads)
+        self.grasps = None
+        if grasps is not None:
+            from .grasp_predict import GraspPredictor
+
+            self.grasps = GraspPredictor.load(grasps)
         self.detector = self.detector_config = None
         if detector is not None:
             path = bundled_object_model() if detector == "bundled" else Path(detector)
@@ -158,10 +169,18 @@ class Pipeline:
         tree = probabilities_to_graph(object_ids, probs, tie)
         order = tree.graph.manipulation_order()
         timings["graph"] = (time.perf_counter() - t) * 1e3
+        grasps = None
+        if self.grasps is not None:  # masks for labelled objects, boxes for detections
+            masks = objects.instance_image if objects.instance_image is not None \
+                else usable_instance_image(scene, objects.instance_ids)
+            g = self.grasps.predict(rgb if self.grasps.config.input == "rgbd" else None,
+                                    depth if depth is not None else scene.depth_m(), scene.camera,
+                                    boxes, object_ids, masks, objects.instance_ids)
+            grasps, timings["grasps"] = g.per_object, g.timings_ms["grasps"]
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return Prediction(boxes, objects.scores, objects.categories, object_ids, probs,
                           tree.pair_labels, tree.graph, order, timings, tree.dropped,
-                          objects.all_detections, objects.instance_image)
+                          objects.all_detections, objects.instance_image, grasps=grasps)
 
     def _detect(self, images, features, original_size, score_threshold: float) -> Objects:
         det = self.detector
