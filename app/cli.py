@@ -127,6 +127,28 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_sequence(args: argparse.Namespace) -> int:
+    from annotator.atomic import write_json_atomic
+    from sim.sequence_bench import bench_sequence, table
+
+    orders = None
+    if args.order == "predicted":
+        from .predicted_order import predicted_orders
+
+        orders = predicted_orders(args.data, limit=args.limit)
+    if args.grasps == "predicted":
+        print("stacklens bench-sequence: --grasps predicted needs a grasp model in "
+              "models.Pipeline; none is bundled yet (use analytic or labels)", file=sys.stderr)
+        return 2
+    result = bench_sequence(args.data, args.order, args.grasps, workers=args.workers,
+                            seed=args.seed, orders=orders, limit=args.limit)
+    print(table(result))
+    if args.json:
+        write_json_atomic(args.json, result)
+        print(f"wrote {args.json}")
+    return 0
+
+
 def _model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--detector", type=Path, default=None,
                    help="detector checkpoint (default: the bundled one)")
@@ -197,6 +219,20 @@ def build_parser() -> argparse.ArgumentParser:
     _model_options(p)
     p.add_argument("--json", type=Path, default=None, help="write the prediction here")
     p.set_defaults(func=_cmd_predict)
+
+    p = sub.add_parser("bench-sequence",
+                       help="the Panda clears every scene in an order; safe-sequence metrics")
+    p.add_argument("--data", type=Path, required=True, help="folder of scenes")
+    p.add_argument("--order", choices=("labels", "predicted", "random", "reverse"),
+                   default="labels", help="labels: the labelled relation graph; predicted: the "
+                   "bundled models (models.Pipeline())")
+    p.add_argument("--grasps", choices=("analytic", "labels", "predicted"), default="analytic",
+                   help="analytic top grasps on the object points, or the labelled rectangles")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random order")
+    p.add_argument("--limit", type=int, default=None, help="only the first N scenes")
+    p.add_argument("--json", type=Path, default=None, help="write the results here")
+    p.set_defaults(func=_cmd_bench_sequence)
 
     p = sub.add_parser("validate", help="check scenes; one line per problem, non-zero exit if any")
     p.add_argument("dir", type=Path, help="a scene folder or a folder of scenes")

@@ -88,7 +88,9 @@ class StackLensApp:
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
-            self._sessions.pop(client.client_id, None)
+            session = self._sessions.pop(client.client_id, None)
+        if session is not None:
+            session.close()
 
     def _set_initial_camera(self) -> None:
         """Frame the first scene for every new tab (before the tab reports its own camera)."""

@@ -18,9 +18,11 @@ from annotator import FormatError, Store
 from .browsing import neighbours, step_key
 from .images_panel import ImagesPanel
 from .layers_panel import COLOR_MODE_LABELS, LayersPanel
+from .predicted_order import shared_order_predictor
 from .scene_cache import SceneCache
 from .scene_layers import LayerState, SceneLayers
 from .scene_view import Framing, FrustumView, same_viewpoint
+from .robot_panel import RobotController, RobotPanel
 from .scenes_panel import NEXT, RESCAN, ScenesPanel
 
 log = logging.getLogger(__name__)
@@ -47,7 +49,9 @@ class ClientSession:
         tabs = gui.add_tab_group()
         with tabs.add_tab("Scenes", viser.Icon.STACK_2):
             self.scenes = ScenesPanel(gui, self._keys)
-        # Later panels (Annotate, Model, Robot, Evaluate) become further tabs here.
+        with tabs.add_tab("Robot", viser.Icon.ROBOT):
+            robot_panel = RobotPanel(gui)
+        # Later panels (Annotate, Model, Evaluate) become further tabs here.
         state = LayerState()
         self.layers_panel = LayersPanel(gui, state)
         images = gui.add_panel()
@@ -56,6 +60,8 @@ class ClientSession:
         images.dock_left()
         images.set_width(IMAGES_PANEL_WIDTH)
         self.layers = SceneLayers(client.scene, state)
+        self.robot = RobotController(client, store, robot_panel, self._show_scene_for_robot,
+                                     shared_order_predictor())
         self._wire()
 
     # -- commands (also the programmatic API used by tests and the benchmark) ----------------
@@ -87,6 +93,7 @@ class ClientSession:
                     self.frame(view.framing)
                 self._shown_from = view.frustum
             self.last_error = None
+            self.robot.set_scene(key)
         self.cache.prefetch(neighbours(self._keys, key))
         return True
 
@@ -143,7 +150,20 @@ class ClientSession:
             except (ValueError, AssertionError):
                 log.warning("could not frame the camera of client %s", self.client.client_id)
 
+    def close(self) -> None:
+        """The tab closed."""
+        self.robot.close()
+
     # -- internals ---------------------------------------------------------------------------
+    def _show_scene_for_robot(self, visible: bool) -> None:
+        """The arm preview draws the objects itself: the captured points, boxes and arrows
+        would stand still while the objects move, so they hide while it is shown."""
+        with self._lock:
+            for layer in ("points", "boxes", "labels", "arrows"):
+                node = self.layers.node(layer)
+                if node is not None:
+                    node.visible = visible and getattr(self.layers.state, layer)
+
     def _show_error(self, key: str, message: str) -> None:
         self.last_error = message
         with self.client.atomic():

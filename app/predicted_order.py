@@ -1,0 +1,101 @@
+"""A model's grasp order in the labelled object ids, so the simulator can execute it.
+
+The detector numbers its detections 1..n; the simulated world knows the labelled objects. Each
+detection is matched to the labelled box it overlaps most (IoU > 0.5, class-agnostic: the arm
+does not care what an object is called, greedy by detection score). The order keeps the
+prediction's sequence of matched objects; labelled objects no detection found are appended at
+the end (the model never saw them, so it cannot have scheduled them earlier).
+"""
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from annotator import Labels
+
+if TYPE_CHECKING:  # torch is imported only when a prediction is asked for
+    from models.pipeline import Prediction
+
+MATCH_IOU = 0.5
+
+
+@dataclass(frozen=True)
+class PredictedOrder:
+    order: list[int]  # labelled object ids
+    missed: list[int]  # labelled objects no detection matched (at the end of ``order``)
+
+
+def detection_to_label(prediction: Prediction, labels: Labels) -> dict[int, int]:
+    """Prediction object id → labelled object id."""
+    from models.metrics import iou
+
+    if not labels.objects or not len(prediction.boxes):
+        return {}
+    gt = np.array([o.bbox for o in labels.objects], dtype=np.float64)
+    overlaps = iou(prediction.boxes, gt)
+    taken: set[int] = set()
+    out: dict[int, int] = {}
+    for d in np.argsort(-np.asarray(prediction.scores), kind="stable"):
+        for g in np.argsort(-overlaps[d], kind="stable"):
+            if overlaps[d, g] <= MATCH_IOU:
+                break
+            if g not in taken:
+                taken.add(int(g))
+                out[prediction.object_ids[d]] = labels.objects[g].id
+                break
+    return out
+
+
+def predicted_order(prediction: Prediction, labels: Labels) -> PredictedOrder:
+    mapping = detection_to_label(prediction, labels)
+    order = [mapping[i] for i in prediction.order if i in mapping]
+    missed = [i for i in labels.object_ids if i not in order]
+    return PredictedOrder(order + missed, missed)
+
+
+def predicted_orders(data, limit: int | None = None, pipeline=None, progress: bool = True
+                     ) -> dict[str, list[int]]:
+    """Scene key → the predicted order (labelled ids) of every scene of a folder, with the
+    bundled models by default (``models.Pipeline()``)."""
+    import sys
+
+    import torch
+    from tqdm import tqdm
+
+    from annotator import Store
+    from models.pipeline import Pipeline
+
+    torch.set_num_threads(1)
+    pipeline = pipeline or Pipeline()
+    store = Store(data)
+    keys = store.keys()[:limit] if limit else store.keys()
+    out = {}
+    for key in tqdm(keys, desc="predict orders", unit="scene", disable=not progress,
+                    file=sys.stderr):
+        scene, labels = store.load(key)
+        out[key] = predicted_order(pipeline.predict(scene), labels).order
+    return out
+
+
+_PIPELINE = None
+_PIPELINE_LOCK = threading.Lock()
+
+
+def shared_order_predictor():
+    """A function (scene, labels) → predicted order in labelled ids, loading the bundled models
+    (``models.Pipeline()``) once per process on first use; all tabs share them."""
+
+    def predict(scene, labels) -> list[int]:
+        global _PIPELINE
+        with _PIPELINE_LOCK:
+            if _PIPELINE is None:
+                from models.pipeline import Pipeline
+
+                _PIPELINE = Pipeline()
+            prediction = _PIPELINE.predict(scene)
+        return predicted_order(prediction, labels).order
+
+    return predict

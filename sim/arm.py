@@ -1,0 +1,419 @@
+"""The arm executor: a Panda clears a scene's objects in a given order, step by step.
+
+For each object: plan a top-down grasp and check by IK that the arm reaches it; go up, over,
+and straight down with the gripper open; close; lift; carry to the bin beside the table;
+release. Then judge the pick: was the target lifted alone, did it land in the bin, and how far
+did every other object on the table move (more than 2 cm or 10° is a disturbance; toppled;
+fallen off the table).
+
+``ArmRun.frames()`` is a generator of ``ArmFrame`` (joint angles by URDF name, object poses,
+the phase, and on the last frame of a pick its ``PickOutcome``), so a viewer can mirror the
+run while it is computed. Headless (the caller's ``p.DIRECT`` client) and deterministic: the
+same world, order and grasps give the same frames.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as p
+from scipy.spatial.transform import Rotation
+
+from .grasp_poses import GraspPose
+from .panda import LONG_STROKE_M, Panda
+from .probes import fell_off_table
+from .scene_world import SceneWorld
+from .world import TIME_STEP
+
+DISTURB_M = 0.02  # the safe-sequence thresholds (issue 10 / GSAGED Table VI): 2 cm or 10°
+DISTURB_DEG = 10.0
+TOPPLE_DEG = 45.0
+LIFTED_M = 0.05  # the target counts as lifted when it rose this much with a finger on it
+RIDE_ALONG_M = 0.03  # another object that rose this much was lifted with the target
+
+
+@dataclass(frozen=True)
+class ArmConfig:
+    stroke_m: float = LONG_STROKE_M  # finger travel (see sim.panda)
+    base_offset: tuple[float, float] = (-0.45, 0.0)  # robot base from the objects' centre (x, y)
+    bin_offset: tuple[float, float] = (-0.15, 0.55)  # bin centre from the objects' centre
+    bin_half: tuple[float, float] = (0.12, 0.11)
+    bin_floor_z: float = -0.25
+    carry_z: float = 0.3  # height of the grasp target while travelling
+    approach_m: float = 0.10  # the last part of the descent is slow
+    speed_m_s: float = 0.8
+    slow_speed_m_s: float = 0.25
+    close_s: float = 0.35
+    release_s: float = 0.3
+    settle_s: float = 0.4  # after a pick, before the others are judged
+    ik_every: int = 6  # physics steps per IK update along a straight line
+    frame_every: int = 8  # physics steps per yielded frame (30 frames per simulated second)
+
+
+@dataclass(frozen=True)
+class PickOutcome:
+    object_id: int
+    category: str
+    status: str  # removed | dropped | missed | unreachable | no grasp
+    grasp: GraspPose | None
+    lifted: bool = False
+    lifted_alone: bool = False
+    in_bin: bool = False
+    disturbed: tuple[int, ...] = ()  # other objects moved beyond 2 cm / 10°
+    toppled: tuple[int, ...] = ()
+    fallen_off: tuple[int, ...] = ()
+    max_displacement_m: float = 0.0  # largest move of another object on the table
+    max_rotation_deg: float = 0.0
+    sim_seconds: float = 0.0
+    message: str = ""
+
+    @property
+    def removed(self) -> bool:
+        return self.status == "removed"
+
+    @property
+    def safe(self) -> bool:
+        return self.removed and self.lifted_alone and not self.disturbed
+
+    def to_dict(self) -> dict:
+        return {"object_id": self.object_id, "category": self.category, "status": self.status,
+                "grasp": self.grasp.to_dict() if self.grasp else None, "lifted": self.lifted,
+                "lifted_alone": self.lifted_alone, "in_bin": self.in_bin,
+                "disturbed": list(self.disturbed), "toppled": list(self.toppled),
+                "fallen_off": list(self.fallen_off),
+                "max_displacement_m": round(self.max_displacement_m, 4),
+                "max_rotation_deg": round(self.max_rotation_deg, 2),
+                "sim_seconds": round(self.sim_seconds, 3), "safe": self.safe,
+                "message": self.message}
+
+    def describe(self) -> str:
+        """One line for people."""
+        name = f"{self.category} #{self.object_id}"
+        if self.status in ("unreachable", "no grasp"):
+            return f"{name}: {self.status} — {self.message}"
+        parts = [f"{name}: {self.status}"]
+        if self.lifted and not self.lifted_alone:
+            parts.append("lifted together with another object")
+        if self.fallen_off:
+            parts.append("knocked off the table: " + ", ".join(f"#{i}" for i in self.fallen_off))
+        if self.toppled:
+            parts.append("toppled: " + ", ".join(f"#{i}" for i in self.toppled))
+        if self.disturbed:
+            parts.append(f"disturbed {len(self.disturbed)} other(s), up to "
+                         f"{100 * self.max_displacement_m:.1f} cm / {self.max_rotation_deg:.0f}°")
+        elif self.removed:
+            parts.append(f"others moved ≤ {100 * self.max_displacement_m:.1f} cm")
+        return "; ".join(parts)
+
+
+@dataclass
+class RunSummary:
+    outcomes: list[PickOutcome] = field(default_factory=list)
+    n_objects: int = 0
+    sim_seconds: float = 0.0
+    wall_seconds: float = 0.0
+
+    @property
+    def safe(self) -> bool:
+        """Every object removed, in order, without disturbing the others (safe sequence)."""
+        return (len(self.outcomes) == self.n_objects > 0
+                and all(o.safe for o in self.outcomes))
+
+    @property
+    def objects_removed(self) -> int:
+        return sum(o.removed for o in self.outcomes)
+
+    @property
+    def grasp_attempts(self) -> int:
+        return sum(o.status not in ("unreachable", "no grasp") for o in self.outcomes)
+
+    @property
+    def grasp_successes(self) -> int:
+        return sum(o.lifted for o in self.outcomes)
+
+    @property
+    def mean_disturbance_m(self) -> float:
+        picks = [o for o in self.outcomes if o.status not in ("unreachable", "no grasp")]
+        return float(np.mean([o.max_displacement_m for o in picks])) if picks else 0.0
+
+    def markdown(self) -> str:
+        done = len(self.outcomes)
+        verdict = ("**safe sequence**" if self.safe else
+                   "**not safe**" if done == self.n_objects else "running")
+        return (f"{verdict} · removed {self.objects_removed}/{self.n_objects} · grasps "
+                f"{self.grasp_successes}/{self.grasp_attempts} · mean disturbance "
+                f"{100 * self.mean_disturbance_m:.1f} cm · {self.sim_seconds:.1f} s simulated")
+
+    def to_dict(self) -> dict:
+        return {"safe": self.safe, "n_objects": self.n_objects,
+                "objects_removed": self.objects_removed, "grasp_attempts": self.grasp_attempts,
+                "grasp_successes": self.grasp_successes,
+                "mean_disturbance_m": round(self.mean_disturbance_m, 4),
+                "sim_seconds": round(self.sim_seconds, 3),
+                "outcomes": [o.to_dict() for o in self.outcomes]}
+
+
+Pose = tuple[tuple[float, float, float], tuple[float, float, float, float]]
+
+
+@dataclass(frozen=True)
+class ArmFrame:
+    t: float  # simulated seconds since the run started
+    pick: int  # index in the order of the object being picked (len(order) when done)
+    object_id: int | None
+    phase: str
+    joints: dict[str, float]  # URDF joint name → position
+    poses: dict[int, Pose]  # object id → (position, quaternion xyzw)
+    outcome: PickOutcome | None = None  # set on the last frame of a pick
+    done: bool = False
+
+
+def tilt_deg(q0: Sequence[float], q1: Sequence[float]) -> float:
+    """How far the body's up axis turned between two orientations (degrees)."""
+    a = Rotation.from_quat(q0).apply([0, 0, 1.0])
+    b = Rotation.from_quat(q1).apply([0, 0, 1.0])
+    return math.degrees(math.acos(float(np.clip(a @ b, -1, 1))))
+
+
+def turn_deg(q0: Sequence[float], q1: Sequence[float]) -> float:
+    return math.degrees((Rotation.from_quat(q1) * Rotation.from_quat(q0).inv()).magnitude())
+
+
+class ArmRun:
+    """One run of the arm over ``order``. ``grasps`` maps object ids to a grasp (None: the
+    object has no grasp; a missing id is planned with ``plan`` when given)."""
+
+    def __init__(self, scene_world: SceneWorld, order: Sequence[int],
+                 grasps: Mapping[int, GraspPose | None], config: ArmConfig = ArmConfig(),
+                 plan=None) -> None:
+        self.world = scene_world
+        self.client = scene_world.client
+        self.order = [i for i in order]
+        self.grasps = dict(grasps)
+        self.plan = plan
+        self.config = config
+        self.summary = RunSummary(n_objects=len(self.order))
+        centre = self._objects_centre()
+        self.centre = centre
+        self.base = (centre[0] + config.base_offset[0], centre[1] + config.base_offset[1], 0.0)
+        self.bin_centre = np.array([centre[0] + config.bin_offset[0],
+                                    centre[1] + config.bin_offset[1]])
+        self._bin_bodies = self._add_bin()
+        self.panda = Panda(self.client, self.base, config.stroke_m)
+        self.removed: set[int] = set()
+        self._t = 0
+        self._pick = 0
+        self._object: int | None = None
+        self._phase = "ready"
+
+    # -- geometry of the cell ------------------------------------------------------------------
+    def _objects_centre(self) -> np.ndarray:
+        pts = np.array([p.getBasePositionAndOrientation(o.body, physicsClientId=self.client)[0]
+                        for o in self.world.objects])
+        return (pts.min(axis=0) + pts.max(axis=0)) / 2 if len(pts) else np.zeros(3)
+
+    def _add_bin(self) -> list[int]:
+        """A static open box beside the table (floor and four walls)."""
+        c = self.config
+        hx, hy = c.bin_half
+        wall, height = 0.01, 0.12
+        floor = c.bin_floor_z
+        parts = [((0, 0, floor - wall), (hx, hy, wall)),
+                 ((hx, 0, floor + height / 2), (wall, hy, height / 2)),
+                 ((-hx, 0, floor + height / 2), (wall, hy, height / 2)),
+                 ((0, hy, floor + height / 2), (hx, wall, height / 2)),
+                 ((0, -hy, floor + height / 2), (hx, wall, height / 2))]
+        bodies = []
+        for (x, y, z), half in parts:
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(half),
+                                         physicsClientId=self.client)
+            vis = p.createVisualShape(p.GEOM_BOX, halfExtents=list(half),
+                                      rgbaColor=[0.3, 0.35, 0.4, 1.0], physicsClientId=self.client)
+            bodies.append(p.createMultiBody(0.0, col, vis, basePosition=[
+                float(self.bin_centre[0] + x), float(self.bin_centre[1] + y), z],
+                physicsClientId=self.client))
+        return bodies
+
+    def bin_parts(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(centre, half extents) of the bin's boxes, for drawing."""
+        out = []
+        for b in self._bin_bodies:
+            lo, hi = (np.asarray(v) for v in p.getAABB(b, physicsClientId=self.client))
+            out.append(((lo + hi) / 2, (hi - lo) / 2))
+        return out
+
+    def in_bin(self, body: int) -> bool:
+        pos = np.asarray(p.getBasePositionAndOrientation(body, physicsClientId=self.client)[0])
+        hx, hy = self.config.bin_half
+        d = np.abs(pos[:2] - self.bin_centre)
+        return bool(d[0] < hx and d[1] < hy and pos[2] < 0.0)
+
+    # -- frames --------------------------------------------------------------------------------
+    def _poses(self) -> dict[int, Pose]:
+        out = {}
+        for o in self.world.objects:
+            pos, quat = p.getBasePositionAndOrientation(o.body, physicsClientId=self.client)
+            out[o.id] = (tuple(pos), tuple(quat))
+        return out
+
+    def frame(self, outcome: PickOutcome | None = None, done: bool = False) -> ArmFrame:
+        return ArmFrame(self._t * TIME_STEP, self._pick, self._object, self._phase,
+                        self.panda.named_q(), self._poses(), outcome, done)
+
+    def _steps(self, n: int) -> Iterator[ArmFrame]:
+        for _ in range(n):
+            p.stepSimulation(physicsClientId=self.client)
+            self._t += 1
+            if self._t % self.config.frame_every == 0:
+                yield self.frame()
+
+    def _line(self, start: np.ndarray, end: np.ndarray, yaw: float, opening: float,
+              speed: float, end_yaw: float | None = None) -> Iterator[ArmFrame]:
+        """Move the grasp target along a straight line (IK along the way), turning the hand
+        from ``yaw`` to ``end_yaw``, then let the joints catch up."""
+        c = self.config
+        end_yaw = yaw if end_yaw is None else end_yaw
+        n = max(int(math.ceil(np.linalg.norm(end - start) / speed / TIME_STEP)), c.ik_every)
+        q = self.panda.arm_q()
+        for k in range(c.ik_every, n + 1, c.ik_every):
+            s = k / n
+            q = self.panda.ik(start + (end - start) * s, yaw + (end_yaw - yaw) * s, q)
+            self.panda.command(q, opening)
+            yield from self._steps(c.ik_every)
+        q = self.panda.ik(end, end_yaw, q)
+        self.panda.command(q, opening)
+        for _ in range(int(0.3 / TIME_STEP / c.frame_every)):
+            yield from self._steps(c.frame_every)
+            if np.max(np.abs(np.subtract(self.panda.arm_q(), q))) < 5e-3:
+                break
+
+    def _gripper(self, q: tuple[float, ...], opening: float, seconds: float) -> Iterator[ArmFrame]:
+        self.panda.command(q, opening)
+        yield from self._steps(int(seconds / TIME_STEP))
+
+    # -- one pick ------------------------------------------------------------------------------
+    def _grasp_for(self, object_id: int) -> GraspPose | None:
+        if object_id in self.grasps:
+            return self.grasps[object_id]
+        return self.plan(self.world, object_id) if self.plan is not None else None
+
+    def _on_table(self) -> list[int]:
+        return [o.id for o in self.world.objects if o.id not in self.removed]
+
+    def _pick_object(self, object_id: int) -> Iterator[ArmFrame]:
+        c = self.config
+        t_start = self._t
+        try:
+            obj = self.world.object(object_id)
+        except KeyError:
+            outcome = PickOutcome(object_id, "?", "no grasp", None,
+                                  message="the object has no body in the simulated world")
+            return (yield from self._finish(outcome))
+        if object_id in self.removed:
+            outcome = PickOutcome(object_id, obj.category, "no grasp", None,
+                                  message="already removed")
+            return (yield from self._finish(outcome))
+        grasp = self._grasp_for(object_id)
+        if grasp is None:
+            outcome = PickOutcome(object_id, obj.category, "no grasp", None,
+                                  message="no grasp could be planned on this object")
+            return (yield from self._finish(outcome))
+        target = np.asarray(grasp.position, dtype=float)
+        above = np.r_[target[:2], c.carry_z]
+        near = target + [0.0, 0.0, c.approach_m]
+        drop = np.r_[self.bin_centre, c.carry_z]
+        reach = self.panda.best_reach(target, grasp.yaw)
+        yaw = reach.yaw
+        bin_yaw = yaw
+        for name, point in (("grasp", target), ("approach", near), ("carry", above),
+                            ("bin", drop)):
+            if name == "bin":
+                reach = self.panda.best_reach(point, yaw)
+                bin_yaw = min((reach.yaw, reach.yaw + math.pi, reach.yaw - math.pi),
+                              key=lambda y: abs(y - yaw))  # the shortest turn of the wrist
+            elif name != "grasp":
+                reach = self.panda.reach(point, yaw)
+            if not reach.ok:
+                outcome = PickOutcome(
+                    object_id, obj.category, "unreachable", grasp,
+                    message=f"the {name} pose at ({point[0]:.2f}, {point[1]:.2f}, "
+                            f"{point[2]:.2f}) m is out of reach (IK misses it by "
+                            f"{100 * reach.position_error_m:.1f} cm)")
+                return (yield from self._finish(outcome))
+
+        others = [i for i in self._on_table() if i != object_id]
+        body = self.world.body_of()
+        before = self._poses()
+        opening = grasp.opening
+        hand, _ = self.panda.grasp_pose()
+        self._phase = "approach"
+        start = np.r_[hand[:2], max(hand[2], c.carry_z)]
+        yield from self._line(hand, start, yaw, opening, c.speed_m_s)
+        yield from self._line(start, above, yaw, opening, c.speed_m_s)
+        self._phase = "descend"
+        yield from self._line(above, near, yaw, opening, c.speed_m_s)
+        yield from self._line(near, target, yaw, opening, c.slow_speed_m_s)
+        self._phase = "close"
+        q = self.panda.arm_q()
+        yield from self._gripper(q, 0.0, c.close_s)
+        self._phase = "lift"
+        yield from self._line(target, above, yaw, 0.0, c.slow_speed_m_s)
+        lifted_pose = self._poses()
+        rise = {i: lifted_pose[i][0][2] - before[i][0][2] for i in before}
+        lifted = rise[object_id] > LIFTED_M and self.panda.finger_contacts(obj.body) > 0
+        alone = lifted and all(rise[i] < RIDE_ALONG_M for i in others)
+        self._phase = "carry"
+        yield from self._line(above, drop, yaw, 0.0, c.speed_m_s, bin_yaw)
+        self._phase = "release"
+        yield from self._gripper(self.panda.arm_q(), 2 * c.stroke_m, c.release_s)
+        self._phase = "settle"
+        yield from self._steps(int(c.settle_s / TIME_STEP))
+
+        after = self._poses()
+        moves = {i: float(np.linalg.norm(np.subtract(after[i][0], before[i][0]))) for i in others}
+        turns = {i: turn_deg(before[i][1], after[i][1]) for i in others}
+        fallen = tuple(i for i in others if fell_off_table(self.client, body[i])
+                       and not self.in_bin(body[i]))
+        toppled = tuple(i for i in others if tilt_deg(before[i][1], after[i][1]) > TOPPLE_DEG)
+        disturbed = tuple(i for i in others if moves[i] > DISTURB_M or turns[i] > DISTURB_DEG)
+        in_bin = self.in_bin(obj.body)
+        status = "removed" if in_bin else "dropped" if lifted else "missed"
+        if in_bin:
+            self.removed.add(object_id)
+        for i in others:  # objects knocked into the bin are gone too
+            if self.in_bin(body[i]):
+                self.removed.add(i)
+        outcome = PickOutcome(
+            object_id, obj.category, status, grasp, lifted, alone, in_bin, disturbed, toppled,
+            fallen, max(moves.values(), default=0.0), max(turns.values(), default=0.0),
+            (self._t - t_start) * TIME_STEP,
+            "" if in_bin else "the object did not reach the bin")
+        return (yield from self._finish(outcome))
+
+    def _finish(self, outcome: PickOutcome) -> Iterator[ArmFrame]:
+        self.summary.outcomes.append(outcome)
+        self._phase = outcome.status
+        yield self.frame(outcome)
+        return outcome
+
+    # -- the run -------------------------------------------------------------------------------
+    def frames(self) -> Iterator[ArmFrame]:
+        """Run the whole order, yielding frames; the summary fills in as picks finish."""
+        t0 = time.perf_counter()
+        yield self.frame()
+        for k, object_id in enumerate(self.order):
+            self._pick, self._object = k, object_id
+            yield from self._pick_object(object_id)
+            self.summary.sim_seconds = self._t * TIME_STEP
+            self.summary.wall_seconds = time.perf_counter() - t0
+        self._pick, self._object, self._phase = len(self.order), None, "done"
+        yield self.frame(done=True)
+
+    def run(self) -> RunSummary:
+        """Run to the end without keeping frames."""
+        for _ in self.frames():
+            pass
+        return self.summary

@@ -1,0 +1,125 @@
+"""The Robot tab through the app state layer: a real ViserServer, a headless websocket client
+(app.probe), and the tab's RobotController driven as its buttons drive it."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from app.probe import ViserProbe
+from app.server import StackLensApp
+from scene_factory import make_box_scene
+
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_scenes"
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("robot-scenes")
+    shutil.copytree(SAMPLES / "val-s1-00000", root / "a-generated")  # 2 objects, rebuilt
+    make_box_scene(root, n_objects=3, scene_id="b-boxes")  # bodies from depth points
+    nodepth = make_box_scene(root, n_objects=3, scene_id="c-no-depth")
+    (nodepth / "depth.png").unlink()
+    return root
+
+
+@pytest.fixture(scope="module")
+def app(scenes: Path):
+    stacklens = StackLensApp(scenes, port=0)
+    yield stacklens
+    stacklens.stop()
+
+
+@pytest.fixture
+def tab(app: StackLensApp):
+    before = app.newest_client_id()
+    probe = ViserProbe(app.url)
+    session = app.wait_for_session(newer_than=before)
+    yield probe, session
+    probe.close()
+
+
+def _fast(robot) -> None:
+    robot.options.speed = 50.0  # pacing off: the test waits for results, not for real time
+
+
+def test_reset_draws_the_arm_and_the_objects(tab):
+    probe, session = tab
+    robot = session.robot
+    start = len(probe.messages())
+    assert robot.reset() and robot.state == "ready"
+    probe.sync(session.client)
+    names = {m.fields.get("name") for m in probe.messages()[start:]}
+    assert any(n and n.startswith("/robot/base/panda") for n in names)  # the URDF's links
+    assert {"/robot/objects/1", "/robot/objects/2"} <= names
+    assert session.layers.node("points").visible is False  # captured points hidden meanwhile
+
+
+def test_step_runs_one_pick_then_pauses(tab):
+    probe, session = tab
+    robot = session.robot
+    _fast(robot)
+    robot.reset()
+    robot.step()
+    assert robot.wait() == "paused"
+    assert len(robot.outcomes) == 1 and robot.outcomes[0].object_id == robot.run.order[0]
+    assert "1." in robot.panel.steps.content
+    robot.play()
+    assert robot.wait() == "done"
+    assert len(robot.outcomes) == len(robot.run.order) == 2
+    assert robot.run.summary.safe  # the labelled order of this 2-object scene is safe
+    assert "safe sequence" in robot.panel.summary.content
+    assert robot.panel.timeline.disabled is False
+    n = len(robot.recording)
+    assert robot.panel.timeline.max == n - 1
+
+
+def test_scrub_and_reset(tab):
+    probe, session = tab
+    robot = session.robot
+    _fast(robot)
+    robot.reset()
+    robot.play()
+    assert robot.wait() == "done"
+    start = len(probe.messages())
+    robot.scrub(0)
+    probe.sync(session.client)
+    assert any(m.type == "SetPositionMessage" and m.fields["name"].startswith("/robot/objects")
+               for m in probe.messages()[start:])
+    assert "t = 0.0 s" in robot.panel.status.content
+    assert robot.reset() and robot.state == "ready" and robot.outcomes == []
+    assert robot.panel.timeline.disabled
+
+
+def test_pause_stops_the_thread(tab):
+    _, session = tab
+    robot = session.robot
+    robot.options.speed = 1.0
+    robot.reset()
+    robot.play()
+    robot.pause()
+    assert robot.state == "paused" and not robot.outcomes[1:]
+    t = robot.recording[-1].t
+    assert robot.wait(1) == "paused" and robot.recording[-1].t == t  # nothing runs on
+
+
+def test_scene_from_depth_points_is_previewed(tab):
+    _, session = tab
+    assert session.show("b-boxes")
+    robot = session.robot
+    _fast(robot)
+    robot.play()
+    assert robot.wait() == "done"
+    assert robot.run.world.origin == "observed points"
+    assert len(robot.outcomes) == 3
+
+
+def test_scene_without_depth_says_why(tab):
+    _, session = tab
+    session.show("c-no-depth")  # the scene view itself reports the missing depth
+    robot = session.robot
+    robot.key = "c-no-depth"
+    assert not robot.reset()
+    assert robot.state == "error" and "depth" in robot.panel.status.content
+    assert "Traceback" not in robot.panel.status.content
