@@ -49,6 +49,7 @@ class ArmConfig:
     close_s: float = 0.35
     release_s: float = 0.3
     settle_s: float = 0.4  # after a pick, before the others are judged
+    joint_speed_rad_s: float = 1.5  # fastest joint on a transfer
     ik_every: int = 6  # physics steps per IK update along a straight line
     frame_every: int = 8  # physics steps per yielded frame (30 frames per simulated second)
 
@@ -203,7 +204,8 @@ class ArmRun:
                                     centre[1] + config.bin_offset[1]])
         self._bin_bodies = self._add_bin()
         self.panda = Panda(self.client, self.base, config.stroke_m)
-        self.removed: set[int] = set()
+        self.removed: set[int] = set()  # in the bin
+        self.lost: set[int] = set()  # fell off the table
         self._t = 0
         self._pick = 0
         self._object: int | None = None
@@ -290,6 +292,29 @@ class ArmRun:
             if np.max(np.abs(np.subtract(self.panda.arm_q(), q))) < 5e-3:
                 break
 
+    def _joint_move(self, q_end: tuple[float, ...], opening: float) -> Iterator[ArmFrame]:
+        """Move to verified joint angles along a smooth joint-space path (transfers above the
+        pile: IK along a straight line there could flip the wrist at a joint limit)."""
+        c = self.config
+        q0 = np.asarray(self.panda.arm_q())
+        q1 = np.asarray(q_end)
+        seconds = max(float(np.max(np.abs(q1 - q0))) / c.joint_speed_rad_s, 0.2)
+        n = max(int(seconds / TIME_STEP), c.ik_every)
+        for k in range(c.ik_every, n + 1, c.ik_every):
+            s = k / n
+            s = s * s * (3 - 2 * s)  # smoothstep: starts and stops gently
+            self.panda.command(tuple(q0 + (q1 - q0) * s), opening)
+            yield from self._steps(c.ik_every)
+        for _ in range(int(0.3 / TIME_STEP / c.frame_every)):
+            yield from self._steps(c.frame_every)
+            if np.max(np.abs(np.subtract(self.panda.arm_q(), q1))) < 5e-3:
+                break
+
+    def _hand_yaw(self) -> float:
+        _, quat = self.panda.grasp_pose()
+        R = np.asarray(p.getMatrixFromQuaternion(list(quat))).reshape(3, 3)
+        return math.atan2(float(R[1, 1]), float(R[0, 1]))
+
     def _gripper(self, q: tuple[float, ...], opening: float, seconds: float) -> Iterator[ArmFrame]:
         self.panda.command(q, opening)
         yield from self._steps(int(seconds / TIME_STEP))
@@ -301,7 +326,8 @@ class ArmRun:
         return self.plan(self.world, object_id) if self.plan is not None else None
 
     def _on_table(self) -> list[int]:
-        return [o.id for o in self.world.objects if o.id not in self.removed]
+        return [o.id for o in self.world.objects
+                if o.id not in self.removed and o.id not in self.lost]
 
     def _pick_object(self, object_id: int) -> Iterator[ArmFrame]:
         c = self.config
@@ -312,9 +338,10 @@ class ArmRun:
             outcome = PickOutcome(object_id, "?", "no grasp", None,
                                   message="the object has no body in the simulated world")
             return (yield from self._finish(outcome))
-        if object_id in self.removed:
+        if object_id in self.removed or object_id in self.lost:
+            where = "in the bin" if object_id in self.removed else "off the table"
             outcome = PickOutcome(object_id, obj.category, "no grasp", None,
-                                  message="already removed")
+                                  message=f"an earlier pick already moved it {where}")
             return (yield from self._finish(outcome))
         grasp = self._grasp_for(object_id)
         if grasp is None:
@@ -325,23 +352,22 @@ class ArmRun:
         above = np.r_[target[:2], c.carry_z]
         near = target + [0.0, 0.0, c.approach_m]
         drop = np.r_[self.bin_centre, c.carry_z]
-        reach = self.panda.best_reach(target, grasp.yaw)
-        yaw = reach.yaw
-        bin_yaw = yaw
-        for name, point in (("grasp", target), ("approach", near), ("carry", above),
-                            ("bin", drop)):
-            if name == "bin":
-                reach = self.panda.best_reach(point, yaw)
-                bin_yaw = min((reach.yaw, reach.yaw + math.pi, reach.yaw - math.pi),
-                              key=lambda y: abs(y - yaw))  # the shortest turn of the wrist
-            elif name != "grasp":
-                reach = self.panda.reach(point, yaw)
+        grasp_reach = self.panda.best_reach(target, grasp.yaw)
+        yaw = grasp_reach.yaw
+        reaches = {"grasp": grasp_reach,
+                   "approach": self.panda.reach(near, yaw, grasp_reach.q),
+                   "carry": self.panda.reach(above, yaw, grasp_reach.q)}
+        reaches["bin"] = self.panda.best_reach(drop, yaw, reaches["carry"].q)
+        points = {"grasp": target, "approach": near, "carry": above, "bin": drop}
+        for name, reach in reaches.items():
             if not reach.ok:
+                point = points[name]
                 outcome = PickOutcome(
                     object_id, obj.category, "unreachable", grasp,
                     message=f"the {name} pose at ({point[0]:.2f}, {point[1]:.2f}, "
                             f"{point[2]:.2f}) m is out of reach (IK misses it by "
-                            f"{100 * reach.position_error_m:.1f} cm)")
+                            f"{100 * reach.position_error_m:.1f} cm, "
+                            f"{math.degrees(reach.angle_error_rad):.0f}°)")
                 return (yield from self._finish(outcome))
 
         others = [i for i in self._on_table() if i != object_id]
@@ -350,9 +376,10 @@ class ArmRun:
         opening = grasp.opening
         hand, _ = self.panda.grasp_pose()
         self._phase = "approach"
-        start = np.r_[hand[:2], max(hand[2], c.carry_z)]
-        yield from self._line(hand, start, yaw, opening, c.speed_m_s)
-        yield from self._line(start, above, yaw, opening, c.speed_m_s)
+        if hand[2] < c.carry_z - 0.01:  # straight up first, out of the pile
+            yield from self._line(hand, np.r_[hand[:2], c.carry_z], self._hand_yaw(), opening,
+                                  c.speed_m_s)
+        yield from self._joint_move(reaches["carry"].q, opening)
         self._phase = "descend"
         yield from self._line(above, near, yaw, opening, c.speed_m_s)
         yield from self._line(near, target, yaw, opening, c.slow_speed_m_s)
@@ -366,9 +393,17 @@ class ArmRun:
         lifted = rise[object_id] > LIFTED_M and self.panda.finger_contacts(obj.body) > 0
         alone = lifted and all(rise[i] < RIDE_ALONG_M for i in others)
         self._phase = "carry"
-        yield from self._line(above, drop, yaw, 0.0, c.speed_m_s, bin_yaw)
+        yield from self._joint_move(reaches["bin"].q, 0.0)
         self._phase = "release"
-        yield from self._gripper(self.panda.arm_q(), 2 * c.stroke_m, c.release_s)
+        release = min(grasp.opening + 0.04, 2 * c.stroke_m)
+        q = self.panda.arm_q()
+        n = int(c.release_s / TIME_STEP) // c.ik_every
+        for k in range(1, n + 1):  # open gradually: a sudden release flings squeezed objects
+            self.panda.command(q, self.panda.opening() + (release - self.panda.opening()) * k / n)
+            yield from self._steps(c.ik_every)
+        hand, _ = self.panda.grasp_pose()  # up and away: nothing stays hanging on a finger
+        yield from self._line(hand, hand + [0.0, 0.0, 0.08], self._hand_yaw(), release,
+                              c.speed_m_s)
         self._phase = "settle"
         yield from self._steps(int(c.settle_s / TIME_STEP))
 
@@ -383,9 +418,13 @@ class ArmRun:
         status = "removed" if in_bin else "dropped" if lifted else "missed"
         if in_bin:
             self.removed.add(object_id)
-        for i in others:  # objects knocked into the bin are gone too
+        for i in others:  # objects knocked into the bin or off the table are gone too
             if self.in_bin(body[i]):
                 self.removed.add(i)
+            elif i in fallen:
+                self.lost.add(i)
+        if not in_bin and fell_off_table(self.client, obj.body):
+            self.lost.add(object_id)  # dropped beside the table: nothing left to pick
         outcome = PickOutcome(
             object_id, obj.category, status, grasp, lifted, alone, in_bin, disturbed, toppled,
             fallen, max(moves.values(), default=0.0), max(turns.values(), default=0.0),

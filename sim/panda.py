@@ -30,7 +30,7 @@ FINGER_JOINTS = (9, 10)
 GRASP_LINK = 11  # panda_grasptarget: between the fingertips, 10.5 cm below the hand
 HOME = (0.0, -0.6, 0.0, -2.4, 0.0, 1.9, math.pi / 4)  # hand above the table, pointing down
 ARM_FORCE = 240.0
-FINGER_FORCE = 40.0
+FINGER_FORCE = 30.0
 REACH_TOLERANCE_M = 0.01
 REACH_TOLERANCE_RAD = math.radians(8.0)
 
@@ -97,7 +97,9 @@ class Panda:
                                   physicsClientId=client)
         p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50, physicsClientId=client)
         for j in FINGER_JOINTS:
+            # The URDF's friction anchor makes released objects stick to a finger.
             p.changeDynamics(self.body, j, lateralFriction=1.2, spinningFriction=0.01,
+                             frictionAnchor=0, contactStiffness=3e5, contactDamping=3e3,
                              physicsClientId=client)
         self.reset(HOME, opening=2 * stroke_m)
 
@@ -186,11 +188,10 @@ class Panda:
 
     def best_reach(self, position: np.ndarray, yaw: float, seed: tuple[float, ...] | None = None
                    ) -> Reach:
-        """``reach`` for the grasp closing along ``yaw`` or along ``yaw + π`` (the same grasp
+        """``reach`` for the grasp closing along ``yaw`` or along ``yaw ± π`` (the same grasp
         with the hand turned round; the wrist's joint range often allows only one)."""
         base = math.remainder(yaw, math.pi)  # in [-π/2, π/2]
-        tries = [self.reach(position, base, seed), self.reach(position, base + math.pi, seed),
-                 self.reach(position, base - math.pi, seed)]
+        tries = [self.reach(position, base + k * math.pi, seed) for k in (0, 1, -1)]
         return min(tries, key=lambda r: (not r.ok, r.position_error_m + 0.05 * r.angle_error_rad))
 
     # -- motors --------------------------------------------------------------------------------
