@@ -23,7 +23,7 @@ import pybullet as p
 from scipy.spatial.transform import Rotation
 
 from .grasp_poses import GraspPose
-from .panda import LONG_STROKE_M, Panda
+from .panda import FINGER_FRICTION, LONG_STROKE_M, Panda
 from .probes import fell_off_table
 from .scene_world import SceneWorld
 from .world import TIME_STEP
@@ -32,6 +32,7 @@ DISTURB_M = 0.02  # the safe-sequence thresholds (issue 10 / GSAGED Table VI): 2
 DISTURB_DEG = 10.0
 TOPPLE_DEG = 45.0
 LIFTED_M = 0.05  # the target counts as lifted when it rose this much with a finger on it
+RELEASE_SPEED = 0.05  # m/s per finger while opening
 RIDE_ALONG_M = 0.03  # another object that rose this much was lifted with the target
 
 
@@ -47,9 +48,9 @@ class ArmConfig:
     speed_m_s: float = 0.8
     slow_speed_m_s: float = 0.25
     close_s: float = 0.35
-    release_s: float = 0.3
+    release_s: float = 0.6
     settle_s: float = 0.4  # after a pick, before the others are judged
-    joint_speed_rad_s: float = 1.5  # fastest joint on a transfer
+    joint_speed_rad_s: float = 0.8  # fastest joint on a transfer
     ik_every: int = 6  # physics steps per IK update along a straight line
     frame_every: int = 8  # physics steps per yielded frame (30 frames per simulated second)
 
@@ -396,14 +397,20 @@ class ArmRun:
         yield from self._joint_move(reaches["bin"].q, 0.0)
         self._phase = "release"
         release = min(grasp.opening + 0.04, 2 * c.stroke_m)
+        # Soft finger contacts (the URDF's) keep a squeezed object stuck to one finger as the
+        # hand opens, and then fling it: the fingers let go frictionless (the drop only).
+        self.panda.set_finger_friction(0.0)
+        p.changeDynamics(obj.body, -1, frictionAnchor=0, physicsClientId=self.client)
         q = self.panda.arm_q()
         n = int(c.release_s / TIME_STEP) // c.ik_every
-        for k in range(1, n + 1):  # open gradually: a sudden release flings squeezed objects
-            self.panda.command(q, self.panda.opening() + (release - self.panda.opening()) * k / n)
+        for k in range(1, n + 1):  # open slowly: a fast release flings light objects away
+            self.panda.command(q, 0.0)
+            self.panda.command_fingers(release, max_speed=RELEASE_SPEED)
             yield from self._steps(c.ik_every)
         hand, _ = self.panda.grasp_pose()  # up and away: nothing stays hanging on a finger
         yield from self._line(hand, hand + [0.0, 0.0, 0.08], self._hand_yaw(), release,
-                              c.speed_m_s)
+                              c.slow_speed_m_s)
+        self.panda.set_finger_friction(FINGER_FRICTION)
         self._phase = "settle"
         yield from self._steps(int(c.settle_s / TIME_STEP))
 

@@ -31,6 +31,7 @@ GRASP_LINK = 11  # panda_grasptarget: between the fingertips, 10.5 cm below the 
 HOME = (0.0, -0.6, 0.0, -2.4, 0.0, 1.9, math.pi / 4)  # hand above the table, pointing down
 ARM_FORCE = 240.0
 FINGER_FORCE = 30.0
+FINGER_FRICTION = 1.2
 REACH_TOLERANCE_M = 0.01
 REACH_TOLERANCE_RAD = math.radians(8.0)
 
@@ -98,7 +99,7 @@ class Panda:
         p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50, physicsClientId=client)
         for j in FINGER_JOINTS:
             # The URDF's friction anchor makes released objects stick to a finger.
-            p.changeDynamics(self.body, j, lateralFriction=1.2, spinningFriction=0.01,
+            p.changeDynamics(self.body, j, lateralFriction=FINGER_FRICTION, spinningFriction=0.01,
                              frictionAnchor=0, contactStiffness=3e5, contactDamping=3e3,
                              physicsClientId=client)
         self.reset(HOME, opening=2 * stroke_m)
@@ -131,6 +132,10 @@ class Panda:
         state = p.getLinkState(self.body, GRASP_LINK, computeForwardKinematics=True,
                                physicsClientId=self.client)
         return np.asarray(state[4]), np.asarray(state[5])
+
+    def set_finger_friction(self, friction: float) -> None:
+        for j in FINGER_JOINTS:
+            p.changeDynamics(self.body, j, lateralFriction=friction, physicsClientId=self.client)
 
     def finger_contacts(self, body: int) -> int:
         """How many fingers touch ``body``."""
@@ -195,14 +200,18 @@ class Panda:
         return min(tries, key=lambda r: (not r.ok, r.position_error_m + 0.05 * r.angle_error_rad))
 
     # -- motors --------------------------------------------------------------------------------
-    def command(self, q: tuple[float, ...], opening: float) -> None:
+    def command(self, q: tuple[float, ...], opening: float, finger_force: float = FINGER_FORCE
+                ) -> None:
         p.setJointMotorControlArray(self.body, list(ARM_JOINTS), p.POSITION_CONTROL,
                                     targetPositions=list(q), forces=[ARM_FORCE] * 7,
                                     positionGains=[0.3] * 7, physicsClientId=self.client)
-        self.command_fingers(opening)
+        self.command_fingers(opening, finger_force)
 
-    def command_fingers(self, opening: float, force: float = FINGER_FORCE) -> None:
+    def command_fingers(self, opening: float, force: float = FINGER_FORCE,
+                        max_speed: float | None = None) -> None:
+        """Drive both fingers to ``opening``; ``max_speed`` (m/s per finger) opens gently."""
         half = float(np.clip(opening / 2, 0.0, self.stroke_m))
-        p.setJointMotorControlArray(self.body, list(FINGER_JOINTS), p.POSITION_CONTROL,
-                                    targetPositions=[half, half], forces=[force, force],
-                                    physicsClientId=self.client)
+        for j in FINGER_JOINTS:
+            kwargs = {} if max_speed is None else {"maxVelocity": max_speed}
+            p.setJointMotorControl2(self.body, j, p.POSITION_CONTROL, targetPosition=half,
+                                    force=force, physicsClientId=self.client, **kwargs)

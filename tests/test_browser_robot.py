@@ -1,0 +1,67 @@
+"""End to end: ``stacklens serve`` on a sample scene, headless Chromium clicks Robot, then Play,
+and sees the first pick's outcome appear.
+
+Set ``STACKLENS_ROBOT_SCREENSHOT=docs/robot.png`` to also write the README screenshot.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from test_browser import CHROMIUM, CHROMIUM_ARGS, _dismiss_webgl_notice, server_url  # noqa: F401
+
+REPO = Path(__file__).resolve().parents[1]
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not Path(CHROMIUM).exists() and not os.environ.get("CI"),
+                       reason="needs Debian's /usr/bin/chromium"),
+]
+
+
+@pytest.fixture
+def scenes(tmp_path: Path) -> Path:
+    root = tmp_path / "scenes"
+    root.mkdir()
+    shutil.copytree(REPO / "sample_scenes" / "val-s1-00006", root / "val-s1-00006")
+    return root
+
+
+def test_robot_tab_plays_in_chromium(server_url: str, tmp_path: Path):  # noqa: F811
+    sync_api = pytest.importorskip("playwright.sync_api")
+    shot = tmp_path / "robot.png"
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(server_url)
+            page.get_by_text("val-s1-00006").first.wait_for(timeout=30_000)
+            try:
+                _dismiss_webgl_notice(page)
+            except Exception:  # a busy machine may keep the notice a while: it only hides a corner
+                pass
+            # DOM clicks: software WebGL keeps the page too busy for Playwright's actionability wait
+            page.get_by_role("tab", name="Robot").click(force=True)
+            page.get_by_role("button", name="▶ Play").click(force=True)
+            # the first pick's outcome line ("1. ✅ bottle #3: removed; …")
+            page.get_by_text("bottle #3: removed").wait_for(timeout=120_000)
+            page.get_by_text("removed 1/5").wait_for(timeout=10_000)  # the running summary
+            time.sleep(1.5)
+            page.screenshot(path=str(shot))
+            body = page.locator("body").inner_text()
+            assert "Traceback" not in body
+        finally:
+            browser.close()
+    image = np.asarray(Image.open(shot).convert("RGB"))
+    viewport = image[100:700, 400:850].reshape(-1, 3)
+    assert len(np.unique(viewport // 16, axis=0)) > 20  # a drawn scene, not a blank canvas
+    target = os.environ.get("STACKLENS_ROBOT_SCREENSHOT")
+    if target:
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(shot, target)
