@@ -1,0 +1,150 @@
+"""The arm executor on small worlds: IK across the workspace, a two-box stack picked in both
+orders, determinism, an unreachable object, analytic grasps, the benchmark JSON."""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from annotator import Labels, LabeledObject, Relation, Store
+from sim import world
+from sim.arm import ArmConfig, ArmRun
+from sim.catalog import ObjectSpec
+from sim.grasp_poses import analytic_top_grasp
+from sim.panda import Panda
+from sim.scene_world import SceneObject, SceneWorld, asset_mesh, hull_mesh
+from sim.sequence import analytic_plan
+from sim.sequence_bench import bench_sequence, table
+
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_scenes"
+
+
+@pytest.fixture
+def client():
+    c = p.connect(p.DIRECT)
+    yield c
+    p.disconnect(c)
+
+
+def _box(client: int, object_id: int, size, position, mass=0.2) -> SceneObject:
+    asset = {"kind": "procedural", "shape": "box",
+             "params": {"x": size[0], "y": size[1], "z": size[2]}}
+    spec = ObjectSpec("box", "test", asset, 1.0, (0.8, 0.3, 0.2, 1.0), mass, 0.8, 2e-3)
+    body = world.spawn_object(client, spec, world.Pose(tuple(position), (0, 0, 0, 1)))
+    return SceneObject(object_id, "box", body, asset_mesh(asset, 1.0), spec.color_rgba)
+
+
+def two_box_stack(client: int) -> SceneWorld:
+    """A small box (id 2) resting on a larger one (id 1), at the table's centre."""
+    table = world.reset_world(client)
+    bottom = _box(client, 1, (0.10, 0.07, 0.06), (0.0, 0.0, 0.03), mass=0.3)
+    top = _box(client, 2, (0.06, 0.05, 0.05), (0.0, 0.0, 0.06 + 0.025 + 0.001), mass=0.1)
+    world.settle(client, [bottom.body, top.body])
+    return SceneWorld(client, table, [bottom, top], "test")
+
+
+def _run(scene_world: SceneWorld, order, **config) -> ArmRun:
+    cfg = ArmConfig(**config)
+    return ArmRun(scene_world, order, {}, cfg,
+                  plan=lambda w, i: analytic_plan(w, i, 2 * cfg.stroke_m))
+
+
+def test_ik_reaches_poses_across_the_workspace(client):
+    world.reset_world(client)
+    panda = Panda(client, (-0.45, 0.0, 0.0))
+    misses = []
+    for x in (-0.15, 0.05, 0.25):  # 0.3–0.7 m in front of the base (the pile area)
+        for y in (-0.25, 0.0, 0.25):
+            for z in (0.02, 0.15, 0.3):
+                for yaw in (0.0, 1.0, -2.0):
+                    r = panda.best_reach(np.array([x, y, z]), yaw)
+                    if not r.ok:
+                        misses.append((x, y, z, yaw, r.position_error_m))
+                    # the yaw reached is the asked closing direction (or a half turn of it)
+                    assert abs(math.remainder(r.yaw - yaw, math.pi)) < 1e-9
+    assert not misses
+    far = panda.best_reach(np.array([0.9, 0.0, 0.05]), 0.0)  # 1.35 m from the base
+    assert not far.ok and far.position_error_m > 0.1
+
+
+def test_top_first_is_safe_and_bottom_first_is_flagged(client):
+    safe = _run(two_box_stack(client), [2, 1]).run()
+    assert [o.status for o in safe.outcomes] == ["removed", "removed"]
+    assert safe.safe and safe.objects_removed == 2
+    assert all(o.max_displacement_m < 0.02 for o in safe.outcomes)
+
+    unsafe = _run(two_box_stack(client), [1, 2]).run()
+    first = unsafe.outcomes[0]
+    assert not unsafe.safe
+    # taking the bottom box moves the one on it: lifted with it, or knocked off/over
+    assert (first.lifted and not first.lifted_alone) or 2 in first.disturbed
+
+
+def test_executor_is_deterministic(client):
+    a = _run(two_box_stack(client), [2, 1])
+    frames_a = [(f.t, f.phase, f.poses, f.joints) for f in a.frames()]
+    b = _run(two_box_stack(client), [2, 1])
+    frames_b = [(f.t, f.phase, f.poses, f.joints) for f in b.frames()]
+    assert frames_a == frames_b
+    assert a.summary.to_dict() == b.summary.to_dict()
+
+
+def test_unreachable_object_is_reported(client):
+    table = world.reset_world(client)
+    near = _box(client, 1, (0.06, 0.05, 0.05), (0.0, 0.0, 0.025))
+    far = _box(client, 2, (0.06, 0.05, 0.05), (0.38, 0.38, 0.025))  # at the table's corner
+    scene_world = SceneWorld(client, table, [near, far], "test")
+    # the base stands 0.45 m behind the pile's centre: push it back so the far box is out
+    summary = _run(scene_world, [2, 1], base_offset=(-0.9, 0.0)).run()
+    out = summary.outcomes[0]
+    assert out.status == "unreachable" and "out of reach" in out.message
+    assert not summary.safe
+    assert len(summary.outcomes) == 2  # the run goes on with the next object
+
+
+def test_analytic_grasp_closes_across_the_narrow_side():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform([-0.10, -0.03, 0.0], [0.10, 0.03, 0.05], size=(500, 3))  # 20 × 6 × 5 cm
+    g = analytic_top_grasp(pts, max_opening=0.22)
+    assert abs(math.remainder(g.yaw - math.pi / 2, math.pi)) < 0.05  # closes along y
+    assert 0.06 < g.opening < 0.1
+    assert g.position[2] == pytest.approx(0.05 - 0.025, abs=0.005)
+    wide = rng.uniform([-0.15, -0.15, 0.0], [0.15, 0.15, 0.03], size=(500, 3))
+    rim = analytic_top_grasp(wide, max_opening=0.08)
+    assert rim.source == "analytic rim" and np.hypot(*rim.position[:2]) > 0.1
+    assert analytic_top_grasp(pts[:3], 0.22) is None
+
+
+def test_hull_from_points_is_filled_down():
+    rng = np.random.default_rng(1)
+    top = np.c_[rng.uniform(-0.05, 0.05, (200, 2)), np.full(200, 0.08)]
+    side = np.c_[rng.uniform(-0.05, 0.05, 100), np.full(100, -0.05), rng.uniform(0.02, 0.08, 100)]
+    hull = hull_mesh(np.concatenate([top, side]))
+    # down to the lowest observed points (2nd percentile, then shrunk 2 mm), not to z = 0.08
+    assert hull.vertices[:, 2].min() == pytest.approx(0.02, abs=0.008)
+    assert hull.volume > 0.7 * 0.1 * 0.1 * 0.055  # a solid, though only a top and a side were seen
+
+
+def test_benchmark_json_on_a_tiny_folder(tmp_path):
+    for key in ("val-s1-00000", "val-s1-00003"):
+        shutil.copytree(SAMPLES / key, tmp_path / key)
+    result = bench_sequence(tmp_path, "labels", "analytic", progress=False)
+    json.dumps(result)  # plain JSON
+    assert set(result["overall"]) == {"safe_rate", "grasp_success", "objects_removed",
+                                      "mean_disturbance_m", "n"}
+    assert result["overall"]["n"] == 2 and set(result["by_objects"]) == {"2"}
+    assert [s["key"] for s in result["scenes"]] == ["val-s1-00000", "val-s1-00003"]
+    assert "| all | 2 |" in table(result)
+    again = bench_sequence(tmp_path, "labels", "analytic", progress=False)
+    strip = lambda r: [{k: v for k, v in s.items() if k != "wall_seconds"} for s in r["scenes"]]
+    assert strip(result) == strip(again)  # deterministic
+
+
+def test_predicted_order_needs_orders(tmp_path):
+    with pytest.raises(ValueError, match="predicted"):
+        bench_sequence(tmp_path, "predicted")
