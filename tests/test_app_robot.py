@@ -123,3 +123,18 @@ def test_scene_without_depth_says_why(tab):
     assert not robot.reset()
     assert robot.state == "error" and "depth" in robot.panel.status.content
     assert "Traceback" not in robot.panel.status.content
+
+
+def test_finished_run_downloads_as_viser_and_gif(tab):
+    _, session = tab
+    session.show("a-generated")
+    robot = session.robot
+    _fast(robot)
+    robot.reset()
+    robot.play()
+    assert robot.wait() == "done"
+    assert robot.panel.save_viser.disabled is False and robot.panel.save_gif.disabled is False
+    recording = robot.viser_recording()
+    assert len(recording) > 10_000  # the Panda's meshes and the poses of every frame
+    gif = robot.gif()
+    assert gif[:6] == b"GIF89a"
