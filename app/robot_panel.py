@@ -101,11 +101,19 @@ class RobotController:
             self._discard()
             self.key = key
             self._set_state("idle", "Press **▶ Play** to watch the Panda clear this scene.")
+        self._show_scene_layers(True)
 
     def reset(self) -> bool:
         """Build the scene's world and the arm, draw them at the start. False (with the reason
         in the status) when the scene cannot be previewed."""
         self._halt()
+        ok = self._rebuild()
+        # outside our lock: the session takes its own lock to toggle its layers (a scene
+        # switch holds the session's lock and then asks for ours)
+        self._show_scene_layers(not ok)
+        return ok
+
+    def _rebuild(self) -> bool:
         with self._lock:
             self._discard()
             if self.key is None:
@@ -131,7 +139,6 @@ class RobotController:
             first = next(self._frames)
             self.recording = [first]
             self.view = RobotView(self.client, self.run)
-            self._show_scene_layers(False)
             with self.client.atomic():
                 self.view.show(first)
             names = ", ".join(f"#{i}" for i in self.run.order)
@@ -186,7 +193,11 @@ class RobotController:
             if self.state == "playing":
                 self._step_only = step_only
                 return
-            if self.state in ("idle", "error", "done") and not self.reset():
+            needs_world = self.state in ("idle", "error", "done")
+        if needs_world and not self.reset():
+            return
+        with self._lock:
+            if self.state == "playing":
                 return
             self._stop.clear()
             self._step_only = step_only
@@ -275,7 +286,6 @@ class RobotController:
         if self.view is not None:
             self.view.remove()
             self.view = None
-        self._show_scene_layers(True)
         self.run, self._frames = None, None
         self.recording, self.outcomes = [], []
         self.panel.timeline.disabled = True
