@@ -11,7 +11,6 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from annotator import Labels, LabeledObject, Relation, Store
 from sim import world
 from sim.arm import ArmConfig, ArmRun
 from sim.catalog import ObjectSpec
