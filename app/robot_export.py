@@ -15,7 +15,7 @@ from sim.arm import ArmFrame, ArmRun
 
 from .robot_view import RobotView
 
-RECORDING_FPS = 30.0
+RECORDING_FPS = 30.0  # frames kept in a .viser file per simulated second
 
 
 def viser_recording(run: ArmRun, frames: Sequence[ArmFrame], fps: float = RECORDING_FPS

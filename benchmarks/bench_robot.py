@@ -55,14 +55,18 @@ def browser_rate(scene_dir: Path, seconds: float) -> tuple[float, float, int]:
         time.sleep(seconds)
         robot.pause()
         probe.sync(session.client)
-        # one update of the first object's node per drawn frame
-        arrivals = np.array([m.time for m in probe.messages()[start:]
-                             if m.type == "SetPositionMessage"
-                             and m.fields.get("name") == "/robot/objects/1"])
+        # a drawn frame is one batch of pose updates of the arm's and the objects' nodes
+        # (viser sends only what changed; one atomic() batch arrives at one time)
+        arrivals = np.unique([m.time for m in probe.messages()[start:]
+                              if m.type in ("SetPositionMessage", "SetOrientationMessage")
+                              and str(m.fields.get("name", "")).startswith("/robot/")])
+        drawn = len(robot.draw_times)
         probe.close()
     finally:
         app.stop()
         shutil.rmtree(root)
+    print(f"  frames drawn by the server: {drawn} in {seconds:.0f} s; "
+          f"pose batches received: {len(arrivals)}")
     if len(arrivals) < 2:
         return 0.0, 0.0, len(arrivals)
     edges = np.arange(arrivals[0], arrivals[-1], 1.0)

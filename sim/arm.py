@@ -34,6 +34,7 @@ TOPPLE_DEG = 45.0
 LIFTED_M = 0.05  # the target counts as lifted when it rose this much with a finger on it
 RELEASE_SPEED = 0.05  # m/s per finger while opening
 RIDE_ALONG_M = 0.03  # another object that rose this much was lifted with the target
+SETTLE_CHECK_STEPS = 8  # how often a move checks whether the joints arrived
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,8 @@ class ArmConfig:
     settle_s: float = 0.4  # after a pick, before the others are judged
     joint_speed_rad_s: float = 0.8  # fastest joint on a transfer
     ik_every: int = 6  # physics steps per IK update along a straight line
-    frame_every: int = 8  # physics steps per yielded frame (30 frames per simulated second)
+    frame_every: int = 4  # physics steps per yielded frame (60 per simulated second: a viewer
+    # still gets ≥ 20 a second when the simulation runs slower than real time)
 
 
 @dataclass(frozen=True)
@@ -288,8 +290,8 @@ class ArmRun:
             yield from self._steps(c.ik_every)
         q = self.panda.ik(end, end_yaw, q)
         self.panda.command(q, opening)
-        for _ in range(int(0.3 / TIME_STEP / c.frame_every)):
-            yield from self._steps(c.frame_every)
+        for _ in range(int(0.3 / TIME_STEP / SETTLE_CHECK_STEPS)):
+            yield from self._steps(SETTLE_CHECK_STEPS)
             if np.max(np.abs(np.subtract(self.panda.arm_q(), q))) < 5e-3:
                 break
 
@@ -306,8 +308,8 @@ class ArmRun:
             s = s * s * (3 - 2 * s)  # smoothstep: starts and stops gently
             self.panda.command(tuple(q0 + (q1 - q0) * s), opening)
             yield from self._steps(c.ik_every)
-        for _ in range(int(0.3 / TIME_STEP / c.frame_every)):
-            yield from self._steps(c.frame_every)
+        for _ in range(int(0.3 / TIME_STEP / SETTLE_CHECK_STEPS)):
+            yield from self._steps(SETTLE_CHECK_STEPS)
             if np.max(np.abs(np.subtract(self.panda.arm_q(), q1))) < 5e-3:
                 break
 
