@@ -30,7 +30,7 @@ log = logging.getLogger(__name__)
 ORDER_LABELS = {"Labelled relations": "labels", "Model prediction": "predicted",
                 "Random": "random", "Reverse": "reverse"}
 GRASP_LABELS = {"Analytic (top grasp on points)": "analytic", "Labelled rectangles": "labels"}
-PLAY, PAUSE, STEP, RESET = "▶ Play", "⏸ Pause", "⏭ Step", "↺ Reset"
+PLAY, PAUSE, STEP, RESET = "▶ Play", "Pause", "Step", "↺ Reset"  # glyphs every font has
 MAX_DRAW_FPS = 30.0
 
 
@@ -58,8 +58,8 @@ class Options:
 
 
 def outcome_line(k: int, outcome: PickOutcome) -> str:
-    mark = "✅" if outcome.safe else "⚠️" if outcome.removed else "❌"
-    return f"{k + 1}. {mark} {outcome.describe()}"
+    mark = "safe" if outcome.safe else "disturbed" if outcome.removed else "FAILED"
+    return f"{k + 1}. **{mark}** · {outcome.describe()}"
 
 
 class RobotController:

@@ -49,7 +49,7 @@ def test_robot_tab_plays_in_chromium(server_url: str, tmp_path: Path):  # noqa: 
             # DOM clicks: software WebGL keeps the page too busy for Playwright's actionability wait
             page.get_by_role("tab", name="Robot").click(force=True)
             page.get_by_role("button", name="▶ Play").click(force=True)
-            # the first pick's outcome line ("1. ✅ bottle #3: removed; …")
+            # the first pick's outcome line ("1. safe · bottle #3: removed; …")
             page.get_by_text("bottle #3: removed").wait_for(timeout=120_000)
             page.get_by_text("removed 1/5").wait_for(timeout=10_000)  # the running summary
             time.sleep(1.5)
