@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
 import pybullet as p
 import viser
 
@@ -141,6 +142,7 @@ class RobotController:
             self.view = RobotView(self.client, self.run)
             with self.client.atomic():
                 self.view.show(first)
+            self._frame_camera()
             names = ", ".join(f"#{i}" for i in self.run.order)
             self._set_state("ready", f"Order ({self._order_name()}): {names}")
             self._update_texts()
@@ -293,6 +295,21 @@ class RobotController:
         self.panel.save_gif.disabled = True
         self.panel.steps.content = ""
         self.panel.summary.content = ""
+
+    def _frame_camera(self) -> None:
+        """Step back so the pile, the arm and the bin are all in view (once the tab has
+        reported its camera; before that the server's initial camera applies)."""
+        camera = self.client.camera
+        if camera.update_timestamp == 0.0 or self.run is None:
+            return
+        run = self.run
+        target = (run.centre + np.r_[run.bin_centre, 0.0] + np.asarray(run.base)) / 3
+        try:
+            camera.up_direction = (0.0, 0.0, 1.0)
+            camera.position = tuple(target + np.array([1.1, -0.9, 0.9]))
+            camera.look_at = tuple(target + np.array([0.0, 0.0, 0.1]))
+        except (ValueError, AssertionError):
+            log.warning("could not frame the camera of client %s", self.client.client_id)
 
     def _set_state(self, state: str, message: str) -> None:
         self.state, self.message = state, message

@@ -443,6 +443,7 @@ class ArmRun:
 
     def _finish(self, outcome: PickOutcome) -> Iterator[ArmFrame]:
         self.summary.outcomes.append(outcome)
+        self.summary.sim_seconds = self._t * TIME_STEP  # the summary is read at this frame
         self._phase = outcome.status
         yield self.frame(outcome)
         return outcome
