@@ -24,9 +24,11 @@ from .layers_panel import COLOR_MODE_LABELS, LayersPanel
 from .evaluate_panel import EvaluatePanel, EvaluateTab
 from .model_assist import AssistPanel, ModelAssist
 from .model_panel import DIFF, ModelPanel, ModelServices, ModelTab
+from .predicted_order import shared_order_predictor
 from .scene_cache import SceneCache
 from .scene_layers import LayerState, SceneLayers
 from .scene_view import Framing, FrustumView, same_viewpoint
+from .robot_panel import RobotController, RobotPanel
 from .scenes_panel import NEXT, RESCAN, ScenesPanel
 from .workflow import ALL
 from .workflow_panel import WorkflowPanel
@@ -69,7 +71,8 @@ class ClientSession:
         with tabs.add_tab("Evaluate", viser.Icon.CHART_BAR):
             self.evaluate = EvaluateTab(client, store, models, self.model.chosen_models,
                                         self.open_with_diff, EvaluatePanel(gui, str(store.root)))
-        # Later panels (Robot) become further tabs here.
+        with tabs.add_tab("Robot", viser.Icon.ROBOT):
+            robot_panel = RobotPanel(gui)
         state = LayerState()
         self.layers_panel = LayersPanel(gui, state)
         images = gui.add_panel()
@@ -81,6 +84,8 @@ class ClientSession:
         with annotate_tab:
             self.annotate = AnnotatePanel(client, self.editors, cache, self.layers, self.images,
                                           on_view=self._labels_changed)
+        self.robot = RobotController(client, store, robot_panel, self._show_scene_for_robot,
+                                     shared_order_predictor())
         self._wire()
 
     # -- commands (also the programmatic API used by tests and the benchmark) ----------------
@@ -113,6 +118,7 @@ class ClientSession:
                 self._shown_from = view.frustum
             self.annotate.show(key, view)
             self.last_error = None
+            self.robot.set_scene(key)
         self.model.scene_shown(key)
         self.cache.prefetch(neighbours(self._keys, key))
         return True
@@ -164,6 +170,7 @@ class ClientSession:
         self.model.close()
         self.assist.close()
         self.evaluate.close()
+        self.robot.close()
 
     def set_layer(self, layer: str, visible: bool) -> None:
         with self._lock:
@@ -214,6 +221,15 @@ class ClientSession:
     def _labels_changed(self, view) -> None:
         self.scenes.order.content = view.order_markdown
         self.workflow.progress.content = self.editors.statuses.progress_markdown()
+
+    def _show_scene_for_robot(self, visible: bool) -> None:
+        """The arm preview draws the objects itself: the captured points, boxes and arrows
+        would stand still while the objects move, so they hide while it is shown."""
+        with self._lock:
+            for layer in ("points", "boxes", "labels", "arrows"):
+                node = self.layers.node(layer)
+                if node is not None:
+                    node.visible = visible and getattr(self.layers.state, layer)
 
     def _show_error(self, key: str, message: str) -> None:
         self.last_error = message
