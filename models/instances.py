@@ -3,7 +3,9 @@
 Pure numpy/scipy on per-pixel probabilities, so it is tested on hand-made maps:
 1. foreground = pixels whose most likely class is not the background;
 2. seeds = foreground pixels off a boundary, split into 4-connected components (small ones
-   dropped: specks of a boundary that did not close);
+   dropped: specks of a boundary that did not close). A boundary is where the boundary
+   probability passes its threshold or where the most likely category changes between two
+   objects;
 3. every other foreground pixel joins its nearest seed (boundary pixels belong to an object);
 4. an instance's category is the arg-max of its pixels' mean class probabilities; its score is
    that mean probability. Each instance is also reported with its second most likely category
@@ -30,12 +32,18 @@ class Instance:
 
 
 def instances_from_maps(semantic_prob: np.ndarray, boundary_prob: np.ndarray,
-                        boundary_threshold: float = 0.5, min_seed_px: int = 12,
+                        boundary_threshold: float = 0.5, min_seed_px: int = 6,
                         min_area_px: int = 20) -> list[Instance]:
     """``semantic_prob`` (C+1, h, w) softmax with channel 0 = background; ``boundary_prob``
     (h, w). Instances sorted by score, highest first."""
-    foreground = np.argmax(semantic_prob, axis=0) != 0
-    seeds = foreground & (boundary_prob < boundary_threshold)
+    best = np.argmax(semantic_prob, axis=0)
+    foreground = best != 0
+    kernel = np.ones((3, 3), np.uint8)
+    best8 = best.astype(np.uint8)
+    lowest = cv2.erode(np.where(foreground, best8, 255).astype(np.uint8), kernel)
+    category_edge = foreground & ((cv2.dilate(best8, kernel) > best8) | (lowest < best8))
+    edge = (boundary_prob >= boundary_threshold) | category_edge
+    seeds = foreground & ~edge
     n, labels, stats, _ = cv2.connectedComponentsWithStats(seeds.astype(np.uint8), connectivity=4)
     small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_seed_px)
     labels[np.isin(labels, small)] = 0

@@ -105,14 +105,15 @@ class Pipeline:
         self.segmenter = self.detector if isinstance(self.detector, Segmenter) else None
         self.geometric = relations == "geometric"
         self.relations = self.relation_config = None
+        # the box detector's backbone feeds its own heads and the learned relation heads
         self.feature_model = self.feature_config = None
+        if self.detector is not None and self.segmenter is None:
+            self.feature_model, self.feature_config = self.detector, self.detector_config
         if not self.geometric:
             path = bundled(str(relations)) if str(relations) in ("vmrn", "gvmrn", "gsaged") \
                 else Path(relations)
             self.relations, self.relation_config, meta = load_relations(path)
-            if self.detector is not None and self.segmenter is None:
-                self.feature_model, self.feature_config = self.detector, self.detector_config
-            else:
+            if self.feature_model is None:
                 # Learned heads pool the box detector's feature maps: load the one they were
                 # trained with when the boxes come from the labels or from the segmenter.
                 det_path = training_detector(meta.get("detector_checkpoint"), path)

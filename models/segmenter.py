@@ -36,9 +36,9 @@ class SegmenterConfig:
     width: int = 320
     height: int = 240
     channels: list[int] = field(default_factory=lambda: [16, 32, 64, 128])
-    # Boundaries are trained with positive weight w = BOUNDARY_POS_WEIGHT, which moves the
-    # even-odds point of the predicted probability from 0.5 to w / (w + 1).
-    boundary_threshold: float = 0.8
+    # Chosen on the val split: objects found at IoU ≥ 0.5 0.61 at 0.5 against 0.55 at 0.8
+    # (the even-odds point w / (w + 1) of the boundary loss's positive weight w).
+    boundary_threshold: float = 0.5
 
     @property
     def n_classes(self) -> int:

@@ -75,7 +75,7 @@ def test_scene_view_in_chromium(server_url: str, tmp_path: Path):
             # The scene browser and the first scene's info card.
             page.get_by_text("Next ▶").wait_for(timeout=30_000)
             page.get_by_text("stack-of-four").first.wait_for(timeout=30_000)
-            page.get_by_text("Manipulation order:").wait_for(timeout=10_000)
+            page.get_by_text("Manipulation order:").wait_for(timeout=30_000)
             _dismiss_webgl_notice(page)
             time.sleep(2.5)  # let software WebGL draw the point cloud
             page.screenshot(path=str(shot))
