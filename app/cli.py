@@ -58,6 +58,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from models.loading import bundled
     from models.train import train_detector, train_relations
 
+    if args.what in ("shape", "areas"):
+        from .shape_cli import train
+
+        return train(args, _command_line())
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.what == "detector":
@@ -90,11 +94,14 @@ def _pipeline(args: argparse.Namespace):
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
+    if args.what in ("shape", "areas"):
+        from .shape_cli import evaluate
 
+        return evaluate(args)
     from annotator import Store
     from models.evaluate import evaluate_relations
 
-    result = evaluate_relations(Store(args.data), _pipeline(args), boxes=args.boxes, limit=args.limit)
+    result = evaluate_relations(Store(args.data[0]), _pipeline(args), boxes=args.boxes, limit=args.limit)
     print(result.table())
     if args.json:
         from annotator.atomic import write_json_atomic
@@ -140,6 +147,8 @@ def _model_options(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import shape_cli
+
     parser = argparse.ArgumentParser(
         prog="stacklens",
         description="Visualise, label and model grasp order in clutter (manipulation relationships).")
@@ -166,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_generate)
 
     p = sub.add_parser("train", help="train the detector or a relation head on generated scenes")
-    p.add_argument("what", choices=("detector", "relations"))
+    p.add_argument("what", choices=("detector", "relations", "shape", "areas"))
     p.add_argument("--data", type=Path, required=True, help="folder of training scenes")
     p.add_argument("--out", type=Path, required=True, help="checkpoint to write")
     p.add_argument("--arch", choices=("vmrn", "gvmrn", "gsaged", "all"), default="vmrn",
@@ -182,12 +191,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--limit-minutes", type=float, default=None,
                    help="stop after the epoch that passes this wall time")
+    shape_cli.add_train_options(p)
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("eval", help="evaluate relation models with the reference metrics")
-    p.add_argument("what", choices=("relations",))
-    p.add_argument("--data", type=Path, required=True, help="folder of labelled scenes")
+    p.add_argument("what", choices=("relations", "shape", "areas"))
+    p.add_argument("--data", type=Path, required=True, nargs="+",
+                   help="folder(s) of labelled scenes (relations: one)")
     _model_options(p)
+    shape_cli.add_eval_options(p)
     p.add_argument("--json", type=Path, default=None, help="write the metrics here")
     p.add_argument("--limit", type=int, default=None, help="only the first N scenes")
     p.set_defaults(func=_cmd_eval)

@@ -10,7 +10,8 @@ from .detector import DetectorConfig, build_detector
 from .relations import RelationConfig, RelationNet
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
-BUNDLED = {"detector": "detector.pt", "vmrn": "vmrn.pt", "gvmrn": "gvmrn.pt", "gsaged": "gsaged.pt"}
+BUNDLED = {"detector": "detector.pt", "vmrn": "vmrn.pt", "gvmrn": "gvmrn.pt", "gsaged": "gsaged.pt",
+           "completion": "completion.pt", "areas": "areas.pt"}
 DEFAULT_RELATIONS = "gsaged"
 
 

@@ -138,3 +138,36 @@ def _mesh_shapes(client: int, asset: dict[str, Any], scale: float,
         visualFramePosition=position.tolist(), visualFrameOrientation=quat.tolist(),
         rgbaColor=list(rgba), physicsClientId=client)
     return BodyShapes(collision, visual)
+
+
+# -- meshes in the body frame (ground-truth shapes) ------------------------------------------
+def body_meshes(asset: dict[str, Any], scale: float) -> list[trimesh.Trimesh]:
+    """The solid geometry of an asset in its body frame (origin at the centre of mass) as
+    convex pieces: the procedural parts, or the convex hulls of a pybullet_data collision file
+    (the VHACD decomposition; the visual mesh's hull for a bounding-box collider)."""
+    from .shapes import part_mesh
+
+    if asset["kind"] == "procedural":
+        return [part_mesh(q) for q in procedural_parts(asset, scale)]
+    if asset["kind"] != "pybullet_data":
+        raise ValueError(f"unknown asset kind {asset['kind']!r}")
+    position, quat, mesh_scale = _mesh_frame(asset, scale)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(quat).as_matrix()
+    T[:3, 3] = position
+    out = []
+    for piece in _convex_pieces(asset["visual"] if asset["collision"] == BOUNDING_BOX
+                                else asset["collision"]):
+        m = piece.copy()
+        m.apply_scale(mesh_scale)
+        m.apply_transform(T)
+        out.append(m)
+    return out
+
+
+@lru_cache(maxsize=None)
+def _convex_pieces(rel: str) -> tuple[trimesh.Trimesh, ...]:
+    """Convex hulls of the connected pieces of a shipped mesh (unscaled, its own frame)."""
+    mesh = _load_mesh(rel)
+    pieces = mesh.split(only_watertight=False) if len(mesh.faces) < 200_000 else [mesh]
+    return tuple(p.convex_hull for p in pieces if len(p.vertices) >= 4) or (mesh.convex_hull,)

@@ -1,0 +1,86 @@
+"""``stacklens train|eval shape|areas``: the 3D nets on voxel examples of generated scenes."""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+KINDS = {"shape": "completion", "areas": "areas"}
+
+
+def _examples(dirs: list[Path], limit: int | None):
+    from models.shape_train import ShapeExamples
+
+    from .shape_examples import load_examples
+
+    return ShapeExamples.concatenate([load_examples(d, limit) for d in dirs])
+
+
+def train(args: argparse.Namespace, command: str) -> int:
+    import torch
+
+    from models.shape_train import train_shape_net
+
+    torch.set_num_threads(args.threads or 1)
+    data = args.data if isinstance(args.data, list) else [args.data]
+    examples = _examples(data, args.limit)
+    report = train_shape_net(examples, KINDS[args.what], args.out, epochs=args.epochs,
+                             seed=args.seed, widths=tuple(args.widths),
+                             data=",".join(str(d) for d in data), command=command,
+                             limit_minutes=args.limit_minutes)
+    print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} min, "
+          f"final loss {report.final_loss:.4f}")
+    return 0
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    import torch
+
+    from models.loading import bundled
+    from models.shape_stage import load_shape_net
+    from models.shape_train import evaluate_areas, evaluate_completion
+
+    torch.set_num_threads(args.threads or 1)
+    kind = KINDS[args.what]
+    data = args.data if isinstance(args.data, list) else [args.data]
+    examples = _examples(data, args.limit)
+    net, _, _ = load_shape_net(args.model or bundled(kind), kind)
+    if kind == "completion":
+        metrics = evaluate_completion(net, examples)
+        print(f"completion IoU {metrics['iou']} over {metrics['n']} object views "
+              f"(by split: {metrics['iou_by_split']}; observed voxels alone "
+              f"{metrics['iou_observed_only']}), {metrics['ms_per_object']} ms/object")
+    else:
+        chain = None
+        if args.completed:
+            chain = load_shape_net(args.completion or bundled("completion"), "completion")[0]
+        metrics = evaluate_areas(net, examples, chain)
+        print(f"grasp areas on {metrics['n']} objects ({metrics.get('input')} input): IoU "
+              f"{metrics['iou']}, precision {metrics['precision']}, recall {metrics['recall']}, "
+              f"{metrics['ms_per_object']} ms/object")
+    metrics["data"] = [str(d) for d in data]
+    metrics["model"] = str(args.model or bundled(kind))
+    if args.json:
+        from annotator.atomic import write_json_atomic
+
+        write_json_atomic(args.json, metrics)
+        print(f"wrote {args.json}")
+    else:
+        print(json.dumps(metrics, indent=2))
+    return 0
+
+
+def add_train_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--widths", type=int, nargs=2, default=(8, 16), metavar=("C1", "C2"),
+                   help="shape/areas: channels of the 3D U-Net at its two resolutions")
+    p.add_argument("--limit", type=int, default=None, help="shape/areas: only the first N scenes")
+
+
+def add_eval_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", type=Path, default=None,
+                   help="shape/areas checkpoint (default: the bundled one)")
+    p.add_argument("--completed", action="store_true",
+                   help="areas: feed the completed partial view instead of the true shape")
+    p.add_argument("--completion", type=Path, default=None,
+                   help="areas --completed: completion checkpoint (default: bundled)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default 1)")

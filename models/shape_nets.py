@@ -1,0 +1,154 @@
+"""3D U-Nets of seed 004: BNSC shape completion and OGAG grasp areas on 40³ voxel grids.
+
+A BNSC block (seed 004 §2.4.2) is conv 4³ → C, bottleneck 1³ → C/4, conv 4³ → C/4,
+bottleneck 1³ → C, batch norm after each, with a skip connection around the block. The paper
+uses C = 64; the default widths here are scaled down so a forward pass on one object takes tens
+of milliseconds on a laptop CPU (the configs record the widths, so a wider model is a flag away).
+
+- ShapeCompletionNet: two BNSC blocks + two max-pools down, two BNSC blocks + two
+  up-samplings up, U-Net skips (concatenation), one logit per voxel.
+- GraspAreaNet (OGAG, seed 004 Fig. 2): conv 4³ in, two BNSC, max-pool, two BNSC, up-sample,
+  two BNSC on the concatenated skip, conv 4³ → one logit per voxel (contact / no contact).
+
+CPU budget: both nets start with a stride-2 conv 4³ (40³ → 20³), run their U-Net at 20³ / 10³
+(/ 5³), and end with a transposed conv back to 40³ joined with the input grid, so the output is
+40³ and keeps the input's detail. At full resolution one 8-channel conv 4³ alone costs ~20 ms
+on one core of this machine, the whole paper-width net seconds (as the paper reports).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+
+def conv_bn(c_in: int, c_out: int, kernel: int) -> nn.Sequential:
+    # padding="same" pads an even kernel asymmetrically, keeping 40³ → 40³
+    return nn.Sequential(nn.Conv3d(c_in, c_out, kernel, padding="same", bias=False),
+                         nn.BatchNorm3d(c_out))
+
+
+class BNSC(nn.Module):
+    """Bottleneck skip-connection block: conv 4³ → C, 1³ → C/r, conv 4³ → C/r, 1³ → C, BN
+    after each (ReLU between), plus the block's input (projected by a 1³ conv when its width
+    differs) added to the output."""
+
+    def __init__(self, c_in: int, channels: int, reduction: int = 4, kernel: int = 4) -> None:
+        super().__init__()
+        narrow = max(1, channels // reduction)
+        self.body = nn.ModuleList([conv_bn(c_in, channels, kernel), conv_bn(channels, narrow, 1),
+                                   conv_bn(narrow, narrow, kernel), conv_bn(narrow, channels, 1)])
+        self.skip = nn.Identity() if c_in == channels else conv_bn(c_in, channels, 1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        y = x
+        for k, layer in enumerate(self.body):
+            y = layer(y)
+            if k < len(self.body) - 1:
+                y = F.relu(y)
+        return F.relu(y + self.skip(x))
+
+
+@dataclass(frozen=True)
+class ShapeNetConfig:
+    """``kind``: "completion" (BNSC U-Net) or "areas" (OGAG). ``widths``: channels at the
+    full and the half resolution. ``in_channels``: 1 (occupancy)."""
+
+    kind: str = "completion"
+    widths: tuple[int, int] = (16, 32)
+    reduction: int = 4
+    kernel: int = 4
+    in_channels: int = 1
+    grid_size: int = 40
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["widths"] = list(self.widths)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ShapeNetConfig":
+        d = dict(d)
+        d["widths"] = tuple(d.get("widths", cls.widths))
+        return cls(**d)
+
+
+class Head(nn.Module):
+    """Back to the full grid: a transposed conv 4³ (stride 2) to a few channels, concatenated
+    with the 40³ input so the output keeps the input's fine detail, then conv 4³ → 1 logit."""
+
+    def __init__(self, c_in: int, in_channels: int, kernel: int, fine: int = 4) -> None:
+        super().__init__()
+        self.up = nn.ConvTranspose3d(c_in, fine, 4, stride=2, padding=1)
+        self.out = nn.Conv3d(fine + in_channels, 1, kernel, padding="same")
+
+    def forward(self, y: Tensor, x: Tensor) -> Tensor:
+        return self.out(torch.cat([F.relu(self.up(y)), x], dim=1))
+
+
+class ShapeCompletionNet(nn.Module):
+    """40³ partial occupancy → 40³ logits of the complete shape. A stride-2 conv 4³ stem takes
+    the grid to 20³ (CPU budget); then two BNSC blocks + two max-pools down (20³, 10³), two
+    BNSC blocks + two up-samplings up with U-Net skips, and the Head back to 40³."""
+
+    def __init__(self, config: ShapeNetConfig = ShapeNetConfig()) -> None:
+        super().__init__()
+        c1, c2 = config.widths
+        r, k = config.reduction, config.kernel
+        self.config = config
+        self.stem = nn.Sequential(nn.Conv3d(config.in_channels, c1, 4, stride=2, padding=1,
+                                            bias=False), nn.BatchNorm3d(c1), nn.ReLU())
+        self.down1 = BNSC(c1, c1, r, k)  # 20³
+        self.down2 = BNSC(c1, c2, r, k)  # 10³
+        self.up1 = BNSC(c2 + c2, c2, r, k)  # 10³: up-sampled 5³ + skip of down2
+        self.up2 = BNSC(c2 + c1, c1, r, k)  # 20³: up-sampled 10³ + skip of down1
+        self.head = Head(c1, config.in_channels, k)
+
+    def forward(self, x: Tensor) -> Tensor:
+        s1 = self.down1(self.stem(x))
+        s2 = self.down2(F.max_pool3d(s1, 2))
+        bottom = F.max_pool3d(s2, 2)
+        y = self.up1(torch.cat([F.interpolate(bottom, size=s2.shape[2:]), s2], dim=1))
+        y = self.up2(torch.cat([F.interpolate(y, size=s1.shape[2:]), s1], dim=1))
+        return self.head(y, x)
+
+
+class GraspAreaNet(nn.Module):
+    """40³ (completed) occupancy → 40³ logits of the finger-contact region (OGAG): conv 4³
+    stem (stride 2, to 20³), two BNSC, max-pool, two BNSC, up-sample, two BNSC on the
+    concatenated skip, and the Head (conv 4³ → 1) back to 40³."""
+
+    def __init__(self, config: ShapeNetConfig = ShapeNetConfig(kind="areas")) -> None:
+        super().__init__()
+        c1, c2 = config.widths
+        r, k = config.reduction, config.kernel
+        self.config = config
+        self.stem = nn.Sequential(nn.Conv3d(config.in_channels, c1, 4, stride=2, padding=1,
+                                            bias=False), nn.BatchNorm3d(c1), nn.ReLU())
+        self.down = nn.Sequential(BNSC(c1, c1, r, k), BNSC(c1, c1, r, k))  # 20³
+        self.middle = nn.Sequential(BNSC(c1, c2, r, k), BNSC(c2, c2, r, k))  # 10³
+        self.up = nn.Sequential(BNSC(c2 + c1, c1, r, k), BNSC(c1, c1, r, k))  # 20³
+        self.head = Head(c1, config.in_channels, k)
+
+    def forward(self, x: Tensor) -> Tensor:
+        s = self.down(self.stem(x))
+        y = self.middle(F.max_pool3d(s, 2))
+        y = self.up(torch.cat([F.interpolate(y, size=s.shape[2:]), s], dim=1))
+        return self.head(y, x)
+
+
+def build_shape_net(config: ShapeNetConfig) -> nn.Module:
+    if config.kind == "completion":
+        return ShapeCompletionNet(config)
+    if config.kind == "areas":
+        return GraspAreaNet(config)
+    raise ValueError(f"unknown shape network kind {config.kind!r}; one of completion, areas")
+
+
+def positive_weighted_bce(logits: Tensor, target: Tensor, pos_weight: float) -> Tensor:
+    """BCE with positives weighted ``pos_weight`` (occupancy and contacts are sparse; 3D-RecGAN
+    weights 0.85 : 0.15, i.e. ≈ 5.7)."""
+    return F.binary_cross_entropy_with_logits(
+        logits, target, pos_weight=torch.tensor(pos_weight, dtype=logits.dtype))

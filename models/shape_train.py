@@ -1,0 +1,195 @@
+"""Training and evaluation of the 3D nets on voxel examples (partial → complete, complete →
+contact region), with the reference metrics: Jaccard of sigmoid > 0.5 against the truth for
+completion; IoU, precision and recall on the object's surface voxels for grasp areas.
+"""
+from __future__ import annotations
+
+import io
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from annotator.atomic import write_bytes_atomic
+from annotator.voxel_grid import surface_voxels
+
+from .shape_nets import ShapeNetConfig, build_shape_net, positive_weighted_bce
+from .shape_stage import THRESHOLD, predict_logits
+from .train import TrainReport, _save_final, seed_everything
+
+POS_WEIGHT = {"completion": 2.0, "areas": 10.0}  # areas: ContactDB's class weights [1, 10]
+
+
+@dataclass
+class ShapeExamples:
+    """One row per object view: the observed grid, the true solid, the true contact region."""
+
+    partial: np.ndarray  # (N, 40, 40, 40) bool
+    full: np.ndarray  # (N, 40, 40, 40) bool
+    contacts: np.ndarray  # (N, 40, 40, 40) bool, on full's surface; empty rows: no grasps
+    split: list[str]  # catalog split of the object's variant
+    scene: list[str]
+    object_id: list[int]
+    variant: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.partial)
+
+    @property
+    def has_contacts(self) -> np.ndarray:
+        return self.contacts.reshape(len(self), -1).any(axis=1)
+
+    def save(self, path: Path) -> None:
+        buf = io.BytesIO()
+        np.savez_compressed(buf, partial=np.packbits(self.partial.reshape(len(self), -1), axis=1),
+                            full=np.packbits(self.full.reshape(len(self), -1), axis=1),
+                            contacts=np.packbits(self.contacts.reshape(len(self), -1), axis=1),
+                            split=np.array(self.split), scene=np.array(self.scene),
+                            object_id=np.array(self.object_id, dtype=np.int64),
+                            variant=np.array(self.variant))
+        write_bytes_atomic(Path(path), buf.getvalue())
+
+    @classmethod
+    def load(cls, path: Path, size: int = 40) -> "ShapeExamples":
+        with np.load(path, allow_pickle=False) as z:
+            n = len(z["object_id"])
+
+            def unpack(name: str) -> np.ndarray:
+                return np.unpackbits(z[name], axis=1, count=size ** 3).reshape(n, size, size, size
+                                                                                ).astype(bool)
+
+            return cls(unpack("partial"), unpack("full"), unpack("contacts"),
+                       z["split"].tolist(), z["scene"].tolist(), z["object_id"].tolist(),
+                       z["variant"].tolist())
+
+    @classmethod
+    def concatenate(cls, parts: list["ShapeExamples"]) -> "ShapeExamples":
+        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                     ("partial", "full", "contacts")),
+                   *([x for p in parts for x in getattr(p, f)] for f in
+                     ("split", "scene", "object_id", "variant")))
+
+
+def _inputs_targets(ex: ShapeExamples, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(inputs, targets, rows) of the examples a ``kind`` net learns from."""
+    if kind == "completion":
+        return ex.partial, ex.full, np.arange(len(ex))
+    rows = np.flatnonzero(ex.has_contacts)
+    return ex.full[rows], ex.contacts[rows], rows
+
+
+def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int = 10,
+                    seed: int = 0, lr: float = 3e-3, batch_size: int = 16,
+                    widths: tuple[int, int] = (8, 16), data: Path | str = "",
+                    command: str = "", limit_minutes: float | None = None,
+                    augment: bool = True) -> TrainReport:
+    """Adam + cosine decay, positive-weighted BCE; mirror flips of the grid's x axis
+    (left–right in the image, which keeps the viewing ray) as augmentation."""
+    gen = seed_everything(seed)
+    config = ShapeNetConfig(kind=kind, widths=tuple(widths))
+    net = build_shape_net(config)
+    x_all, y_all, _ = _inputs_targets(examples, kind)
+    if not len(x_all):
+        raise ValueError(f"no training examples for the {kind} network"
+                         + (" (no object has grasp contacts: label grasps first)"
+                            if kind == "areas" else ""))
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    steps = max(1, int(np.ceil(len(x_all) / batch_size)))
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps * epochs)
+    history: list[float] = []
+    t0 = time.perf_counter()
+    done = 0
+    for epoch in range(epochs):
+        net.train()
+        order = torch.randperm(len(x_all), generator=gen).numpy()
+        running = []
+        bar = tqdm(range(steps), desc=f"{kind} epoch {epoch + 1}/{epochs}", file=sys.stderr)
+        for step in bar:
+            idx = np.sort(order[step * batch_size:(step + 1) * batch_size])
+            x = torch.from_numpy(x_all[idx].astype(np.float32))[:, None]
+            y = torch.from_numpy(y_all[idx].astype(np.float32))[:, None]
+            if augment and bool(torch.rand(1, generator=gen) < 0.5):
+                x, y = x.flip(2), y.flip(2)
+            loss = positive_weighted_bce(net(x), y, POS_WEIGHT[kind])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            running.append(float(loss))
+            bar.set_postfix(loss=f"{np.mean(running[-20:]):.4f}")
+        history.append(float(np.mean(running)))
+        done = epoch + 1
+        _save_final(out, "shape", config.to_dict(), net, Path(str(data)), command, seed, history,
+                    time.perf_counter() - t0, done, {"n_examples": int(len(x_all)),
+                                                      "widths": list(widths)})
+        if limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes:
+            print(f"stopping after epoch {done}: time limit of {limit_minutes} min reached",
+                  file=sys.stderr)
+            break
+    return TrainReport(out, done, time.perf_counter() - t0, history[-1], history)
+
+
+# -- metrics -----------------------------------------------------------------------------------
+def jaccard(pred: np.ndarray, truth: np.ndarray) -> float:
+    """IoU of two boolean grids (1.0 when both are empty)."""
+    union = np.logical_or(pred, truth).sum()
+    return float(np.logical_and(pred, truth).sum() / union) if union else 1.0
+
+
+def _batched(net: torch.nn.Module, grids: np.ndarray, batch: int = 8
+             ) -> tuple[np.ndarray, float]:
+    """Probabilities of every grid and the mean milliseconds per grid (batch of one, as in the
+    pipeline)."""
+    out = np.empty(grids.shape, dtype=np.float32)
+    t0 = time.perf_counter()
+    for k in tqdm(range(len(grids)), desc="predict", unit="object", file=sys.stderr,
+                  disable=len(grids) < 20):
+        out[k] = predict_logits(net, grids[k:k + 1])[0]
+    return out, (time.perf_counter() - t0) * 1e3 / max(1, len(grids))
+
+
+def evaluate_completion(net: torch.nn.Module, examples: ShapeExamples) -> dict:
+    """Mean Jaccard over objects, overall and by the object's catalog split."""
+    prob, ms = _batched(net.eval(), examples.partial)
+    ious = np.array([jaccard(p > THRESHOLD, t) for p, t in zip(prob, examples.full)])
+    by_split = {s: round(float(ious[[x == s for x in examples.split]].mean()), 4)
+                for s in sorted(set(examples.split))}
+    observed = np.array([jaccard(p, t) for p, t in zip(examples.partial, examples.full)])
+    return {"iou": round(float(ious.mean()), 4) if len(ious) else None,
+            "iou_by_split": by_split, "n": int(len(ious)),
+            "iou_observed_only": round(float(observed.mean()), 4) if len(ious) else None,
+            "ms_per_object": round(ms, 2)}
+
+
+def area_scores(prob: np.ndarray, shape: np.ndarray, truth: np.ndarray) -> tuple[int, int, int]:
+    """(tp, fp, fn) of contact prediction on the surface voxels of ``shape``."""
+    surface = surface_voxels(shape)
+    pred = (prob > THRESHOLD) & surface
+    gt = truth & surface
+    return int((pred & gt).sum()), int((pred & ~gt).sum()), int((~pred & gt).sum())
+
+
+def evaluate_areas(net: torch.nn.Module, examples: ShapeExamples,
+                   completion: torch.nn.Module | None = None) -> dict:
+    """IoU, precision, recall of the contact region on the true shape's surface voxels, summed
+    over objects with grasp contacts; the net's input is the true complete shape, or, with
+    ``completion``, the completed partial view (the pipeline's chain)."""
+    rows = np.flatnonzero(examples.has_contacts)
+    if not len(rows):
+        return {"iou": None, "precision": None, "recall": None, "n": 0, "ms_per_object": None}
+    shapes = examples.full[rows]
+    if completion is not None:
+        shapes = _batched(completion.eval(), examples.partial[rows])[0] > THRESHOLD
+    prob, ms = _batched(net.eval(), shapes)
+    tp = fp = fn = 0
+    for p, s, t in zip(prob, shapes, examples.contacts[rows]):
+        a, b, c = area_scores(p, s, t)
+        tp, fp, fn = tp + a, fp + b, fn + c
+    return {"iou": round(tp / max(1, tp + fp + fn), 4), "precision": round(tp / max(1, tp + fp), 4),
+            "recall": round(tp / max(1, tp + fn), 4), "n": int(len(rows)),
+            "input": "completed" if completion is not None else "ground-truth shape",
+            "ms_per_object": round(ms, 2)}
