@@ -90,7 +90,12 @@ def _pipeline(args: argparse.Namespace):
     relations = "geometric" if args.geometric else (args.relations or "gsaged")
     use_detector = getattr(args, "boxes", "detected") == "detected"
     detector = (args.detector or "bundled") if use_detector else None
-    return Pipeline(detector=detector, relations=relations)
+    shape = areas = None
+    if getattr(args, "shape", False):  # predict: the 3D stage unless --no-shape
+        from .shape_cli import shape_checkpoints
+
+        shape, areas = shape_checkpoints(args)
+    return Pipeline(detector=detector, relations=relations, shape=shape, areas=areas)
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -125,6 +130,10 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     for r in pred.graph.relations:
         print(f"  {names[r.child]} rests on {names[r.parent]}")
     print(f"{pred.timings_ms['total']:.0f} ms")
+    if pred.shapes:
+        from .shape_cli import print_shapes
+
+        print_shapes(pred, names)
     if args.json:
         from annotator.atomic import write_json_atomic
 
@@ -208,6 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scene_dir", type=Path)
     _model_options(p)
     p.add_argument("--json", type=Path, default=None, help="write the prediction here")
+    shape_cli.add_predict_options(p)
     p.set_defaults(func=_cmd_predict)
 
     p = sub.add_parser("validate", help="check scenes; one line per problem, non-zero exit if any")

@@ -22,6 +22,7 @@ from .scene_cache import SceneCache
 from .scene_layers import LayerState, SceneLayers
 from .scene_view import Framing, FrustumView, same_viewpoint
 from .scenes_panel import NEXT, RESCAN, ScenesPanel
+from .shape_panel import ShapePanel
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +51,7 @@ class ClientSession:
         # Later panels (Annotate, Model, Robot, Evaluate) become further tabs here.
         state = LayerState()
         self.layers_panel = LayersPanel(gui, state)
+        self.shape = ShapePanel(client, store)  # 3D voxels, grasp areas, PCA axes
         images = gui.add_panel()
         with images.add_tab("Images", viser.Icon.PHOTO):
             self.images = ImagesPanel(gui)
@@ -86,6 +88,7 @@ class ClientSession:
                 if self._shown_from is None or not same_viewpoint(self._shown_from, view.frustum):
                     self.frame(view.framing)
                 self._shown_from = view.frustum
+            self.shape.show(key)
             self.last_error = None
         self.cache.prefetch(neighbours(self._keys, key))
         return True
@@ -148,6 +151,7 @@ class ClientSession:
         self.last_error = message
         with self.client.atomic():
             self.layers.clear()
+            self.shape.clear()
             self.scenes.show_error(key, message)
             self.images.show_blank("cannot load scene")
         self.client.add_notification("Cannot show scene", message, color="red",
@@ -157,6 +161,7 @@ class ClientSession:
         self.current_key = None
         with self.client.atomic():
             self.layers.clear()
+            self.shape.clear()
             self.scenes.show_empty(str(self.store.root))
             self.images.show_blank("no scenes")
 

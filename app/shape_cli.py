@@ -84,3 +84,34 @@ def add_eval_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--completion", type=Path, default=None,
                    help="areas --completed: completion checkpoint (default: bundled)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default 1)")
+
+
+def add_predict_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-shape", dest="shape", action="store_false",
+                   help="skip the 3D stage (partial voxels, completion, grasp areas, PCA)")
+    p.add_argument("--shape-model", type=Path, default=None,
+                   help="completion checkpoint (default: the bundled one)")
+    p.add_argument("--areas-model", type=Path, default=None,
+                   help="grasp-area checkpoint (default: the bundled one, when there is one)")
+
+
+def shape_checkpoints(args: argparse.Namespace) -> tuple[Path, Path | None]:
+    """The completion and grasp-area checkpoints predict uses (areas: None when none exists)."""
+    from models.loading import bundled
+
+    shape = args.shape_model or bundled("completion")
+    areas = args.areas_model or bundled("areas")
+    return shape, areas if Path(areas).exists() or args.areas_model else None
+
+
+def print_shapes(pred, names: dict[int, str]) -> None:
+    for s in pred.shapes:
+        if s.error:
+            print(f"  3D {names[s.object_id]}: {s.error}")
+            continue
+        angle = "axis ill-defined" if s.axes is None or s.axes.ill_defined \
+            else f"wrist {s.axes.wrist_angle_deg:.0f}°"
+        print(f"  3D {names[s.object_id]}: {int(s.partial.sum())} → {int(s.completed.sum())} "
+              f"voxels, grasp at {', '.join(f'{v:.3f}' for v in s.grasp_point)} m, {angle}"
+              + "".join(f"; {w}" for w in s.warnings if 'ill-defined' not in w)
+              + f" ({s.timings_ms.get('total', 0):.0f} ms)")

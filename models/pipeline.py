@@ -40,6 +40,7 @@ class Prediction:
     dropped: tuple = ()
     # every detection above the detector's low score threshold, for mAP: (boxes, scores, cats)
     all_detections: tuple | None = None
+    shapes: list = field(default_factory=list)  # per object: models.shape_stage.ObjectShape
 
     def sequence_to(self, target: int) -> list[int]:
         return self.graph.sequence_to(target)
@@ -54,6 +55,7 @@ class Prediction:
             "pair_probabilities": np.round(self.pair_probs, 4).tolist(),
             "dropped_to_break_cycles": [r.to_dict() for r in self.dropped],
             "timings_ms": {k: round(v, 2) for k, v in self.timings_ms.items()},
+            **({"shapes": [s.to_dict() for s in self.shapes]} if self.shapes else {}),
         }
 
 
@@ -65,9 +67,13 @@ class Pipeline:
     """
 
     def __init__(self, detector: Path | str | None = "bundled",
-                 relations: Path | str = DEFAULT_RELATIONS, threads: int | None = None) -> None:
+                 relations: Path | str = DEFAULT_RELATIONS, threads: int | None = None,
+                 shape: Path | str | None = None, areas: Path | str | None = None) -> None:
+        """``shape``/``areas``: completion and grasp-area checkpoints ("bundled" or a path)
+        for the optional 3D stage; None skips it (areas alone is not possible)."""
         if threads:
             torch.set_num_threads(threads)
+        self.shape_stage = _shape_stage(shape, areas)
         self.detector = self.detector_config = None
         if detector is not None:
             path = bundled("detector") if detector == "bundled" else Path(detector)
@@ -139,9 +145,23 @@ class Pipeline:
         tree = probabilities_to_graph(object_ids, probs, tie)
         order = tree.graph.manipulation_order()
         timings["graph"] = (time.perf_counter() - t) * 1e3
+        shapes = self._shapes(scene, boxes, object_ids, instance_ids, timings)
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return Prediction(boxes, scores, cats, object_ids, probs, tree.pair_labels, tree.graph,
-                          order, timings, tree.dropped, all_dets)
+                          order, timings, tree.dropped, all_dets, shapes)
+
+    def _shapes(self, scene: Scene, boxes: np.ndarray, object_ids: list[int], instance_ids,
+                timings: dict[str, float]) -> list:
+        """The 3D stage per object: masks for labelled objects, box pixels for detections."""
+        if self.shape_stage is None:
+            return []
+        t = time.perf_counter()
+        points = object_points(scene.depth_m(), scene.camera, boxes,
+                               usable_instance_image(scene, instance_ids), instance_ids, stride=1)
+        shapes = [self.shape_stage.run(i, p, scene.camera.T_world_camera)
+                  for i, p in zip(object_ids, points)]
+        timings["shape"] = (time.perf_counter() - t) * 1e3
+        return shapes
 
     def _detect(self, images, features, original_size) -> tuple[np.ndarray, np.ndarray, list[str]]:
         det = self.detector
@@ -170,6 +190,18 @@ class Pipeline:
             tables = [torch.from_numpy(depth_geometry_table(scene, boxes, instance_ids, pairs, depth))]
         out = self.relations(features, [b], [tuple(image_size)], tables)[0]
         return pair_probabilities(out, n).numpy().astype(np.float64)
+
+
+def _shape_stage(shape: Path | str | None, areas: Path | str | None):
+    if shape is None:
+        return None
+    from .shape_stage import ShapeStage
+
+    def path(p, name):
+        return bundled(name) if p == "bundled" else p
+
+    return ShapeStage.from_checkpoints(path(shape, "completion"),
+                                       path(areas, "areas") if areas is not None else None)
 
 
 def _height_tie_break(object_ids: list[int], boxes: np.ndarray):

@@ -1,0 +1,142 @@
+"""The 3D-shape layers through the probe client: batched voxel nodes, toggles, sources, object
+choice, and clear notes for objects without a usable partial view."""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from annotator import Store
+from app.probe import ViserProbe
+from app.server import StackLensApp
+from app.shape_view import build_shape_view, shape_cache
+from models.shape_nets import ShapeNetConfig, build_shape_net
+from models.shape_stage import ShapeStage
+from scene_factory import make_box_scene
+
+SAMPLE = Path(__file__).parent.parent / "sample_scenes" / "test-s2-00003"
+
+
+def tiny_stage() -> ShapeStage:
+    torch.manual_seed(0)
+    nets = [build_shape_net(ShapeNetConfig(kind=k, widths=(4, 8))).eval()
+            for k in ("completion", "areas")]
+    return ShapeStage(*nets)
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("shape-scenes")
+    shutil.copytree(SAMPLE, root / "a-sample")
+    box = make_box_scene(root, n_objects=3, scene_id="b-boxes")
+    # one object reduced to a single pixel: its mask still exists, its shape cannot
+    from annotator.images import read_instances, write_png_atomic
+
+    scene = json.loads((box / "scene.json").read_text())
+    inst = read_instances(box / "instances.png", None) if False else None
+    import PIL.Image
+    inst = np.array(PIL.Image.open(box / "instances.png"))
+    keep = np.argwhere(inst == 3)[0]
+    inst[inst == 3] = 0
+    inst[tuple(keep)] = 3
+    write_png_atomic(box / "instances.png", inst.astype(np.uint16))
+    del scene
+    return root
+
+
+@pytest.fixture(scope="module")
+def app(scenes: Path):
+    shape_cache(Store(scenes), stage_factory=tiny_stage)  # the tabs share this cache
+    stacklens = StackLensApp(scenes, port=0)
+    yield stacklens
+    stacklens.stop()
+
+
+@pytest.fixture
+def tab(app: StackLensApp):
+    before = app.newest_client_id()
+    probe = ViserProbe(app.url)
+    session = app.wait_for_session(newer_than=before)
+    yield probe, session
+    probe.close()
+
+
+def _batched(probe, name, start=0):
+    return probe.wait_for(lambda m: m.type == "BatchedMeshesMessage"
+                          and m.fields.get("name") == name, start=start, timeout=120)
+
+
+def test_voxel_layers_are_one_batched_node_each(tab):
+    probe, session = tab
+    assert session.current_key == "a-sample"
+    start = len(probe.messages())
+    session.shape.set_layer("partial", True).result(timeout=300)
+    _batched(probe, "/shape/partial", start)
+    _batched(probe, "/shape/completed", start)
+    view = session.shape.layers.view
+    n_voxels = sum(len(o.partial.centers) for o in view.objects["prediction"] if o.partial)
+    node = session.shape.layers.node("partial")
+    assert node.visible and len(node.batched_positions) == n_voxels > 0
+    assert not session.shape.layers.node("completed").visible  # sent, but toggled off
+    session.shape.set_layer("completed", True)
+    assert session.shape.layers.node("completed").visible
+    session.shape.set_layer("partial", False)
+    assert not session.shape.layers.node("partial").visible
+
+
+def test_labels_show_the_true_solid_and_pca_axes(tab):
+    probe, session = tab
+    session.shape.set_layer("axes", True).result(timeout=300)
+    session.shape.set_source("labels")
+    view = session.shape.layers.view
+    truth = [o for o in view.objects["labels"] if o.completed is not None]
+    assert truth, "a generated scene has true solids"
+    completed = session.shape.layers.node("completed")
+    assert len(completed.batched_positions) == sum(len(o.completed.centers) for o in truth)
+    axes = session.shape.layers.node("axes")
+    assert axes is not None and axes.visible
+    labels = [m for m in probe.messages() if m.type == "LabelMessage"
+              and m.fields.get("name", "").startswith("/shape/axes/")]
+    assert labels and any("wrist" in m.fields["props"]["text"]
+                          or "ill-defined" in m.fields["props"]["text"] for m in labels)
+    session.shape.set_source("prediction")
+
+
+def test_object_choice_draws_one_object(tab):
+    _, session = tab
+    session.shape.set_layer("partial", True).result(timeout=300)
+    everything = len(session.shape.layers.node("partial").batched_positions)
+    first = session.shape.object.options[1]
+    session.shape.set_object(first)
+    one = len(session.shape.layers.node("partial").batched_positions)
+    assert 0 < one < everything
+    session.shape.set_object("All objects")
+    assert len(session.shape.layers.node("partial").batched_positions) == everything
+
+
+def test_unusable_objects_get_a_clear_note(tab):
+    probe, session = tab
+    assert session.show("b-boxes")
+    session.shape.set_layer("partial", True)
+    session.shape.pending.result(timeout=300)
+    view = session.shape.layers.view
+    assert view.key == "b-boxes"
+    notes = {o.object_id: o.notes for o in view.objects["prediction"]}
+    assert any("1 finite depth point" in n for n in notes[3])
+    assert "1 finite depth point" in session.shape.status.content
+    # the box scene's objects are not simulator assets: the labels say so, without a crash
+    label_notes = [n for o in view.objects["labels"] for n in o.notes]
+    assert any("cannot rebuild" in n or "no true shape" in n for n in label_notes)
+    session.show("a-sample")
+
+
+def test_build_shape_view_without_instances(scenes: Path, tmp_path: Path):
+    shutil.copytree(scenes / "b-boxes", tmp_path / "c")
+    (tmp_path / "c" / "instances.png").unlink()
+    scene, labels = Store(tmp_path).load("c")
+    view = build_shape_view("c", scene, labels, tiny_stage())
+    assert "no instance masks" in view.messages["prediction"]

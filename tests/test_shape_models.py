@@ -1,0 +1,160 @@
+"""The 3D nets (BNSC completion, OGAG areas), their training/evaluation and the shape stage."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from annotator import Store
+from annotator.voxel_grid import surface_voxels
+from models.checkpoint import CheckpointError
+from models.pipeline import Pipeline
+from models.shape_nets import BNSC, ShapeNetConfig, build_shape_net, positive_weighted_bce
+from models.shape_stage import ShapeStage, load_shape_net
+from models.shape_train import (ShapeExamples, area_scores, evaluate_areas, evaluate_completion,
+                                jaccard, train_shape_net)
+
+TINY = (4, 8)
+
+
+def box_example(lo, hi, n=40) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A solid box, its camera-facing (low z) face as the partial view, one side as contacts."""
+    full = np.zeros((n,) * 3, bool)
+    full[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = True
+    partial = np.zeros_like(full)
+    partial[lo[0]:hi[0], lo[1]:hi[1], lo[2]] = True
+    contacts = np.zeros_like(full)
+    contacts[lo[0], lo[1]:hi[1], lo[2]:hi[2]] = True
+    contacts[hi[0] - 1, lo[1]:hi[1], lo[2]:hi[2]] = True
+    return partial, full, contacts
+
+
+@pytest.fixture(scope="module")
+def examples() -> ShapeExamples:
+    rows = [box_example((8, 10, 12), (32, 30, 26)), box_example((14, 6, 14), (26, 34, 30))]
+    p, f, c = (np.stack(x) for x in zip(*rows))
+    return ShapeExamples(p, f, c, ["train", "test"], ["s0", "s1"], [1, 1], ["a", "b"])
+
+
+def test_nets_keep_the_40_grid():
+    x = torch.zeros(2, 1, 40, 40, 40)
+    for kind in ("completion", "areas"):
+        net = build_shape_net(ShapeNetConfig(kind=kind, widths=TINY)).eval()
+        assert net(x).shape == (2, 1, 40, 40, 40)
+    block = BNSC(3, 8)
+    assert block(torch.zeros(1, 3, 10, 10, 10)).shape == (1, 8, 10, 10, 10)
+    with pytest.raises(ValueError, match="unknown shape network"):
+        build_shape_net(ShapeNetConfig(kind="teapot"))
+
+
+def test_positive_weight_raises_the_loss_of_missed_positives():
+    logits = torch.full((1, 1, 2, 2, 2), -2.0)
+    target = torch.ones_like(logits)
+    assert positive_weighted_bce(logits, target, 5.0) > 4 * positive_weighted_bce(logits, target, 1.0)
+
+
+@pytest.mark.parametrize("kind", ["completion", "areas"])
+def test_each_net_overfits_a_tiny_set(kind):
+    # the nets are fully convolutional: a 16³ grid fits the same way as 40³, 15× faster
+    torch.manual_seed(0)
+    net = build_shape_net(ShapeNetConfig(kind=kind, widths=TINY))
+    rows = [box_example((3, 4, 5), (13, 12, 11), 16), box_example((5, 2, 6), (11, 14, 13), 16)]
+    p, f, c = (np.stack(x) for x in zip(*rows))
+    x_np, y_np = (p, f) if kind == "completion" else (f, c)
+    x = torch.from_numpy(x_np.astype(np.float32))[:, None]
+    y = torch.from_numpy(y_np.astype(np.float32))[:, None]
+    opt = torch.optim.Adam(net.parameters(), lr=2e-2)
+    score = 0.0
+    for step in range(200):
+        net.train()
+        loss = positive_weighted_bce(net(x), y, 2.0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step % 5 == 4:
+            net.eval()
+            with torch.no_grad():
+                pred = torch.sigmoid(net(x))[:, 0].numpy() > 0.5
+            score = np.mean([jaccard(p, t) for p, t in zip(pred, y_np)])
+            if score > 0.9:
+                break
+    assert score > 0.9, f"{kind} reached IoU {score:.2f} only"
+
+
+def test_train_save_load_and_evaluate(examples, tmp_path: Path):
+    out = tmp_path / "completion.pt"
+    report = train_shape_net(examples, "completion", out, epochs=1, widths=TINY, batch_size=2)
+    assert report.epochs == 1 and out.exists()
+    net, config, meta = load_shape_net(out, "completion")
+    assert config.widths == TINY and meta["n_examples"] == 2
+    metrics = evaluate_completion(net, examples)
+    assert set(metrics["iou_by_split"]) == {"train", "test"} and metrics["n"] == 2
+    assert 0.0 <= metrics["iou"] <= 1.0
+    with pytest.raises(CheckpointError, match="expected a areas network"):
+        load_shape_net(out, "areas")
+    areas_out = tmp_path / "areas.pt"
+    train_shape_net(examples, "areas", areas_out, epochs=1, widths=TINY, batch_size=2)
+    m = evaluate_areas(load_shape_net(areas_out, "areas")[0], examples)
+    assert m["n"] == 2 and set(m) >= {"iou", "precision", "recall", "ms_per_object"}
+
+
+def test_areas_need_contacts(examples, tmp_path: Path):
+    empty = ShapeExamples(examples.partial, examples.full, np.zeros_like(examples.contacts),
+                          examples.split, examples.scene, examples.object_id, examples.variant)
+    with pytest.raises(ValueError, match="label grasps first"):
+        train_shape_net(empty, "areas", tmp_path / "a.pt", epochs=1, widths=TINY)
+
+
+def test_area_scores_count_surface_voxels_only():
+    _, full, contacts = box_example((10, 10, 10), (20, 20, 20))
+    prob = np.zeros(full.shape, np.float32)
+    prob[10, 10:20, 10:20] = 1.0  # one of the two contact sides
+    prob[15, 15, 15] = 1.0  # an interior voxel: not on the surface, not counted
+    tp, fp, fn = area_scores(prob, full, contacts)
+    assert (tp, fp, fn) == (100, 0, 100)
+    assert surface_voxels(full)[contacts].all()
+
+
+def test_examples_round_trip(examples, tmp_path: Path):
+    examples.save(tmp_path / "ex.npz")
+    back = ShapeExamples.load(tmp_path / "ex.npz")
+    np.testing.assert_array_equal(back.full, examples.full)
+    assert back.split == examples.split and back.object_id == examples.object_id
+
+
+@pytest.fixture(scope="module")
+def stage_checkpoints(tmp_path_factory, examples) -> tuple[Path, Path]:
+    folder = tmp_path_factory.mktemp("ckpt")
+    paths = folder / "completion.pt", folder / "areas.pt"
+    for kind, path in zip(("completion", "areas"), paths):
+        train_shape_net(examples, kind, path, epochs=1, widths=TINY, batch_size=2)
+    return paths
+
+
+@pytest.mark.parametrize("points, message", [
+    (np.zeros((0, 3)), "0 finite depth point"),  # empty mask
+    (np.array([[0.1, 0.0, 0.02]]), "1 finite depth point"),  # one-pixel mask
+    (np.full((200, 3), np.nan), "0 finite depth point"),  # NaN depth
+])
+def test_stage_reports_degenerate_objects(stage_checkpoints, points, message):
+    stage = ShapeStage.from_checkpoints(*stage_checkpoints)
+    shape = stage.run(7, points, np.eye(4))
+    assert shape.error and message in shape.error and shape.completed is None
+    assert shape.to_dict()["error"] == shape.error
+
+
+def test_pipeline_returns_shapes_per_object(stage_checkpoints, box_scene: Path):
+    scene, labels = Store(box_scene.parent).load("box-scene")
+    pipe = Pipeline(detector=None, relations="geometric", shape=stage_checkpoints[0],
+                    areas=stage_checkpoints[1])
+    pred = pipe.predict(scene, labels)
+    assert [s.object_id for s in pred.shapes] == labels.object_ids
+    assert "shape" in pred.timings_ms
+    for s in pred.shapes:
+        assert s.error is None and s.partial.any() and s.axes is not None
+        d = s.to_dict()
+        assert {"grid", "partial_voxels", "completed_voxels", "grasp_area_voxels", "pca",
+                "wrist_angle_deg", "axis_ill_defined", "timings_ms"} <= set(d)
+    assert "shapes" in pred.to_dict()
