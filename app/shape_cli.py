@@ -27,7 +27,8 @@ def train(args: argparse.Namespace, command: str) -> int:
     report = train_shape_net(examples, KINDS[args.what], args.out, epochs=args.epochs,
                              seed=args.seed, widths=tuple(args.widths),
                              data=",".join(str(d) for d in data), command=command,
-                             limit_minutes=args.limit_minutes)
+                             limit_minutes=args.limit_minutes, batch_size=args.batch_size,
+                             max_steps=args.max_steps, init=args.init)
     print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} min, "
           f"final loss {report.final_loss:.4f}")
     return 0
@@ -74,6 +75,11 @@ def add_train_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--widths", type=int, nargs=2, default=(8, 16), metavar=("C1", "C2"),
                    help="shape/areas: channels of the 3D U-Net at its two resolutions")
     p.add_argument("--limit", type=int, default=None, help="shape/areas: only the first N scenes")
+    p.add_argument("--batch-size", type=int, default=16, help="shape/areas: grids per step")
+    p.add_argument("--init", type=Path, default=None,
+                   help="shape/areas: start from this checkpoint's weights (and its widths)")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="shape/areas: stop after this many optimiser steps in all")
 
 
 def add_eval_options(p: argparse.ArgumentParser) -> None:

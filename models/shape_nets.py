@@ -147,8 +147,13 @@ def build_shape_net(config: ShapeNetConfig) -> nn.Module:
     raise ValueError(f"unknown shape network kind {config.kind!r}; one of completion, areas")
 
 
-def positive_weighted_bce(logits: Tensor, target: Tensor, pos_weight: float) -> Tensor:
+def positive_weighted_bce(logits: Tensor, target: Tensor, pos_weight: float,
+                          mask: Tensor | None = None) -> Tensor:
     """BCE with positives weighted ``pos_weight`` (occupancy and contacts are sparse; 3D-RecGAN
-    weights 0.85 : 0.15, i.e. ≈ 5.7)."""
-    return F.binary_cross_entropy_with_logits(
-        logits, target, pos_weight=torch.tensor(pos_weight, dtype=logits.dtype))
+    weights 0.85 : 0.15, i.e. ≈ 5.7), averaged over the voxels where ``mask`` is 1 (all when
+    None: the ignore index of ContactDB's loss)."""
+    loss = F.binary_cross_entropy_with_logits(
+        logits, target, pos_weight=torch.tensor(pos_weight, dtype=logits.dtype), reduction="none")
+    if mask is None:
+        return loss.mean()
+    return (loss * mask).sum() / mask.sum().clamp(min=1.0)

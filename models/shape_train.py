@@ -21,7 +21,10 @@ from .shape_nets import ShapeNetConfig, build_shape_net, positive_weighted_bce
 from .shape_stage import THRESHOLD, predict_logits
 from .train import TrainReport, _save_final, seed_everything
 
-POS_WEIGHT = {"completion": 2.0, "areas": 10.0}  # areas: ContactDB's class weights [1, 10]
+# Completion: occupied voxels are ~5 % of the grid. Areas: the loss counts surface voxels only
+# (ContactDB's ignore index for the rest), of which ~12 % are contacts here; ContactDB's [1, 10]
+# made every surface voxel a contact, 3 roughly balances the two classes.
+POS_WEIGHT = {"completion": 2.0, "areas": 3.0}
 
 
 @dataclass
@@ -86,12 +89,17 @@ def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int =
                     seed: int = 0, lr: float = 3e-3, batch_size: int = 16,
                     widths: tuple[int, int] = (8, 16), data: Path | str = "",
                     command: str = "", limit_minutes: float | None = None,
-                    augment: bool = True) -> TrainReport:
+                    augment: bool = True, max_steps: int | None = None,
+                    init: Path | None = None) -> TrainReport:
     """Adam + cosine decay, positive-weighted BCE; mirror flips of the grid's x axis
     (left–right in the image, which keeps the viewing ray) as augmentation."""
     gen = seed_everything(seed)
     config = ShapeNetConfig(kind=kind, widths=tuple(widths))
     net = build_shape_net(config)
+    if init is not None:  # continue from a checkpoint (a run split into several sittings)
+        from .shape_stage import load_shape_net
+
+        net, config, _ = load_shape_net(init, kind)
     x_all, y_all, _ = _inputs_targets(examples, kind)
     if not len(x_all):
         raise ValueError(f"no training examples for the {kind} network"
@@ -99,6 +107,9 @@ def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int =
                             if kind == "areas" else ""))
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     steps = max(1, int(np.ceil(len(x_all) / batch_size)))
+    if max_steps:  # a short run: fewer epochs of at most max_steps steps in all
+        epochs = min(epochs, int(np.ceil(max_steps / steps)))
+        steps = min(steps, max_steps)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps * epochs)
     history: list[float] = []
     t0 = time.perf_counter()
@@ -114,13 +125,19 @@ def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int =
             y = torch.from_numpy(y_all[idx].astype(np.float32))[:, None]
             if augment and bool(torch.rand(1, generator=gen) < 0.5):
                 x, y = x.flip(2), y.flip(2)
-            loss = positive_weighted_bce(net(x), y, POS_WEIGHT[kind])
+            mask = None
+            if kind == "areas":  # contacts live on the surface: ignore every other voxel
+                mask = torch.from_numpy(np.stack([surface_voxels(g) for g in x[:, 0].numpy() > 0.5]
+                                                 ).astype(np.float32))[:, None]
+            loss = positive_weighted_bce(net(x), y, POS_WEIGHT[kind], mask)
             opt.zero_grad()
             loss.backward()
             opt.step()
             sched.step()
             running.append(float(loss))
             bar.set_postfix(loss=f"{np.mean(running[-20:]):.4f}")
+            if limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes:
+                break  # out of time: save what was learned so far
         history.append(float(np.mean(running)))
         done = epoch + 1
         _save_final(out, "shape", config.to_dict(), net, Path(str(data)), command, seed, history,

@@ -18,6 +18,7 @@ from models.shape_nets import ShapeNetConfig, build_shape_net
 from models.shape_stage import ShapeStage
 from scene_factory import make_box_scene
 
+torch.set_num_threads(1)
 SAMPLE = Path(__file__).parent.parent / "sample_scenes" / "test-s2-00003"
 
 
@@ -32,19 +33,23 @@ def tiny_stage() -> ShapeStage:
 def scenes(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("shape-scenes")
     shutil.copytree(SAMPLE, root / "a-sample")
+    # two objects keep the test quick (each is voxelised from its mesh)
+    labels = json.loads((root / "a-sample" / "labels.json").read_text())
+    labels["objects"] = labels["objects"][:2]
+    keep = {o["id"] for o in labels["objects"]}
+    labels["relations"] = [r for r in labels["relations"] if {r["child"], r["parent"]} <= keep]
+    (root / "a-sample" / "labels.json").write_text(json.dumps(labels))
     box = make_box_scene(root, n_objects=3, scene_id="b-boxes")
     # one object reduced to a single pixel: its mask still exists, its shape cannot
-    from annotator.images import read_instances, write_png_atomic
-
-    scene = json.loads((box / "scene.json").read_text())
-    inst = read_instances(box / "instances.png", None) if False else None
     import PIL.Image
+
+    from annotator.images import write_png_atomic
+
     inst = np.array(PIL.Image.open(box / "instances.png"))
     keep = np.argwhere(inst == 3)[0]
     inst[inst == 3] = 0
     inst[tuple(keep)] = 3
     write_png_atomic(box / "instances.png", inst.astype(np.uint16))
-    del scene
     return root
 
 

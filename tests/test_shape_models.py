@@ -17,6 +17,7 @@ from models.shape_train import (ShapeExamples, area_scores, evaluate_areas, eval
                                 jaccard, train_shape_net)
 
 TINY = (4, 8)
+torch.set_num_threads(1)  # the nets are tiny; more threads only contend on a busy machine
 
 
 def box_example(lo, hi, n=40) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,59 @@
+"""Per-object 3D stage time (voxelise + complete + grasp areas + PCA) with the bundled
+checkpoints, over the labelled objects of the bundled sample scenes (masks from instances.png).
+
+    .venv/bin/python benchmarks/bench_shape.py [--scenes DIR] [--threads 1] [--repeats 2]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from annotator import Store, depth_to_points_world, object_points  # noqa: E402
+from benchmarks.machine import describe  # noqa: E402
+from models.loading import bundled  # noqa: E402
+from models.shape_stage import ShapeStage  # noqa: E402
+import sample_scenes  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenes", type=Path, default=sample_scenes.path())
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--limit", type=int, default=None, help="only the first N scenes")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    areas = bundled("areas")
+    stage = ShapeStage.from_checkpoints(bundled("completion"), areas if areas.exists() else None)
+    store = Store(args.scenes)
+    objects = []
+    for key in store.keys()[:args.limit]:
+        scene, labels = store.load(key)
+        pts, flat = depth_to_points_world(scene.depth_m(), scene.camera)
+        by_instance = object_points(pts, flat, scene.instances())
+        objects += [(o.id, by_instance.get(o.instance, np.zeros((0, 3))), scene.camera.T_world_camera)
+                    for o in labels.objects]
+    stage.run(*objects[0])  # warm-up
+    per_step: dict[str, list[float]] = {}
+    for _ in range(args.repeats):
+        for object_id, points, T in objects:
+            shape = stage.run(object_id, points, T)
+            for k, v in shape.timings_ms.items():
+                per_step.setdefault(k, []).append(v)
+    print(describe())
+    print(f"{len(objects)} objects × {args.repeats} repeats, areas model: {areas.exists()}")
+    for k, v in per_step.items():
+        print(f"  {k:9s} median {statistics.median(v):7.1f} ms   mean {statistics.mean(v):7.1f} ms"
+              f"   p90 {np.percentile(v, 90):7.1f} ms")
+
+
+if __name__ == "__main__":
+    main()
