@@ -134,7 +134,7 @@ def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int =
             loss.backward()
             opt.step()
             sched.step()
-            running.append(float(loss))
+            running.append(float(loss.detach()))
             bar.set_postfix(loss=f"{np.mean(running[-20:]):.4f}")
             if limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes:
                 break  # out of time: save what was learned so far

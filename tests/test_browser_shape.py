@@ -1,0 +1,84 @@
+"""End to end in Chromium: open the "3D shape" folder, switch on the completed voxels and the
+PCA axes of a generated scene, see the per-object notes and the drawn voxels.
+
+Set ``STACKLENS_SHAPE_SCREENSHOT=docs/shape3d.png`` to also keep the screenshot.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from test_browser import (CHROMIUM, CHROMIUM_ARGS, REPO, STACKLENS, _dismiss_webgl_notice,
+                          _free_port, _read_url)
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.skipif(not Path(CHROMIUM).exists() and not os.environ.get("CI"),
+                       reason="needs Debian's /usr/bin/chromium"),
+]
+SAMPLE = REPO / "sample_scenes" / "test-s2-00003"
+
+
+@pytest.fixture
+def server_url(tmp_path: Path):
+    root = tmp_path / "scenes"
+    shutil.copytree(SAMPLE, root / "sample")
+    labels = json.loads((root / "sample" / "labels.json").read_text())
+    labels["objects"] = labels["objects"][:3]  # fewer objects: a quicker test
+    keep = {o["id"] for o in labels["objects"]}
+    labels["relations"] = [r for r in labels["relations"] if {r["child"], r["parent"]} <= keep]
+    (root / "sample" / "labels.json").write_text(json.dumps(labels))
+    proc = subprocess.Popen([str(STACKLENS), "serve", "--scenes", str(root), "--port",
+                             str(_free_port())], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        yield _read_url(proc, timeout=60)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def test_completed_voxels_and_axes_in_chromium(server_url: str, tmp_path: Path):
+    sync_api = pytest.importorskip("playwright.sync_api")
+    shot = tmp_path / "shape.png"
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(server_url)
+            page.get_by_text("Manipulation order:").wait_for(timeout=60_000)
+            _dismiss_webgl_notice(page)
+            page.get_by_text("3D shape").first.click()
+            page.get_by_text("Completed voxels").first.click()
+            page.get_by_text("PCA axes").first.click()
+            # the notes arrive when the worker has computed the scene's 3D views
+            page.wait_for_function("() => /lateral|ill-defined/.test(document.body.innerText)",
+                                   timeout=240_000)
+            page.get_by_text("Points").first.click()  # hide the cloud: the voxels stand out
+            time.sleep(3)
+            page.screenshot(path=str(shot))
+            body = page.locator("body").inner_text()
+            assert "Traceback" not in body
+            assert "wrist" in body or "ill-defined" in body
+        finally:
+            browser.close()
+    image = np.asarray(Image.open(shot).convert("RGB"))
+    viewport = image[100:700, 400:850].reshape(-1, 3)
+    assert len(np.unique(viewport // 16, axis=0)) > 10
+    target = os.environ.get("STACKLENS_SHAPE_SCREENSHOT")
+    if target:
+        shutil.copyfile(shot, target)
