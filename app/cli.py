@@ -75,6 +75,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from models.loading import bundled
     from models.train import train_detector, train_relations
 
+    if args.what in ("shape", "areas"):
+        from .shape_cli import train
+
+        return train(args, _command_line())
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.what == "grasps":
@@ -136,7 +140,7 @@ def _eval_grasps(args: argparse.Namespace) -> int:
     from models.grasp_eval import evaluate_grasps
     from models.grasp_predict import GraspPredictor
 
-    metrics = evaluate_grasps(Store(args.data), GraspPredictor.load(args.model or "grconvnet"),
+    metrics = evaluate_grasps(Store(args.data[0]), GraspPredictor.load(args.model or "grconvnet"),
                               limit=args.limit)
     fmt = lambda v: "—" if v is None else f"{100 * v:.1f} %"  # noqa: E731
     print(f"{metrics['arch']}: top-1 accuracy per image {fmt(metrics['accuracy_image'])}, "
@@ -157,18 +161,26 @@ def _pipeline(args: argparse.Namespace):
     use_detector = getattr(args, "boxes", "detected") == "detected"
     detector = (args.detector or "bundled") if use_detector else None
     grasps = getattr(args, "grasps", None)
+    shape = areas = None
+    if getattr(args, "shape", False):  # predict: the 3D stage unless --no-shape
+        from .shape_cli import shape_checkpoints
+
+        shape, areas = shape_checkpoints(args)
     return Pipeline(detector=detector, relations=relations,
-                    grasps=None if grasps in (None, "none") else grasps)
+                    grasps=None if grasps in (None, "none") else grasps, shape=shape, areas=areas)
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
     if args.what == "grasps":
         return _eval_grasps(args)
+    if args.what in ("shape", "areas"):
+        from .shape_cli import evaluate
 
+        return evaluate(args)
     from annotator import Store
     from models.evaluate import evaluate_relations
 
-    result = evaluate_relations(Store(args.data), _pipeline(args), boxes=args.boxes, limit=args.limit)
+    result = evaluate_relations(Store(args.data[0]), _pipeline(args), boxes=args.boxes, limit=args.limit)
     print(result.table())
     if args.json:
         from annotator.atomic import write_json_atomic
@@ -205,6 +217,10 @@ def _cmd_predict(args: argparse.Namespace) -> int:
                                          f"opening {100 * pose.opening_m:.1f} cm" if pose else
                                          (gs[0].lift_error if gs else "not visible")))
     print(f"{pred.timings_ms['total']:.0f} ms")
+    if pred.shapes:
+        from .shape_cli import print_shapes
+
+        print_shapes(pred, names)
     if args.json:
         from annotator.atomic import write_json_atomic
 
@@ -344,6 +360,8 @@ def _add_format_commands(sub) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import shape_cli
+
     parser = argparse.ArgumentParser(
         prog="stacklens",
         description="Visualise, label and model grasp order in clutter (manipulation relationships).")
@@ -389,9 +407,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --grasps: simulated grasp trials per object (default 12)")
     p.set_defaults(func=_cmd_generate)
 
-    p = sub.add_parser("train", help="train the segmenter, the box detector, a relation head "
-                                     "or a grasp network on generated scenes")
-    p.add_argument("what", choices=("segmenter", "detector", "relations", "grasps"))
+    p = sub.add_parser("train", help="train the segmenter, the box detector, a relation head, "
+                                     "a grasp network or a 3D shape network on generated scenes")
+    p.add_argument("what", choices=("segmenter", "detector", "relations", "grasps", "shape",
+                                    "areas"))
     p.add_argument("--data", type=Path, required=True, help="folder of training scenes")
     p.add_argument("--out", type=Path, required=True, help="checkpoint to write")
     p.add_argument("--arch", choices=("vmrn", "gvmrn", "gsaged", "all", "grconvnet", "ggcnn"),
@@ -412,14 +431,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--limit-minutes", type=float, default=None,
                    help="stop after the epoch that passes this wall time")
+    shape_cli.add_train_options(p)
     p.set_defaults(func=_cmd_train)
 
-    p = sub.add_parser("eval", help="evaluate relation or grasp models with the reference metrics")
-    p.add_argument("what", choices=("relations", "grasps"))
-    p.add_argument("--model", default=None,
-                   help="grasps: checkpoint, or bundled grconvnet (default) / ggcnn")
-    p.add_argument("--data", type=Path, required=True, help="folder of labelled scenes")
+    p = sub.add_parser("eval", help="evaluate relation, grasp or 3D shape models with the "
+                                    "reference metrics")
+    p.add_argument("what", choices=("relations", "grasps", "shape", "areas"))
+    p.add_argument("--data", type=Path, required=True, nargs="+",
+                   help="folder(s) of labelled scenes (relations and grasps: one)")
     _model_options(p)
+    shape_cli.add_eval_options(p)
     p.add_argument("--json", type=Path, default=None, help="write the metrics here")
     p.add_argument("--per-scene", type=Path, default=None, metavar="OUT.jsonl",
                    help="write one JSON line per scene (key, n_objects, errors, correct)")
@@ -432,6 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grasps", default="grconvnet",
                    help="grasp network: bundled grconvnet (default) or ggcnn, a checkpoint, or none")
     p.add_argument("--json", type=Path, default=None, help="write the prediction here")
+    shape_cli.add_predict_options(p)
     p.set_defaults(func=_cmd_predict)
 
     p = sub.add_parser("bench-sequence",

@@ -30,6 +30,7 @@ from .scene_layers import LayerState, SceneLayers
 from .scene_view import Framing, FrustumView, same_viewpoint
 from .robot_panel import RobotController, RobotPanel
 from .scenes_panel import NEXT, RESCAN, ScenesPanel
+from .shape_panel import ShapePanel
 from .workflow import ALL
 from .workflow_panel import WorkflowPanel
 
@@ -75,6 +76,7 @@ class ClientSession:
             robot_panel = RobotPanel(gui)
         state = LayerState()
         self.layers_panel = LayersPanel(gui, state)
+        self.shape = ShapePanel(client, store)  # 3D voxels, grasp areas, PCA axes
         images = gui.add_panel()
         with images.add_tab("Images", viser.Icon.PHOTO):
             self.images = ImagesPanel(gui)
@@ -117,6 +119,7 @@ class ClientSession:
                     self.frame(view.framing)
                 self._shown_from = view.frustum
             self.annotate.show(key, view)
+            self.shape.show(key)
             self.last_error = None
             self.robot.set_scene(key)
         self.model.scene_shown(key)
@@ -236,6 +239,7 @@ class ClientSession:
         self.annotate.clear()
         with self.client.atomic():
             self.layers.clear()
+            self.shape.clear()
             self.scenes.show_error(key, message)
             self.images.show_blank("cannot load scene")
         self.client.add_notification("Cannot show scene", message, color="red",
@@ -245,6 +249,7 @@ class ClientSession:
         self.current_key = None
         with self.client.atomic():
             self.layers.clear()
+            self.shape.clear()
             self.scenes.show_empty(str(self.store.root))
             self.images.show_blank("no scenes")
 

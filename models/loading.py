@@ -11,7 +11,9 @@ from .relations import RelationConfig, RelationNet
 from .segmenter import Segmenter, SegmenterConfig, build_segmenter
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
-BUNDLED = {"detector": "detector.pt", "segmenter": "segmenter.pt", "vmrn": "vmrn.pt", "gvmrn": "gvmrn.pt", "gsaged": "gsaged.pt"}
+BUNDLED = {"detector": "detector.pt", "segmenter": "segmenter.pt", "vmrn": "vmrn.pt",
+           "gvmrn": "gvmrn.pt", "gsaged": "gsaged.pt", "completion": "completion.pt",
+           "areas": "areas.pt"}
 DEFAULT_RELATIONS = "gsaged"
 
 

@@ -46,6 +46,7 @@ class Prediction:
     # (H, W) uint16 predicted masks, value = object id (segmenter only; None otherwise)
     instance_image: np.ndarray | None = None
     grasps: dict | None = None  # object id → [models.grasp_predict.PredictedGrasp], best first
+    shapes: list = field(default_factory=list)  # per object: models.shape_stage.ObjectShape
 
     def sequence_to(self, target: int) -> list[int]:
         return self.graph.sequence_to(target)
@@ -62,6 +63,7 @@ class Prediction:
             "timings_ms": {k: round(v, 2) for k, v in self.timings_ms.items()},
             **({"grasps": {str(k): [g.to_dict() for g in v] for k, v in self.grasps.items()}}
                if self.grasps is not None else {}),
+            **({"shapes": [s.to_dict() for s in self.shapes]} if self.shapes else {}),
         }
 
 
@@ -88,9 +90,12 @@ class Pipeline:
 
     def __init__(self, detector: Path | str | None = "bundled",
                  relations: Path | str = DEFAULT_RELATIONS, threads: int | None = None,
-                 grasps: Path | str | None = None) -> None:
+                 grasps: Path | str | None = None, shape: Path | str | None = None,
+                 areas: Path | str | None = None) -> None:
         """``grasps``: a grasp network checkpoint or bundled "grconvnet" / "ggcnn" for the
-        optional grasp stage (2D rectangles and 3D gripper poses per object); None skips it."""
+        optional grasp stage (2D rectangles and 3D gripper poses per object); None skips it.
+        ``shape``/``areas``: completion and grasp-area checkpoints ("bundled" or a path) for
+        the optional 3D stage; None skips it (areas alone is not possible)."""
         if threads:
             torch.set_num_threads(threads)
         self.grasps = None
@@ -98,6 +103,7 @@ class Pipeline:
             from .grasp_predict import GraspPredictor
 
             self.grasps = GraspPredictor.load(grasps)
+        self.shape_stage = _shape_stage(shape, areas)
         self.detector = self.detector_config = None
         if detector is not None:
             path = bundled_object_model() if detector == "bundled" else Path(detector)
@@ -178,10 +184,28 @@ class Pipeline:
                                     depth if depth is not None else scene.depth_m(), scene.camera,
                                     boxes, object_ids, masks, objects.instance_ids)
             grasps, timings["grasps"] = g.per_object, g.timings_ms["grasps"]
+        shapes = self._shapes(scene, depth, objects, timings)
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return Prediction(boxes, objects.scores, objects.categories, object_ids, probs,
                           tree.pair_labels, tree.graph, order, timings, tree.dropped,
-                          objects.all_detections, objects.instance_image, grasps=grasps)
+                          objects.all_detections, objects.instance_image, grasps=grasps,
+                          shapes=shapes)
+
+    def _shapes(self, scene: Scene, depth: np.ndarray | None, objects: Objects,
+                timings: dict[str, float]) -> list:
+        """The 3D stage per object: masks for labelled or segmented objects, box pixels for
+        detections."""
+        if self.shape_stage is None:
+            return []
+        t = time.perf_counter()
+        masks = objects.instance_image if objects.instance_image is not None \
+            else usable_instance_image(scene, objects.instance_ids)
+        points = object_points(depth if depth is not None else scene.depth_m(), scene.camera,
+                               objects.boxes, masks, objects.instance_ids, stride=1)
+        shapes = [self.shape_stage.run(i, p, scene.camera.T_world_camera)
+                  for i, p in zip(objects.object_ids, points)]
+        timings["shape"] = (time.perf_counter() - t) * 1e3
+        return shapes
 
     def _detect(self, images, features, original_size, score_threshold: float) -> Objects:
         det = self.detector
@@ -247,6 +271,18 @@ def _label_objects(labels: Labels) -> Objects:
     boxes = np.array([o.bbox for o in labels.objects], dtype=np.float64).reshape(-1, 4)
     return Objects(boxes, np.ones(len(boxes)), [o.category for o in labels.objects],
                    labels.object_ids, [o.instance for o in labels.objects], None, None)
+
+
+def _shape_stage(shape: Path | str | None, areas: Path | str | None):
+    if shape is None:
+        return None
+    from .shape_stage import ShapeStage
+
+    def path(p, name):
+        return bundled(name) if p == "bundled" else p
+
+    return ShapeStage.from_checkpoints(path(shape, "completion"),
+                                       path(areas, "areas") if areas is not None else None)
 
 
 def _height_tie_break(object_ids: list[int], boxes: np.ndarray):
