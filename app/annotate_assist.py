@@ -1,29 +1,31 @@
 """Help for the labeller that needs the models or the simulator (the app joins them; annotator
-never imports either): relations suggested by the geometric baseline, and the removal test on
-the rebuilt world of a synthetic scene."""
+never imports either): relations suggested by the geometric baseline or a relation model, and
+the removal test on the rebuilt world of a synthetic scene."""
 from __future__ import annotations
 
 import threading
 
 from annotator import Labels, Relation, Scene
 
-_pipeline = None
+_pipelines: dict[str, object] = {}  # relation head name → Pipeline on the labelled boxes
 _pipeline_lock = threading.Lock()
 
 
-def suggest_relations(scene: Scene, labels: Labels) -> list[Relation]:
-    """Relations among the labelled boxes from the geometric RGB-D baseline (acyclic)."""
-    global _pipeline
+def suggest_relations(scene: Scene, labels: Labels, relations: str = "geometric"
+                      ) -> list[Relation]:
+    """Relations among the labelled boxes (acyclic) from the geometric RGB-D baseline or a
+    bundled relation head ("gsaged", "gvmrn", "vmrn"), fed the labelled boxes and masks."""
     if not labels.objects:
         raise ValueError("add objects first: suggestions relate the labelled objects")
     if scene.image_path("depth") is None or not scene.image_path("depth").exists():
-        raise ValueError("the geometric baseline needs a depth image; this scene has none")
+        raise ValueError("suggestions need a depth image (the baseline and the models' 3D "
+                         "descriptors use it); this scene has none")
     with _pipeline_lock:
-        if _pipeline is None:
+        if relations not in _pipelines:
             from models.pipeline import Pipeline
 
-            _pipeline = Pipeline(detector=None, relations="geometric")
-        pipeline = _pipeline
+            _pipelines[relations] = Pipeline(detector=None, relations=relations)
+        pipeline = _pipelines[relations]
     prediction = pipeline.predict(scene, labels)
     return list(prediction.graph.relations)
 

@@ -40,6 +40,11 @@ STATUS_ACTIONS = ("Labeled", "Reviewed", "Return")
 DIFF_COLORS = {"missing": (40, 200, 60), "extra": (230, 40, 40), "reversed": (250, 140, 0)}
 
 
+GEOMETRIC_SOURCE = "geometric baseline"
+SUGGESTION_SOURCES = {GEOMETRIC_SOURCE: "geometric", "GSAGED (bundled)": "gsaged",
+                      "GVMRN (bundled)": "gvmrn", "VMRN (bundled)": "vmrn"}
+"""What "Suggest relations" runs on the labelled boxes: a name of ``models.Pipeline``'s heads."""
+
 class AnnotatePanel:
     def __init__(self, client: viser.ClientHandle, editors: EditorRegistry, cache: SceneCache,
                  layers: SceneLayers, images: ImagesPanel,
@@ -90,6 +95,8 @@ class AnnotatePanel:
             self.relation_actions = gui.add_button_group("Relation", ("Flip", "Delete"))
             self.objects = gui.add_markdown("")
         with gui.add_folder("Suggestions"):
+            self.suggest_source = gui.add_dropdown("Suggest from", tuple(SUGGESTION_SOURCES),
+                                                   initial_value=GEOMETRIC_SOURCE)
             self.assist = gui.add_button_group(
                 "Relations", ("Suggest", "Accept all", "Check with physics"))
             self.progress = gui.add_progress_bar(0.0, visible=False, animated=True)
@@ -410,18 +417,21 @@ class AnnotatePanel:
 
     # -- suggestions and the physics check -----------------------------------------------------
     def suggest(self, wait: bool = False) -> threading.Thread:
-        """Relations from the geometric baseline, as one undoable edit (off the event loop)."""
+        """Relations among the labelled boxes from the source chosen in "Suggest from" (the
+        geometric baseline or a bundled relation model), as one undoable edit (off the event
+        loop)."""
         from .annotate_assist import suggest_relations
 
         editor, key = self._editor(), self.key
+        source = self.suggest_source.value
 
         def work() -> None:
             scene, _ = self.cache.store.load(key)
-            relations = suggest_relations(scene, editor.labels)
-            editor.apply(f"suggest {len(relations)} relation(s) (geometric baseline)",
+            relations = suggest_relations(scene, editor.labels, SUGGESTION_SOURCES[source])
+            editor.apply(f"suggest {len(relations)} relation(s) ({source})",
                          lambda l: edits.replace_relations(l, relations, suggested=True))
-            self.physics.content = (f"{len(relations)} relation(s) suggested by the geometric "
-                                    "baseline (marked ?). Accept all (A) or fix them.")
+            self.physics.content = (f"{len(relations)} relation(s) suggested by {source} "
+                                    "(marked ?). Accept all (A) or fix them.")
         return self._background("Suggesting relations…", work, wait)
 
     def accept_suggestions(self) -> None:
