@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 
 from annotator import Scene
 
-from .geometric import Footprint, footprint, object_points, shared_tops, usable_instance_image
+from .geometric import Footprint, footprint, object_points, usable_instance_image
 
 DEPTH_GEOMETRY_DIM = 16
 _DM = 10.0  # metres → decimetres
@@ -56,40 +56,106 @@ def object_cloud(points: np.ndarray, max_points: int = 300) -> ObjectCloud:
     return ObjectCloud(sub, cKDTree(sub), feet, z, points[:, :2].mean(axis=0), low)
 
 
-def _pair(s: ObjectCloud, o: ObjectCloud) -> np.ndarray:
-    if s.tree is None or o.tree is None:
-        return np.concatenate([s.z * _DM, o.z * _DM, [0.0, _FAR_DM, 0, 0, 0, 0, 0, 0, _FAR_DM]])
-    dist, nearest = o.tree.query(s.points, k=1, distance_upper_bound=_FAR_DM / _DM)
-    k = int(np.argmin(dist))
-    closest = min(float(dist[k]) * _DM, _FAR_DM)
-    # height of s over o where they come closest (0 when they are not within 10 cm)
-    contact_dz = (s.points[k, 2] - o.points[nearest[k], 2]) * _DM if np.isfinite(dist[k]) else 0.0
-    low_dist, _ = o.tree.query(s.low, k=1, distance_upper_bound=_FAR_DM / _DM)
-    low_closest = min(float(low_dist.min()) * _DM, _FAR_DM) if len(low_dist) else _FAR_DM
-    top_s, top_o = shared_tops(s.footprint, o.footprint)
-    if len(top_s):
-        diff = top_s - top_o
-        higher, mean_diff = float(np.mean(diff > 0)), float(np.mean(diff)) * _DM
-    else:
-        higher = mean_diff = 0.0
-    return np.concatenate([
-        s.z * _DM, o.z * _DM,
-        [(s.z[0] - o.z[2]) * _DM, closest,
-         len(top_s) / len(s.footprint.cells), len(top_s) / len(o.footprint.cells), higher, mean_diff, float(np.linalg.norm(s.centre - o.centre)) * _DM,
-         contact_dz, low_closest]])
+def _padded(parts: list[np.ndarray]) -> np.ndarray:
+    """(n, m, 3) stack of point sets, short ones padded with points far from everything (a
+    KD-tree query bounded at 10 cm finds nothing for them)."""
+    m = max([len(q) for q in parts] + [1])
+    out = np.full((len(parts), m, 3), 1e6)
+    for k, q in enumerate(parts):
+        out[k, :len(q)] = q
+    return out
+
+
+def _footprint_grid(clouds: list[ObjectCloud]) -> tuple[np.ndarray, np.ndarray]:
+    """Every object's footprint on the scene's shared cells: (n, C) covered and (n, C) top z
+    (0 where not covered), so shared cells of many pairs come from one broadcast."""
+    cells = [c.footprint.cells for c in clouds]
+    keys, inverse = np.unique(np.concatenate(cells), return_inverse=True)
+    covered = np.zeros((len(clouds), len(keys)), dtype=bool)
+    top = np.zeros((len(clouds), len(keys)))
+    start = 0
+    for k, c in enumerate(clouds):
+        cols = inverse[start:start + len(c.footprint.cells)]
+        start += len(cols)
+        covered[k, cols] = True
+        top[k, cols] = c.footprint.top
+    return covered, top
+
+
+def _closest(clouds: list[ObjectCloud], s_idx: np.ndarray, o_idx: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per pair: closest distance s → o, height of s over o there, closest distance from s's
+    lowest quarter to o (dm; pairs not within 10 cm get the far value and 0). One KD-tree
+    query per object o, with every subject of o at once; a pair whose bounding boxes are
+    more than 10 cm apart is far without a query."""
+    bound = _FAR_DM / _DM
+    closest = np.full(len(s_idx), _FAR_DM)
+    contact = np.zeros(len(s_idx))
+    low_closest = np.full(len(s_idx), _FAR_DM)
+    points = _padded([c.points for c in clouds])
+    lows = _padded([c.low for c in clouds])
+    lo = np.array([c.points.min(axis=0) if len(c.points) else np.zeros(3) for c in clouds])
+    hi = np.array([c.points.max(axis=0) if len(c.points) else np.zeros(3) for c in clouds])
+    box_gap = np.linalg.norm(np.maximum(0.0, np.maximum(lo[s_idx] - hi[o_idx],
+                                                        lo[o_idx] - hi[s_idx])), axis=1)
+    near = box_gap <= bound
+    for o in np.unique(o_idx[near]):
+        rows = np.flatnonzero(near & (o_idx == o))
+        subjects = s_idx[rows]
+        tree = clouds[o].tree
+        dist, nearest = tree.query(points[subjects].reshape(-1, 3), k=1,
+                                   distance_upper_bound=bound)
+        dist = dist.reshape(len(rows), -1)
+        k = np.argmin(dist, axis=1)
+        d = dist[np.arange(len(rows)), k]
+        closest[rows] = np.minimum(d * _DM, _FAR_DM)
+        found = np.isfinite(d)
+        hit = nearest.reshape(len(rows), -1)[np.arange(len(rows)), k]
+        dz = (points[subjects, k, 2] - clouds[o].points[np.where(found, hit, 0), 2]) * _DM
+        contact[rows] = np.where(found, dz, 0.0)
+        low_dist, _ = tree.query(lows[subjects].reshape(-1, 3), k=1, distance_upper_bound=bound)
+        low_closest[rows] = np.minimum(low_dist.reshape(len(rows), -1).min(axis=1) * _DM, _FAR_DM)
+    return closest, contact, low_closest
 
 
 def pair_depth_geometry(clouds: list[ObjectCloud], pairs: np.ndarray | None = None,
                         from_masks: bool = False) -> np.ndarray:
     """(n, n, DEPTH_GEOMETRY_DIM) float32 descriptors of every ordered pair, or only of
-    ``pairs`` (k, 2) when given (e.g. those GVMRN's filter keeps); other entries stay zero."""
+    ``pairs`` (k, 2) when given (e.g. those GVMRN's filter keeps); other entries stay zero.
+    All pairs are computed together (array operations over pairs, one KD-tree query per
+    object): 20 objects' 380 pairs take milliseconds."""
     n = len(clouds)
     table = np.zeros((n, n, DEPTH_GEOMETRY_DIM), dtype=np.float32)
     if pairs is None:
         pairs = [(i, j) for i in range(n) for j in range(n) if i != j]
-    for i, j in pairs:
-        table[i, j, :-1] = _pair(clouds[i], clouds[j])
-        table[i, j, -1] = float(from_masks)
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if len(pairs) == 0:
+        return table
+    s_idx, o_idx = pairs[:, 0], pairs[:, 1]
+    z = np.array([c.z for c in clouds]) * _DM
+    rows = np.zeros((len(pairs), DEPTH_GEOMETRY_DIM - 1))
+    rows[:, 0:3], rows[:, 3:6] = z[s_idx], z[o_idx]
+    # pairs with an object without points keep the far descriptor
+    rows[:, 7], rows[:, 14] = _FAR_DM, _FAR_DM
+    has = np.array([c.tree is not None for c in clouds])
+    full = np.flatnonzero(has[s_idx] & has[o_idx])
+    if len(full):
+        s, o = s_idx[full], o_idx[full]
+        rows[full, 6] = z[s, 0] - z[o, 2]
+        rows[full, 7], rows[full, 13], rows[full, 14] = _closest(clouds, s, o)
+        covered, top = _footprint_grid(clouds)
+        shared = covered[s] & covered[o]
+        count = shared.sum(axis=1)
+        diff = np.where(shared, top[s] - top[o], 0.0)
+        some = np.maximum(count, 1)
+        rows[full, 8] = count / covered[s].sum(axis=1)
+        rows[full, 9] = count / covered[o].sum(axis=1)
+        rows[full, 10] = np.where(count > 0, ((diff > 0) & shared).sum(axis=1) / some, 0.0)
+        rows[full, 11] = np.where(count > 0, diff.sum(axis=1) / some * _DM, 0.0)
+        centre = np.array([c.centre for c in clouds])
+        rows[full, 12] = np.linalg.norm(centre[s] - centre[o], axis=1) * _DM
+    table[s_idx, o_idx, :-1] = rows
+    table[s_idx, o_idx, -1] = float(from_masks)
     return table
 
 
