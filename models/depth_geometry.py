@@ -56,14 +56,35 @@ def object_cloud(points: np.ndarray, max_points: int = 300) -> ObjectCloud:
     return ObjectCloud(sub, cKDTree(sub), feet, z, points[:, :2].mean(axis=0), low)
 
 
-def _padded(parts: list[np.ndarray]) -> np.ndarray:
-    """(n, m, 3) stack of point sets, short ones padded with points far from everything (a
-    KD-tree query bounded at 10 cm finds nothing for them)."""
-    m = max([len(q) for q in parts] + [1])
-    out = np.full((len(parts), m, 3), 1e6)
-    for k, q in enumerate(parts):
-        out[k, :len(q)] = q
-    return out
+@dataclass(frozen=True)
+class _Stacked:
+    """Point sets of all objects in one array, to query many objects' points at once."""
+
+    points: np.ndarray  # (N, 3)
+    start: np.ndarray  # (n,) first row of each object
+    count: np.ndarray  # (n,)
+
+    @classmethod
+    def of(cls, parts: list[np.ndarray]) -> "_Stacked":
+        count = np.array([len(q) for q in parts], dtype=np.int64)
+        start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+        return cls(np.concatenate(parts).reshape(-1, 3), start, count)
+
+    def rows(self, objects: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows of ``objects``' points, concatenated, and where each object's run begins."""
+        count = self.count[objects]
+        runs = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+        rows = np.arange(count.sum()) + np.repeat(self.start[objects] - runs, count)
+        return rows, runs
+
+
+def _first_min(d: np.ndarray, runs: np.ndarray) -> np.ndarray:
+    """Index of the first smallest value in each non-empty run of ``d`` (as np.argmin)."""
+    smallest = np.minimum.reduceat(d, runs)
+    run_of = np.repeat(np.arange(len(runs)), np.diff(np.append(runs, len(d))))
+    hits = np.flatnonzero(d == smallest[run_of])
+    _, first = np.unique(run_of[hits], return_index=True)
+    return hits[first]
 
 
 def _footprint_grid(clouds: list[ObjectCloud]) -> tuple[np.ndarray, np.ndarray]:
@@ -92,29 +113,30 @@ def _closest(clouds: list[ObjectCloud], s_idx: np.ndarray, o_idx: np.ndarray
     closest = np.full(len(s_idx), _FAR_DM)
     contact = np.zeros(len(s_idx))
     low_closest = np.full(len(s_idx), _FAR_DM)
-    points = _padded([c.points for c in clouds])
-    lows = _padded([c.low for c in clouds])
+    points = _Stacked.of([c.points for c in clouds])
+    lows = _Stacked.of([c.low for c in clouds])
     lo = np.array([c.points.min(axis=0) if len(c.points) else np.zeros(3) for c in clouds])
     hi = np.array([c.points.max(axis=0) if len(c.points) else np.zeros(3) for c in clouds])
     box_gap = np.linalg.norm(np.maximum(0.0, np.maximum(lo[s_idx] - hi[o_idx],
                                                         lo[o_idx] - hi[s_idx])), axis=1)
     near = box_gap <= bound
     for o in np.unique(o_idx[near]):
-        rows = np.flatnonzero(near & (o_idx == o))
-        subjects = s_idx[rows]
+        pairs = np.flatnonzero(near & (o_idx == o))
+        subjects = s_idx[pairs]
         tree = clouds[o].tree
-        dist, nearest = tree.query(points[subjects].reshape(-1, 3), k=1,
-                                   distance_upper_bound=bound)
-        dist = dist.reshape(len(rows), -1)
-        k = np.argmin(dist, axis=1)
-        d = dist[np.arange(len(rows)), k]
-        closest[rows] = np.minimum(d * _DM, _FAR_DM)
-        found = np.isfinite(d)
-        hit = nearest.reshape(len(rows), -1)[np.arange(len(rows)), k]
-        dz = (points[subjects, k, 2] - clouds[o].points[np.where(found, hit, 0), 2]) * _DM
-        contact[rows] = np.where(found, dz, 0.0)
-        low_dist, _ = tree.query(lows[subjects].reshape(-1, 3), k=1, distance_upper_bound=bound)
-        low_closest[rows] = np.minimum(low_dist.reshape(len(rows), -1).min(axis=1) * _DM, _FAR_DM)
+        rows, runs = points.rows(subjects)
+        dist, nearest = tree.query(points.points[rows], k=1, distance_upper_bound=bound)
+        k = _first_min(dist, runs)
+        closest[pairs] = np.minimum(dist[k] * _DM, _FAR_DM)
+        found = np.isfinite(dist[k])
+        dz = (points.points[rows[k], 2] - clouds[o].points[np.where(found, nearest[k], 0), 2]) * _DM
+        contact[pairs] = np.where(found, dz, 0.0)
+        with_low = lows.count[subjects] > 0
+        if with_low.any():
+            rows, runs = lows.rows(subjects[with_low])
+            low_dist, _ = tree.query(lows.points[rows], k=1, distance_upper_bound=bound)
+            low_closest[pairs[with_low]] = np.minimum(np.minimum.reduceat(low_dist, runs) * _DM,
+                                                      _FAR_DM)
     return closest, contact, low_closest
 
 
@@ -144,12 +166,15 @@ def pair_depth_geometry(clouds: list[ObjectCloud], pairs: np.ndarray | None = No
         rows[full, 6] = z[s, 0] - z[o, 2]
         rows[full, 7], rows[full, 13], rows[full, 14] = _closest(clouds, s, o)
         covered, top = _footprint_grid(clouds)
+        overlap = covered.sum(axis=0) >= 2  # only cells under two objects can be shared
+        covered_s, covered_o = covered[s].sum(axis=1), covered[o].sum(axis=1)
+        covered, top = covered[:, overlap], top[:, overlap]
         shared = covered[s] & covered[o]
         count = shared.sum(axis=1)
         diff = np.where(shared, top[s] - top[o], 0.0)
         some = np.maximum(count, 1)
-        rows[full, 8] = count / covered[s].sum(axis=1)
-        rows[full, 9] = count / covered[o].sum(axis=1)
+        rows[full, 8] = count / covered_s
+        rows[full, 9] = count / covered_o
         rows[full, 10] = np.where(count > 0, ((diff > 0) & shared).sum(axis=1) / some, 0.0)
         rows[full, 11] = np.where(count > 0, diff.sum(axis=1) / some * _DM, 0.0)
         centre = np.array([c.centre for c in clouds])
