@@ -8,6 +8,15 @@ out like a generated scene (a few stacks spread over the table). Weights do not 
 timing, so freshly initialised heads are used. The heads take the depth descriptors as
 the bundled ones do; computing those descriptors from a depth image is timed separately, on
 generated test-split scenes of 5, 10 and 20 objects, for all pairs and for GVMRN's kept pairs.
+
+The relation stage as the pipeline runs it is timed last, per bundled head, on a generated
+20-object scene: depth descriptors, the head (OP2L + pair features + head), and the whole
+``Pipeline._relations`` call (both, plus scattering into pair probabilities), with the
+labelled boxes' instance masks and with box pixels (as for detected boxes).
+
+    .venv/bin/python benchmarks/bench_relations.py --stage-only --threads 1 [--scene DIR]
+
+``--scene``: a generated scene folder to reuse (generating 20 objects takes a minute).
 """
 from __future__ import annotations
 
@@ -56,10 +65,17 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--stage-only", action="store_true",
+                    help="only the relation stage of the bundled heads at 20 objects")
+    ap.add_argument("--scene", type=Path, default=None,
+                    help="a generated scene folder for the relation stage (default: generate one)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     print(describe())
+    if args.stage_only:
+        time_relation_stage(args.repeats, args.scene)
+        return
     feats = {k: torch.randn(1, 128, h, w) for k, (h, w) in {"0": (30, 40), "1": (15, 20), "2": (8, 10)}.items()}
     size = (240, 320)
     print(f"{'head':<18}{'objects':>8}{'pairs':>8}{'median ms':>11}{'max ms':>9}")
@@ -80,6 +96,7 @@ def main() -> None:
         med, _ = time_ms(lambda: pool(feats, [scene_boxes(20)], [size]), args.repeats)
     print(f"of which OP2L pooling alone at 20 objects: {med:.1f} ms")
     time_depth_descriptors(max(3, args.repeats // 5))
+    time_relation_stage(args.repeats, args.scene)
 
 
 def time_depth_descriptors(repeats: int) -> None:
@@ -104,6 +121,60 @@ def time_depth_descriptors(repeats: int) -> None:
                 med, mx = time_ms(lambda: depth_geometry_table(scene, boxes, None, pairs.tolist()),
                                   repeats)
                 print(f"{name:<18}{m:>8}{len(pairs):>8}{med:>11.1f}{mx:>9.1f}")
+
+
+def time_relation_stage(repeats: int, scene_dir: Path | None, n: int = 20) -> None:
+    """Descriptors, head and the whole ``Pipeline._relations`` of each bundled head, on the
+    labelled boxes of a generated n-object scene (features from the head's own detector)."""
+    import tempfile
+
+    import numpy as np
+
+    from models.pipeline import Pipeline, _label_objects
+    from models.data import image_from_arrays
+    from sim.generate import generate_scene
+
+    with tempfile.TemporaryDirectory() as tmp:
+        if scene_dir is None:
+            scene_dir = generate_scene(Path(tmp), seed=7, index=n, objects=(n, n), split="test")
+        scene, labels = Store(scene_dir.parent).load(scene_dir.name)
+        depth = scene.depth_m()
+        print(f"\nrelation stage, {scene_dir.name}: {len(labels.objects)} labelled objects, "
+              f"median (max) ms of {repeats}")
+        print(f"{'head':<8}{'points':<12}{'pairs':>6}{'descriptors':>14}{'head':>14}"
+              f"{'_relations':>14}")
+        for arch in ("vmrn", "gvmrn", "gsaged"):
+            pipe = Pipeline(detector=None, relations=arch)
+            fm = pipe.feature_model
+            rgbd = pipe.feature_config.input == "rgbd"
+            with torch.no_grad():
+                img = image_from_arrays(scene.rgb(), depth if rgbd else None)
+                images, _ = fm.transform([img])
+                features = fm.backbone(images.tensors)
+            size = tuple(images.image_sizes[0])
+            scale = size[0] / img.shape[1]
+            for points in ("masks", "box pixels"):
+                objects = _label_objects(labels)
+                if points == "box pixels":
+                    objects.instance_ids = None
+                boxes = objects.boxes
+                b = torch.as_tensor(boxes * scale, dtype=torch.float32)
+                pairs = pipe.relations.candidate_pairs(b, size).tolist()
+
+                def descriptors():
+                    return torch.from_numpy(depth_geometry_table(
+                        scene, boxes, objects.instance_ids, pairs, depth))
+
+                tables = [descriptors()]
+                with torch.no_grad():
+                    d_med, d_max = time_ms(descriptors, repeats)
+                    h_med, h_max = time_ms(lambda: pipe.relations(features, [b], [size], tables),
+                                           repeats)
+                    r_med, r_max = time_ms(lambda: pipe._relations(features, size, scale, scene,
+                                                                   depth, objects), repeats)
+                print(f"{arch:<8}{points:<12}{len(pairs):>6}{d_med:>8.1f} ({d_max:>4.0f})"
+                      f"{h_med:>8.1f} ({h_max:>4.0f}){r_med:>8.1f} ({r_max:>4.0f})")
+        assert np.isfinite(tables[0].numpy()).all()
 
 
 if __name__ == "__main__":

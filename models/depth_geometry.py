@@ -103,6 +103,20 @@ def _footprint_grid(clouds: list[ObjectCloud]) -> tuple[np.ndarray, np.ndarray]:
     return covered, top
 
 
+def _query_near(tree: cKDTree, query: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """``tree.query(query, distance_upper_bound=bound)``, asking the tree only about points
+    within ``bound`` of its bounding box [lo, hi] (the others are farther from every point
+    of the tree: their answer is inf and index ``tree.n``, as the tree would give)."""
+    outside = np.maximum(0.0, np.maximum(lo - query, query - hi))
+    ask = np.flatnonzero(np.sqrt((outside * outside).sum(axis=1)) <= bound * (1 + 1e-9))
+    dist = np.full(len(query), np.inf)
+    nearest = np.full(len(query), tree.n, dtype=np.intp)
+    if len(ask):
+        dist[ask], nearest[ask] = tree.query(query[ask], k=1, distance_upper_bound=bound)
+    return dist, nearest
+
+
 def _closest(clouds: list[ObjectCloud], s_idx: np.ndarray, o_idx: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per pair: closest distance s → o, height of s over o there, closest distance from s's
@@ -125,7 +139,7 @@ def _closest(clouds: list[ObjectCloud], s_idx: np.ndarray, o_idx: np.ndarray
         subjects = s_idx[pairs]
         tree = clouds[o].tree
         rows, runs = points.rows(subjects)
-        dist, nearest = tree.query(points.points[rows], k=1, distance_upper_bound=bound)
+        dist, nearest = _query_near(tree, points.points[rows], lo[o], hi[o], bound)
         k = _first_min(dist, runs)
         closest[pairs] = np.minimum(dist[k] * _DM, _FAR_DM)
         found = np.isfinite(dist[k])
@@ -134,7 +148,7 @@ def _closest(clouds: list[ObjectCloud], s_idx: np.ndarray, o_idx: np.ndarray
         with_low = lows.count[subjects] > 0
         if with_low.any():
             rows, runs = lows.rows(subjects[with_low])
-            low_dist, _ = tree.query(lows.points[rows], k=1, distance_upper_bound=bound)
+            low_dist, _ = _query_near(tree, lows.points[rows], lo[o], hi[o], bound)
             low_closest[pairs[with_low]] = np.minimum(np.minimum.reduceat(low_dist, runs) * _DM,
                                                       _FAR_DM)
     return closest, contact, low_closest
