@@ -25,7 +25,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         print("stacklens generate: --objects MIN MAX needs 1 ≤ MIN ≤ MAX ≤ 20", file=sys.stderr)
         return 2
     report = generate_dataset(args.out, n=args.n, seed=args.seed, objects=(lo, hi),
-                              split=args.split, workers=args.workers, start=args.start)
+                              split=args.split, workers=args.workers, start=args.start,
+                              balanced=args.balanced)
     print(report.summary())
     return 0
 
@@ -275,6 +276,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1, help="parallel processes")
     p.add_argument("--start", type=int, default=0,
                    help="index of the first scene (to shard one dataset over several runs)")
+    p.add_argument("--balanced", action="store_true",
+                   help="draw object categories uniformly instead of by catalog weight")
     p.set_defaults(func=_cmd_generate)
 
     p = sub.add_parser("train", help="train the segmenter, the box detector or a relation head "

@@ -281,16 +281,24 @@ def _jitter_color(rng: np.random.Generator, rgb: tuple[float, float, float]
     return (*(round(float(v), 4) for v in c), 1.0)
 
 
+def category_weights(cats: list[Category], balanced: bool = False) -> np.ndarray:
+    """Draw probabilities of ``cats``: by their weights, or all alike when ``balanced`` (so
+    that no category dominates a training set as boxes do by weight)."""
+    weights = np.ones(len(cats)) if balanced else np.array([c.weight for c in cats])
+    return weights / weights.sum()
+
+
 def sample_object(rng: np.random.Generator, split: str,
-                  only: Callable[[Category], bool] | None = None, flat: bool = False) -> ObjectSpec:
-    """A random object of ``split``: category by weight (among those ``only`` accepts), then
-    variant, scale, colour and rest pose (one with a flat top if ``flat`` and the category has
-    one). Drawn values are rounded before use, so scene.json records exactly what was built."""
+                  only: Callable[[Category], bool] | None = None, flat: bool = False,
+                  balanced: bool = False) -> ObjectSpec:
+    """A random object of ``split``: category by weight, or uniformly when ``balanced``
+    (among those ``only`` accepts), then variant, scale, colour and rest pose (one with a flat
+    top if ``flat`` and the category has one). Drawn values are rounded before use, so
+    scene.json records exactly what was built."""
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     cats = [c for c in CATEGORIES if c.variants_in(split) and (only is None or only(c))]
-    weights = np.array([c.weight for c in cats])
-    cat = cats[int(rng.choice(len(cats), p=weights / weights.sum()))]
+    cat = cats[int(rng.choice(len(cats), p=category_weights(cats, balanced)))]
     variants = cat.variants_in(split)
     variant = variants[int(rng.integers(len(variants)))]
     scale = round(float(rng.uniform(*cat.scale)), 4)

@@ -18,10 +18,10 @@ from .generate import make_scene, write_result
 from .report import GenerationReport, SceneStats
 
 
-def _generate_one(out: str, seed: int, index: int, objects: tuple[int, int], split: str
-                  ) -> SceneStats:
+def _generate_one(out: str, seed: int, index: int, objects: tuple[int, int], split: str,
+                  balanced: bool = False) -> SceneStats:
     """Make and write one scene; only the small statistics travel back to the parent."""
-    result = make_scene(seed, index, objects, split)
+    result = make_scene(seed, index, objects, split, balanced=balanced)
     write_result(Path(out), result)
     return result.stats(index)
 
@@ -39,9 +39,10 @@ def _check(n: int, objects: tuple[int, int], split: str, workers: int, start: in
 
 def generate_dataset(out: Path, n: int, seed: int, objects: tuple[int, int] = (2, 5),
                      split: str = "train", workers: int = 1, start: int = 0,
-                     progress: bool = True) -> GenerationReport:
+                     progress: bool = True, balanced: bool = False) -> GenerationReport:
     """Write scenes ``start`` … ``start + n − 1`` of dataset ``seed`` to ``out/<scene_id>/``
-    (ids like ``train-s0-00042``) and report what was made."""
+    (ids like ``train-s0-00042``) and report what was made. ``balanced``: categories drawn
+    uniformly instead of by catalog weight (boxes and books no longer dominate)."""
     objects = (int(objects[0]), int(objects[1]))
     _check(n, objects, split, workers, start)
     out = Path(out)
@@ -53,13 +54,14 @@ def generate_dataset(out: Path, n: int, seed: int, objects: tuple[int, int] = (2
     try:
         if workers == 1 or n <= 1:
             for index in indices:
-                stats.append(_generate_one(str(out), seed, index, objects, split))
+                stats.append(_generate_one(str(out), seed, index, objects, split, balanced))
                 bar.update()
         else:
             # "spawn": a fresh interpreter per worker, safe even when the caller has threads.
             context = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(max_workers=min(workers, n), mp_context=context) as pool:
-                futures = [pool.submit(_generate_one, str(out), seed, index, objects, split)
+                futures = [pool.submit(_generate_one, str(out), seed, index, objects, split,
+                                       balanced)
                            for index in indices]
                 for future in as_completed(futures):
                     stats.append(future.result())

@@ -85,8 +85,10 @@ class PlacementResult:
 class Pile:
     """One scene being built: the client, the random stream and what is placed so far."""
 
-    def __init__(self, client: int, n: int, split: str, rng: np.random.Generator) -> None:
+    def __init__(self, client: int, n: int, split: str, rng: np.random.Generator,
+                 balanced: bool = False) -> None:
         self.client, self.n, self.split, self.rng = client, n, split, rng
+        self.balanced = balanced  # categories drawn uniformly, not by catalog weight
         self.probs = move_weights(n).probabilities()
         self.radius = area_radius(n)
         self.placed: list[Item] = []
@@ -97,7 +99,7 @@ class Pile:
     def new_object(self, only: Callable[[Category], bool] | None = None, flat: bool = False
                    ) -> Item:
         """Draw an object (of a category ``only`` accepts) and create its body in staging."""
-        spec = sample_object(self.rng, self.split, only, flat)
+        spec = sample_object(self.rng, self.split, only, flat, self.balanced)
         cat = category(spec.category)
         pose = rest_pose(cat, spec.rest_pose)
         quat = yawed(pose, self.rng.uniform(0.0, 2.0 * math.pi))
@@ -182,10 +184,11 @@ class Pile:
                 self.redrawn += 1
 
 
-def place_objects(client: int, n: int, split: str, rng: np.random.Generator) -> PlacementResult:
-    """Sample ``n`` objects of ``split`` and build a pile of them on the table, then settle it
-    until everything is at rest."""
-    pile = Pile(client, n, split, rng)
+def place_objects(client: int, n: int, split: str, rng: np.random.Generator,
+                  balanced: bool = False) -> PlacementResult:
+    """Sample ``n`` objects of ``split`` (categories uniformly when ``balanced``) and build a
+    pile of them on the table, then settle it until everything is at rest."""
+    pile = Pile(client, n, split, rng, balanced)
     while True:
         _place_until_full(pile)
         at_rest, steps = pile.settle_all()
