@@ -61,6 +61,18 @@ def time_ms(fn, repeats: int) -> tuple[float, float]:
     return statistics.median(times), max(times)
 
 
+def cpu_ms(fn, repeats: int) -> float:
+    """Median CPU time of this process per call: less swayed than wall time by other jobs
+    on a shared machine (with one torch thread it is close to the unloaded wall time)."""
+    fn()
+    times = []
+    for _ in range(repeats):
+        t = time.process_time()
+        fn()
+        times.append((time.process_time() - t) * 1e3)
+    return statistics.median(times)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=30)
@@ -141,8 +153,9 @@ def time_relation_stage(repeats: int, scene_dir: Path | None, n: int = 20) -> No
         depth = scene.depth_m()
         print(f"\nrelation stage, {scene_dir.name}: {len(labels.objects)} labelled objects, "
               f"median (max) ms of {repeats}")
+        print("wall ms median (max), then CPU ms median")
         print(f"{'head':<8}{'points':<12}{'pairs':>6}{'descriptors':>14}{'head':>14}"
-              f"{'_relations':>14}")
+              f"{'_relations':>14}{'cpu: desc':>11}{'head':>7}{'_rel':>7}")
         for arch in ("vmrn", "gvmrn", "gsaged"):
             pipe = Pipeline(detector=None, relations=arch)
             fm = pipe.feature_model
@@ -168,12 +181,18 @@ def time_relation_stage(repeats: int, scene_dir: Path | None, n: int = 20) -> No
                 tables = [descriptors()]
                 with torch.no_grad():
                     d_med, d_max = time_ms(descriptors, repeats)
-                    h_med, h_max = time_ms(lambda: pipe.relations(features, [b], [size], tables),
-                                           repeats)
-                    r_med, r_max = time_ms(lambda: pipe._relations(features, size, scale, scene,
-                                                                   depth, objects), repeats)
+                    def stage():
+                        return pipe._relations(features, size, scale, scene, depth, objects)
+
+                    def head():
+                        return pipe.relations(features, [b], [size], tables)
+
+                    h_med, h_max = time_ms(head, repeats)
+                    r_med, r_max = time_ms(stage, repeats)
+                    cpu = [cpu_ms(f, repeats) for f in (descriptors, head, stage)]
                 print(f"{arch:<8}{points:<12}{len(pairs):>6}{d_med:>8.1f} ({d_max:>4.0f})"
-                      f"{h_med:>8.1f} ({h_max:>4.0f}){r_med:>8.1f} ({r_max:>4.0f})")
+                      f"{h_med:>8.1f} ({h_max:>4.0f}){r_med:>8.1f} ({r_max:>4.0f})"
+                      f"{cpu[0]:>11.1f}{cpu[1]:>7.1f}{cpu[2]:>7.1f}")
         assert np.isfinite(tables[0].numpy()).all()
 
 

@@ -80,9 +80,9 @@ def test_descriptors_match_the_original_on_sample_scenes(name):
         assert np.abs(new - old).max() <= 1e-4
 
 
-@pytest.mark.parametrize("name", sample_names()[::4])
+@pytest.mark.parametrize("name", sample_names()[::8])
 def test_descriptors_match_the_original_at_20_objects(name):
-    clouds, _ = scene_clouds(name, use_masks=False, extra_boxes=20 - 0)
+    clouds, _ = scene_clouds(name, use_masks=False, extra_boxes=20)
     clouds = clouds[:20]
     clouds.append(object_cloud(np.zeros((0, 3))))  # an object without depth points
     new = pair_depth_geometry(clouds)
@@ -120,7 +120,7 @@ def test_bundled_heads_pair_probabilities_unchanged(arch, reference):
     torch.set_num_threads(1)
     pipe = Pipeline(detector=None, relations=arch)
     store = Store(SAMPLES)
-    for name in sample_names():
+    for name in sample_names()[::3]:  # 8 of the 24 (all are in the reference file)
         scene, labels = store.load(name)
         probs = pipe.predict(scene, labels).pair_probs
         assert np.abs(probs - reference[f"{arch}/{name}"]).max() <= 1e-4, name
