@@ -159,7 +159,7 @@ def pair_depth_geometry(clouds: list[ObjectCloud], pairs: np.ndarray | None = No
     """(n, n, DEPTH_GEOMETRY_DIM) float32 descriptors of every ordered pair, or only of
     ``pairs`` (k, 2) when given (e.g. those GVMRN's filter keeps); other entries stay zero.
     All pairs are computed together (array operations over pairs, one KD-tree query per
-    object): 20 objects' 380 pairs take milliseconds."""
+    object) instead of pair by pair in Python."""
     n = len(clouds)
     table = np.zeros((n, n, DEPTH_GEOMETRY_DIM), dtype=np.float32)
     if pairs is None:
