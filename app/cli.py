@@ -29,7 +29,8 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         return 2
     report = generate_dataset(args.out, n=args.n, seed=args.seed, objects=(lo, hi),
                               split=args.split, workers=args.workers, start=args.start,
-                              grasps=args.per_object if args.grasps else None)
+                              grasps=args.per_object if args.grasps else None,
+                              balanced=args.balanced)
     print(report.summary())
     return 0
 
@@ -405,6 +406,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also label grasps by simulated trials with a floating Panda hand")
     p.add_argument("--per-object", type=int, default=12,
                    help="with --grasps: simulated grasp trials per object (default 12)")
+    p.add_argument("--balanced", action="store_true",
+                   help="draw object categories uniformly instead of by catalog weight")
     p.set_defaults(func=_cmd_generate)
 
     p = sub.add_parser("train", help="train the segmenter, the box detector, a relation head, "

@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 
 from annotator import Scene
 
-from .geometric import Footprint, footprint, object_points, shared_tops, usable_instance_image
+from .geometric import Footprint, footprint, object_points, usable_instance_image
 
 DEPTH_GEOMETRY_DIM = 16
 _DM = 10.0  # metres → decimetres
@@ -56,40 +56,145 @@ def object_cloud(points: np.ndarray, max_points: int = 300) -> ObjectCloud:
     return ObjectCloud(sub, cKDTree(sub), feet, z, points[:, :2].mean(axis=0), low)
 
 
-def _pair(s: ObjectCloud, o: ObjectCloud) -> np.ndarray:
-    if s.tree is None or o.tree is None:
-        return np.concatenate([s.z * _DM, o.z * _DM, [0.0, _FAR_DM, 0, 0, 0, 0, 0, 0, _FAR_DM]])
-    dist, nearest = o.tree.query(s.points, k=1, distance_upper_bound=_FAR_DM / _DM)
-    k = int(np.argmin(dist))
-    closest = min(float(dist[k]) * _DM, _FAR_DM)
-    # height of s over o where they come closest (0 when they are not within 10 cm)
-    contact_dz = (s.points[k, 2] - o.points[nearest[k], 2]) * _DM if np.isfinite(dist[k]) else 0.0
-    low_dist, _ = o.tree.query(s.low, k=1, distance_upper_bound=_FAR_DM / _DM)
-    low_closest = min(float(low_dist.min()) * _DM, _FAR_DM) if len(low_dist) else _FAR_DM
-    top_s, top_o = shared_tops(s.footprint, o.footprint)
-    if len(top_s):
-        diff = top_s - top_o
-        higher, mean_diff = float(np.mean(diff > 0)), float(np.mean(diff)) * _DM
-    else:
-        higher = mean_diff = 0.0
-    return np.concatenate([
-        s.z * _DM, o.z * _DM,
-        [(s.z[0] - o.z[2]) * _DM, closest,
-         len(top_s) / len(s.footprint.cells), len(top_s) / len(o.footprint.cells), higher, mean_diff, float(np.linalg.norm(s.centre - o.centre)) * _DM,
-         contact_dz, low_closest]])
+@dataclass(frozen=True)
+class _Stacked:
+    """Point sets of all objects in one array, to query many objects' points at once."""
+
+    points: np.ndarray  # (N, 3)
+    start: np.ndarray  # (n,) first row of each object
+    count: np.ndarray  # (n,)
+
+    @classmethod
+    def of(cls, parts: list[np.ndarray]) -> "_Stacked":
+        count = np.array([len(q) for q in parts], dtype=np.int64)
+        start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+        return cls(np.concatenate(parts).reshape(-1, 3), start, count)
+
+    def rows(self, objects: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows of ``objects``' points, concatenated, and where each object's run begins."""
+        count = self.count[objects]
+        runs = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+        rows = np.arange(count.sum()) + np.repeat(self.start[objects] - runs, count)
+        return rows, runs
+
+
+def _first_min(d: np.ndarray, runs: np.ndarray) -> np.ndarray:
+    """Index of the first smallest value in each non-empty run of ``d`` (as np.argmin)."""
+    smallest = np.minimum.reduceat(d, runs)
+    run_of = np.repeat(np.arange(len(runs)), np.diff(np.append(runs, len(d))))
+    hits = np.flatnonzero(d == smallest[run_of])
+    _, first = np.unique(run_of[hits], return_index=True)
+    return hits[first]
+
+
+def _footprint_grid(clouds: list[ObjectCloud]) -> tuple[np.ndarray, np.ndarray]:
+    """Every object's footprint on the scene's shared cells: (n, C) covered and (n, C) top z
+    (0 where not covered), so shared cells of many pairs come from one broadcast."""
+    cells = [c.footprint.cells for c in clouds]
+    keys, inverse = np.unique(np.concatenate(cells), return_inverse=True)
+    covered = np.zeros((len(clouds), len(keys)), dtype=bool)
+    top = np.zeros((len(clouds), len(keys)))
+    start = 0
+    for k, c in enumerate(clouds):
+        cols = inverse[start:start + len(c.footprint.cells)]
+        start += len(cols)
+        covered[k, cols] = True
+        top[k, cols] = c.footprint.top
+    return covered, top
+
+
+def _query_near(tree: cKDTree, query: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """``tree.query(query, distance_upper_bound=bound)``, asking the tree only about points
+    within ``bound`` of its bounding box [lo, hi] (the others are farther from every point
+    of the tree: their answer is inf and index ``tree.n``, as the tree would give)."""
+    outside = np.maximum(0.0, np.maximum(lo - query, query - hi))
+    ask = np.flatnonzero(np.sqrt((outside * outside).sum(axis=1)) <= bound * (1 + 1e-9))
+    dist = np.full(len(query), np.inf)
+    nearest = np.full(len(query), tree.n, dtype=np.intp)
+    if len(ask):
+        dist[ask], nearest[ask] = tree.query(query[ask], k=1, distance_upper_bound=bound)
+    return dist, nearest
+
+
+def _closest(clouds: list[ObjectCloud], s_idx: np.ndarray, o_idx: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per pair: closest distance s → o, height of s over o there, closest distance from s's
+    lowest quarter to o (dm; pairs not within 10 cm get the far value and 0). One KD-tree
+    query per object o, with every subject of o at once; a pair whose bounding boxes are
+    more than 10 cm apart is far without a query."""
+    bound = _FAR_DM / _DM
+    closest = np.full(len(s_idx), _FAR_DM)
+    contact = np.zeros(len(s_idx))
+    low_closest = np.full(len(s_idx), _FAR_DM)
+    points = _Stacked.of([c.points for c in clouds])
+    lows = _Stacked.of([c.low for c in clouds])
+    lo = np.array([c.points.min(axis=0) if len(c.points) else np.zeros(3) for c in clouds])
+    hi = np.array([c.points.max(axis=0) if len(c.points) else np.zeros(3) for c in clouds])
+    box_gap = np.linalg.norm(np.maximum(0.0, np.maximum(lo[s_idx] - hi[o_idx],
+                                                        lo[o_idx] - hi[s_idx])), axis=1)
+    near = box_gap <= bound
+    for o in np.unique(o_idx[near]):
+        pairs = np.flatnonzero(near & (o_idx == o))
+        subjects = s_idx[pairs]
+        tree = clouds[o].tree
+        rows, runs = points.rows(subjects)
+        dist, nearest = _query_near(tree, points.points[rows], lo[o], hi[o], bound)
+        k = _first_min(dist, runs)
+        closest[pairs] = np.minimum(dist[k] * _DM, _FAR_DM)
+        found = np.isfinite(dist[k])
+        dz = (points.points[rows[k], 2] - clouds[o].points[np.where(found, nearest[k], 0), 2]) * _DM
+        contact[pairs] = np.where(found, dz, 0.0)
+        with_low = lows.count[subjects] > 0
+        if with_low.any():
+            rows, runs = lows.rows(subjects[with_low])
+            low_dist, _ = _query_near(tree, lows.points[rows], lo[o], hi[o], bound)
+            low_closest[pairs[with_low]] = np.minimum(np.minimum.reduceat(low_dist, runs) * _DM,
+                                                      _FAR_DM)
+    return closest, contact, low_closest
 
 
 def pair_depth_geometry(clouds: list[ObjectCloud], pairs: np.ndarray | None = None,
                         from_masks: bool = False) -> np.ndarray:
     """(n, n, DEPTH_GEOMETRY_DIM) float32 descriptors of every ordered pair, or only of
-    ``pairs`` (k, 2) when given (e.g. those GVMRN's filter keeps); other entries stay zero."""
+    ``pairs`` (k, 2) when given (e.g. those GVMRN's filter keeps); other entries stay zero.
+    All pairs are computed together (array operations over pairs, one KD-tree query per
+    object) instead of pair by pair in Python."""
     n = len(clouds)
     table = np.zeros((n, n, DEPTH_GEOMETRY_DIM), dtype=np.float32)
     if pairs is None:
         pairs = [(i, j) for i in range(n) for j in range(n) if i != j]
-    for i, j in pairs:
-        table[i, j, :-1] = _pair(clouds[i], clouds[j])
-        table[i, j, -1] = float(from_masks)
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if len(pairs) == 0:
+        return table
+    s_idx, o_idx = pairs[:, 0], pairs[:, 1]
+    z = np.array([c.z for c in clouds]) * _DM
+    rows = np.zeros((len(pairs), DEPTH_GEOMETRY_DIM - 1))
+    rows[:, 0:3], rows[:, 3:6] = z[s_idx], z[o_idx]
+    # pairs with an object without points keep the far descriptor
+    rows[:, 7], rows[:, 14] = _FAR_DM, _FAR_DM
+    has = np.array([c.tree is not None for c in clouds])
+    full = np.flatnonzero(has[s_idx] & has[o_idx])
+    if len(full):
+        s, o = s_idx[full], o_idx[full]
+        rows[full, 6] = z[s, 0] - z[o, 2]
+        rows[full, 7], rows[full, 13], rows[full, 14] = _closest(clouds, s, o)
+        covered, top = _footprint_grid(clouds)
+        overlap = covered.sum(axis=0) >= 2  # only cells under two objects can be shared
+        covered_s, covered_o = covered[s].sum(axis=1), covered[o].sum(axis=1)
+        covered, top = covered[:, overlap], top[:, overlap]
+        shared = covered[s] & covered[o]
+        count = shared.sum(axis=1)
+        diff = np.where(shared, top[s] - top[o], 0.0)
+        some = np.maximum(count, 1)
+        rows[full, 8] = count / covered_s
+        rows[full, 9] = count / covered_o
+        rows[full, 10] = np.where(count > 0, ((diff > 0) & shared).sum(axis=1) / some, 0.0)
+        rows[full, 11] = np.where(count > 0, diff.sum(axis=1) / some * _DM, 0.0)
+        centre = np.array([c.centre for c in clouds])
+        rows[full, 12] = np.linalg.norm(centre[s] - centre[o], axis=1) * _DM
+    table[s_idx, o_idx, :-1] = rows
+    table[s_idx, o_idx, -1] = float(from_masks)
     return table
 
 

@@ -21,10 +21,11 @@ from .report import GenerationReport, SceneStats
 
 
 def _generate_one(out: str, seed: int, index: int, objects: tuple[int, int], split: str,
-                  grasps: int | None = None) -> tuple[SceneStats, GraspStats | None]:
-    """Make and write one scene (with ``grasps`` simulated grasp trials per object, if given);
-    only the small statistics travel back to the parent."""
-    result = make_scene(seed, index, objects, split)
+                  grasps: int | None = None, balanced: bool = False
+                  ) -> tuple[SceneStats, GraspStats | None]:
+    """Make and write one scene (with ``grasps`` simulated grasp trials per object, if given;
+    ``balanced`` categories); only the small statistics travel back to the parent."""
+    result = make_scene(seed, index, objects, split, balanced=balanced)
     folder = write_result(Path(out), result)
     grasp_stats = None
     if grasps:
@@ -45,10 +46,13 @@ def _check(n: int, objects: tuple[int, int], split: str, workers: int, start: in
 
 def generate_dataset(out: Path, n: int, seed: int, objects: tuple[int, int] = (2, 5),
                      split: str = "train", workers: int = 1, start: int = 0,
-                     progress: bool = True, grasps: int | None = None) -> GenerationReport:
+                     progress: bool = True, grasps: int | None = None,
+                     balanced: bool = False) -> GenerationReport:
     """Write scenes ``start`` … ``start + n − 1`` of dataset ``seed`` to ``out/<scene_id>/``
     (ids like ``train-s0-00042``) and report what was made. With ``grasps``, each object also
-    gets grasp labels from that many simulated trials (:mod:`sim.grasp_labels`)."""
+    gets grasp labels from that many simulated trials (:mod:`sim.grasp_labels`). ``balanced``:
+    categories drawn uniformly instead of by catalog weight (boxes and books no longer
+    dominate)."""
     objects = (int(objects[0]), int(objects[1]))
     _check(n, objects, split, workers, start)
     out = Path(out)
@@ -68,13 +72,13 @@ def generate_dataset(out: Path, n: int, seed: int, objects: tuple[int, int] = (2
     try:
         if workers == 1 or n <= 1:
             for index in indices:
-                collect(_generate_one(str(out), seed, index, objects, split, grasps))
+                collect(_generate_one(str(out), seed, index, objects, split, grasps, balanced))
         else:
             # "spawn": a fresh interpreter per worker, safe even when the caller has threads.
             context = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(max_workers=min(workers, n), mp_context=context) as pool:
                 futures = [pool.submit(_generate_one, str(out), seed, index, objects, split,
-                                       grasps) for index in indices]
+                                       grasps, balanced) for index in indices]
                 for future in as_completed(futures):
                     collect(future.result())
     finally:
