@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 from collections.abc import Callable, Iterable
 from pathlib import Path
+# writing only: untrusted files are read through defusedxml (xml_safe)
 from xml.etree.ElementTree import Element, SubElement, indent, tostring
 
 import numpy as np
