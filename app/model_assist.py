@@ -136,8 +136,7 @@ class ModelAssist:
             return self._fail("Cannot undo", str(exc))
         if not editor.can_undo:
             return self._fail("Nothing to undo", f"scene {key!r} has no edit to undo")
-        labels = editor.undo()
-        self.model.relabelled(labels)
+        self.model.relabelled(editor.undo(), key)  # also heard through the editor
         return True
 
     def rank_uncertain(self) -> Future:
@@ -224,7 +223,7 @@ class ModelAssist:
             return self._fail("Not accepted", str(exc))
         except Exception as exc:  # ExternalChangeError and the like: say it, keep serving
             return self._fail("Not accepted", str(exc))
-        self.model.relabelled(labels)
+        self.model.relabelled(labels, r.key)  # a no-op once the editor's event redrew it
         self.client.add_notification("Labels updated", description.capitalize()
                                      + " — undo with Undo or Ctrl+Z in the Annotate tab.",
                                      color="green", auto_close_seconds=6.0)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import viser
 
-from annotator import Camera, FormatError, Labels, Scene, Store
+from annotator import Camera, EditorEvent, FormatError, Labels, Scene, Store
 from models.catalog import GT_BOXES, ModelCatalog, ModelEntry, PipelineCache, depth_problem
 from models.checkpoint import CheckpointError
 from models.diff import SceneDiff, diff_prediction
@@ -32,6 +32,7 @@ from .image_views import placeholder_image
 from .model_view import (PredictedObject, PredictionView, build_prediction_view,
                          predicted_objects, timings_line)
 from .diff_view import DiffView, build_diff_view
+from .editors import EditorRegistry
 from .scene_cache import SceneCache
 from .scene_view import SceneViewData
 from .text_views import _escape
@@ -104,8 +105,9 @@ class ModelPanel:
 class ModelTab:
     def __init__(self, client: viser.ClientHandle, store: Store, cache: SceneCache,
                  services: ModelServices, current_key: Callable[[], str | None],
-                 panel: ModelPanel) -> None:
+                 panel: ModelPanel, editors: EditorRegistry | None = None) -> None:
         self.client = client
+        self.editors = editors  # the scenes' shared editors: label changes re-diff the result
         self.store = store
         self.cache = cache
         self.services = services
@@ -120,6 +122,9 @@ class ModelTab:
         self._nodes: list[viser.SceneNodeHandle] = []
         self._tickets = itertools.count(1)
         self._latest = 0
+        self._followed: str | None = None  # the scene whose editor this tab listens to
+        self._unfollow: Callable[[], None] | None = None
+        self._labels_version = -1  # of the last editor event applied
         self.listeners: list[Callable[[RunResult | None], None]] = []  # told of each new result
         self._worker = ThreadPoolExecutor(max_workers=1,
                                           thread_name_prefix=f"model-{client.client_id}")
@@ -166,6 +171,8 @@ class ModelTab:
                 catalog.relation(self.panel.relations.value))
 
     def close(self) -> None:
+        with self._lock:
+            self._follow(None)
         self._worker.shutdown(wait=False, cancel_futures=True)
 
     # -- the worker ---------------------------------------------------------------------------
@@ -220,6 +227,7 @@ class ModelTab:
             self.result = result
             self.target = None
             self.last_error = None
+            self._follow(key)
             self._show_result()
         return result
 
@@ -252,17 +260,49 @@ class ModelTab:
             except Exception:  # a listener's bug must not lose the prediction
                 log.exception("model result listener failed")
 
-    def relabelled(self, labels: Labels) -> None:
-        """The shown scene's labels changed (an accepted prediction): diff again, no rerun."""
+    def relabelled(self, labels: Labels, key: str | None = None) -> None:
+        """The shown scene's labels changed: diff again, no rerun. ``key``: only when the
+        result is of that scene."""
         with self._lock:
             r = self.result
-            if r is None:
+            if r is None or (key is not None and r.key != key) or labels == r.labels:
                 return
             view = self.cache.get(r.key)
             diff = diff_prediction(labels, r.prediction, "gt" if r.gt_boxes else "detected") \
                 if labels.objects else None
             self.result = replace(r, labels=labels, scene_view=view, diff=diff)
             self._show_result()
+
+    # -- following the labels ----------------------------------------------------------------
+    def _follow(self, key: str | None) -> None:
+        """Listen to the editor of scene ``key`` (None: to none), so an edit or undo made
+        anywhere (the Annotate tab, another browser tab, Accept here) re-diffs the result."""
+        if key == self._followed:
+            return
+        if self._unfollow is not None:
+            self._unfollow()
+        self._unfollow, self._followed, self._labels_version = None, None, -1
+        if key is None or self.editors is None:
+            return
+        try:
+            editor = self.editors.get(key)
+        except FormatError as exc:  # the diff still shows the labels read for the run
+            log.warning("cannot follow the labels of %s: %s", key, exc)
+            return
+        self._unfollow = editor.subscribe(lambda event: self._labels_event(key, event))
+        self._followed = key
+
+    def _labels_event(self, key: str, event: EditorEvent) -> None:
+        if event.kind == "external":  # not applied yet: the Annotate tab asks what to keep
+            return
+        with self._lock:
+            if key != self._followed or event.version <= self._labels_version:
+                return  # an older event overtaken by a newer one
+            self._labels_version = event.version
+        try:
+            self.relabelled(event.labels, key)
+        except Exception:  # e.g. the scene became unreadable; the old diff stays
+            log.exception("cannot diff %s against its new labels", key)
 
     def _draw(self) -> None:
         r = self.result
@@ -343,6 +383,7 @@ class ModelTab:
         self._nodes.clear()
 
     def _clear(self) -> None:
+        self._follow(None)
         with self.client.atomic():
             self._remove_nodes()
             self.result = self.view = self.diff_view = None

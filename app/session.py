@@ -66,7 +66,7 @@ class ClientSession:
         models = models or ModelServices(find_models())
         with tabs.add_tab("Model", viser.Icon.BRAIN):
             self.model = ModelTab(client, store, cache, models, lambda: self.current_key,
-                                  ModelPanel(gui, models.catalog))
+                                  ModelPanel(gui, models.catalog), self.editors)
             self.assist = ModelAssist(client, self.model, self.editors, self.open_and_run,
                                       AssistPanel(gui))
         with tabs.add_tab("Evaluate", viser.Icon.CHART_BAR):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 import threading
+import time
 import urllib.request
 from dataclasses import replace
 from pathlib import Path
@@ -51,6 +52,7 @@ def root(tmp_path_factory) -> Path:
                               "parent": labels["relations"][0]["child"]}
     (flipped / "labels.json").write_text(json.dumps(labels))
     shutil.copytree(flipped, scenes / "e-to-fix")
+    shutil.copytree(flipped, scenes / "f-follow")
     for k in (1, 2):
         fresh = make_box_scene(scenes, n_objects=2 + k, scene_id=f"u-unlabelled-{k}")
         data = json.loads((fresh / "labels.json").read_text())
@@ -375,3 +377,40 @@ def test_most_uncertain_first_ranks_the_unlabelled_scenes(tab):
     assert entropies == sorted(entropies, reverse=True)
     rows = session.assist.panel.uncertain.options
     assert rows[1].startswith(ranking[0][0])
+
+
+def _wait_until(condition, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+def test_diff_follows_label_edits_made_in_another_tab(app, root, tab):
+    """An edit and an undo made in another browser tab's Annotate tab, through the scene's
+    shared editor, redraw this tab's diff without running the model again."""
+    probe, session = tab
+    session.show("f-follow")
+    _choose(session, "GT boxes", "geometric")
+    result = session.model.run().result(timeout=60)
+    reversed_before = result.diff.counts["reversed"]
+    assert reversed_before >= 1
+    wrong = json.loads((root / "scenes" / "f-follow" / "labels.json").read_text())["relations"][0]
+
+    before = app.newest_client_id()
+    other = ViserProbe(app.url)
+    try:
+        other_session = app.wait_for_session(newer_than=before, timeout=30)
+        other_session.show("f-follow")
+        annotate = other_session.annotate
+        start = len(probe.messages())
+        annotate.select_relation(wrong["child"], wrong["parent"])
+        annotate.flip_selected()  # the labelled edge now agrees with the prediction
+        _wait_until(lambda: session.model.result.diff.counts["reversed"] == reversed_before - 1)
+        assert session.model.result.prediction is result.prediction  # no new run
+        _markdown(probe, session.model.result.diff.verdict, start)  # reached the browser
+        annotate.undo()  # Ctrl+Z in the other tab
+        _wait_until(lambda: session.model.result.diff.counts["reversed"] == reversed_before)
+        assert session.model.result.labels.relations == result.labels.relations
+    finally:
+        other.close()
