@@ -6,7 +6,8 @@
 - **Labelling**: "Accept prediction" copies the predicted objects and/or relations into the
   labels; "Undo" takes the last edit back (both through the scene's shared SceneEditor, so the
   Annotate tab and every other tab see it and Ctrl+Z undoes it too). "Most uncertain first"
-  ranks the unlabelled scenes by the model's mean pair entropy.
+  ranks the unlabelled scenes by the model's mean pair entropy, with a progress bar and a
+  Cancel (which keeps the ranking of the scenes scored so far).
 
 Heavy work (Grad-CAM, ranking) runs on worker threads, never in a viser callback.
 """
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 
@@ -37,6 +39,7 @@ ACCEPT_MODES = {"objects and relations": (True, True), "relations only": (False,
 NO_RANKING = "(press Most uncertain first)"
 CHOOSE = "(choose a scene)"
 MAX_RANKED = 300  # scenes scored per ranking (each takes one model run)
+RANK, CANCEL = "Most uncertain first", "Cancel"
 
 
 def pair_options(result: RunResult) -> dict[str, tuple[int, int]]:
@@ -73,8 +76,8 @@ class AssistPanel:
         with gui.add_folder("Labelling", expand_by_default=True):
             self.accept_mode = gui.add_dropdown("Accept", options=tuple(ACCEPT_MODES))
             self.accept = gui.add_button_group("Labels", ("Accept prediction", "Undo"))
-            self.uncertain_button = gui.add_button("Most uncertain first",
-                                                   icon=viser.Icon.SORT_DESCENDING)
+            self.ranking = gui.add_button_group("Ranking", (RANK, CANCEL))
+            self.uncertain_progress = gui.add_progress_bar(0.0, animated=False)
             self.uncertain_text = gui.add_markdown("")
             self.uncertain = gui.add_dropdown("Unlabelled scenes", options=[NO_RANKING])
 
@@ -90,7 +93,10 @@ class ModelAssist:
         self.pairs: dict[str, tuple[int, int]] = {}
         self.heatmap: PairHeatmap | None = None
         self.ranking: list[tuple[str, float]] = []
+        self.ranking_cancelled = False  # the last ranking stopped early (Cancel)
+        self.ranking_progress_times: list[float] = []  # perf_counter of each progress update
         self.last_error: str | None = None
+        self._cancel_ranking = threading.Event()
         self._lock = threading.RLock()
         self._worker = ThreadPoolExecutor(max_workers=1,
                                           thread_name_prefix=f"assist-{client.client_id}")
@@ -141,10 +147,17 @@ class ModelAssist:
 
     def rank_uncertain(self) -> Future:
         """Score the unlabelled scenes with the chosen models and list them most uncertain
-        first (mean pair entropy); the future gives [(key, entropy)]."""
+        first (mean pair entropy); the future gives [(key, entropy)] (after Cancel: of the
+        scenes scored until then)."""
+        self._cancel_ranking.clear()
         return self._worker.submit(self._rank)
 
+    def cancel_ranking(self) -> None:
+        """Stop the ranking after the scene being scored (one model run)."""
+        self._cancel_ranking.set()
+
     def close(self) -> None:
+        self._cancel_ranking.set()
         self._worker.shutdown(wait=False, cancel_futures=True)
 
     # -- workers ------------------------------------------------------------------------------
@@ -197,22 +210,38 @@ class ModelAssist:
             return self._fail("Cannot rank", "unlabelled scenes have no boxes: choose a "
                                              "detector, not GT boxes") or []
         scores: dict[str, float] = {}
+        self.ranking_progress_times = []
+        self._ranking_progress(0, len(keys))
+        cancelled = False
         for n, key in enumerate(keys, 1):
-            self.panel.uncertain_text.content = f"scoring {n} / {len(keys)} unlabelled scene(s)…"
+            if self._cancel_ranking.is_set():
+                cancelled = True
+                break
             try:
                 scene, _ = store.load(key)
                 scores[key] = mean_pair_entropy(pipeline.predict(scene).pair_probs)
             except Exception as exc:  # one bad scene must not end the ranking
                 log.warning("cannot score %s: %s", key, exc)
+            self._ranking_progress(n, len(keys))
         ranking = [(k, scores[k]) for k in most_uncertain_first(scores)]
         with self._lock:
-            self.ranking = ranking
+            self.ranking, self.ranking_cancelled = ranking, cancelled
             rows = [f"{k} · entropy {h:.3f}" for k, h in ranking]
             self.panel.uncertain.options = [CHOOSE] + rows if rows else [NO_RANKING]
-            self.panel.uncertain_text.content = (
-                f"{len(ranking)} unlabelled scene(s), most uncertain first"
-                if ranking else "no unlabelled scenes in this folder")
+            if cancelled:
+                text = (f"cancelled after {len(scores)} of {len(keys)} scene(s): "
+                        f"{len(ranking)} ranked, most uncertain first")
+            elif ranking:
+                text = f"{len(ranking)} unlabelled scene(s), most uncertain first"
+            else:
+                text = "no unlabelled scenes in this folder"
+            self.panel.uncertain_text.content = text
         return ranking
+
+    def _ranking_progress(self, done: int, total: int) -> None:
+        self.ranking_progress_times.append(time.perf_counter())
+        self.panel.uncertain_progress.value = 100.0 * done / total if total else 100.0
+        self.panel.uncertain_text.content = f"scoring {done} / {total} unlabelled scene(s)…"
 
     # -- helpers ------------------------------------------------------------------------------
     def _edit(self, description: str, fn) -> bool:
@@ -264,7 +293,12 @@ class ModelAssist:
             else:
                 self.accept_prediction()
 
-        p.uncertain_button.on_click(lambda _: self.rank_uncertain())
+        @p.ranking.on_click
+        def _(event: viser.GuiEvent) -> None:
+            if event.target.value == RANK:
+                self.rank_uncertain()
+            else:
+                self.cancel_ranking()
 
         @p.uncertain.on_update
         def _(event: viser.GuiEvent) -> None:

@@ -414,3 +414,34 @@ def test_diff_follows_label_edits_made_in_another_tab(app, root, tab):
         assert session.model.result.labels.relations == result.labels.relations
     finally:
         other.close()
+
+
+def test_most_uncertain_first_shows_progress_and_cancel_stops_it(app, tab, monkeypatch):
+    probe, session = tab
+    _choose(session, "detector (bundled)", "GSAGED (bundled)")
+    assist = session.assist
+    ranking = assist.rank_uncertain().result(timeout=120)  # a full ranking: progress to 100 %
+    assert len(ranking) == 2 and not assist.ranking_cancelled
+    assert assist.panel.uncertain_progress.value == 100.0
+    assert len(assist.ranking_progress_times) == 3  # 0 / 2, 1 / 2, 2 / 2
+
+    catalog = app.models.catalog
+    pipeline = app.models.pipelines.get(catalog.detector("detector (bundled)"),
+                                        catalog.relation("GSAGED (bundled)"))
+    real_predict = pipeline.predict
+    uuid = probe.gui_uuid("GuiButtonGroupMessage", "Ranking")
+
+    def predict_then_cancel(*args, **kwargs):
+        # While the first scene is being scored, the user presses Cancel in the browser.
+        if not assist._cancel_ranking.is_set():
+            probe.send_gui_value(uuid, "Cancel")
+            _wait_until(assist._cancel_ranking.is_set)
+        return real_predict(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "predict", predict_then_cancel)
+    start = len(probe.messages())
+    probe.send_gui_value(uuid, "Most uncertain first")  # the click that starts it
+    _markdown(probe, "cancelled after 1 of 2", start, timeout=120)
+    assert assist.ranking_cancelled and len(assist.ranking) == 1
+    assert assist.panel.uncertain_progress.value == 50.0
+    assert assist.panel.uncertain.options[1].startswith(assist.ranking[0][0])
