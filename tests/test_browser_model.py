@@ -1,8 +1,10 @@
 """The Model and Evaluate tabs in headless Chromium, as a person uses them on bundled sample
 scenes: open "Model", press "Run model", read "Predicted order:"; open "Evaluate", press
-"Evaluate", pick the worst scene and see its diff against the labels.
+"Evaluate", pick the worst scene and see its diff against the labels; choose a wrong pair,
+see its heat map, and fix the labels with one click.
 
-Set ``STACKLENS_MODEL_SCREENSHOTS=docs`` to also write ``model.png``, ``evaluate.png`` and ``diff.png`` there.
+Set ``STACKLENS_MODEL_SCREENSHOTS=docs`` to also write ``model.png``, ``evaluate.png``,
+``diff.png``, ``heatmap.png`` and ``fix.png`` there.
 """
 from __future__ import annotations
 
@@ -40,6 +42,13 @@ def click(locator) -> None:
     """A person's click, with time to spare: software WebGL on a shared machine can keep the
     page busy for a while."""
     locator.click(timeout=90_000)
+
+
+def _wait(condition, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.1)
 
 
 def test_run_model_then_evaluate_in_chromium(app: StackLensApp, tmp_path: Path):
@@ -83,10 +92,48 @@ def test_run_model_then_evaluate_in_chromium(app: StackLensApp, tmp_path: Path):
             time.sleep(2.5)
             page.screenshot(path=str(tmp_path / "diff.png"))
             assert "Traceback" not in page.locator("body").inner_text()
+
+            # The wrong pair of the worst scene (listed first, named by its error): its heat map.
+            _wait(lambda: session.assist.pairs)
+            pairs = session.assist.pairs
+            # a wrong pair of two detections that both match labelled objects can be fixed
+            # alone ("Accept this edge"); otherwise the whole prediction is accepted
+            fixable = {frozenset(p.detections) for p in session.model.result.diff.pairs
+                       if p.kind != "correct" and None not in p.detections + p.objects}
+            wrong = next((t for t, ab in pairs.items() if frozenset(ab) in fixable),
+                         next((t for t in pairs if " — " in t), next(iter(pairs))))
+            click(page.get_by_role("combobox", name="Pair", exact=True))
+            click(page.get_by_role("option", name=wrong, exact=True))
+            _wait(lambda: session.assist.panel.pair.value == wrong)
+            click(page.get_by_role("button", name="Show heatmap"))
+            text = page.get_by_text("what the head looked at").first
+            text.wait_for(timeout=120_000)
+            assert session.assist.heatmap is not None
+            # the pair's text, its union box and the heat map below it, in view together
+            text.evaluate("e => e.scrollIntoView({block: 'start'})")
+            time.sleep(1.5)
+            page.screenshot(path=str(tmp_path / "heatmap.png"))
+
+            # One click fixes the labels: this edge when the pair is wrong, else the prediction.
+            before = session.model.result.diff
+            fix = "Accept this edge" if frozenset(pairs[wrong]) in fixable else "Accept prediction"
+            session.assist.last_error = None
+            click(page.get_by_role("button", name=fix))
+            _wait(lambda: session.model.result.diff is not before or session.assist.last_error)
+            assert session.model.result.diff is not before, (wrong, session.assist.last_error)
+            page.get_by_text("Labels updated").first.wait_for(timeout=60_000)
+            after = session.model.result.diff
+            assert after.counts != before.counts or after.verdict != before.verdict
+            page.get_by_text(after.verdict).first.wait_for(timeout=60_000)
+            page.get_by_text("Against the labels:").first.evaluate(
+                "e => e.scrollIntoView({block: 'start'})")
+            time.sleep(2.5)
+            page.screenshot(path=str(tmp_path / "fix.png"))
+            assert "Traceback" not in page.locator("body").inner_text()
         finally:
             browser.close()
     target = os.environ.get("STACKLENS_MODEL_SCREENSHOTS")
     if target:
         Path(target).mkdir(parents=True, exist_ok=True)
-        for name in ("model.png", "evaluate.png", "diff.png"):
+        for name in ("model.png", "evaluate.png", "diff.png", "heatmap.png", "fix.png"):
             shutil.copyfile(tmp_path / name, Path(target) / name)
