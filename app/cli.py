@@ -140,12 +140,34 @@ def _eval_grasps(args: argparse.Namespace) -> int:
     from models.grasp_eval import evaluate_grasps
     from models.grasp_predict import GraspPredictor
 
+    if args.sim:
+        return _eval_grasps_sim(args)
     metrics = evaluate_grasps(Store(args.data[0]), GraspPredictor.load(args.model or "grconvnet"),
                               limit=args.limit)
     fmt = lambda v: "—" if v is None else f"{100 * v:.1f} %"  # noqa: E731
     print(f"{metrics['arch']}: top-1 accuracy per image {fmt(metrics['accuracy_image'])}, "
           f"per object {fmt(metrics['accuracy_object'])} ({metrics['n']} images, "
           f"{metrics['n_objects']} objects, {metrics['ms_per_image'] or 0:.1f} ms/image)")
+    if args.json:
+        from annotator.atomic import write_json_atomic
+
+        write_json_atomic(args.json, metrics)
+        print(f"wrote {args.json}")
+    return 0
+
+
+def _eval_grasps_sim(args: argparse.Namespace) -> int:
+    from annotator import Store
+    from models.grasp_predict import GraspPredictor
+
+    from .grasp_sim_eval import simulate_top1
+
+    metrics = simulate_top1(Store(args.data[0]), GraspPredictor.load(args.model or "grconvnet"),
+                            limit=args.limit)
+    rate = "—" if metrics["sim_success"] is None else f"{100 * metrics['sim_success']:.1f} %"
+    print(f"{metrics['arch']}: simulated top-1 grasp success {rate} ({metrics['successes']}/"
+          f"{metrics['n']} objects in {metrics['n_scenes']} scenes; failures "
+          f"{metrics['failures'] or 'none'}; {metrics['ms_per_object'] or 0:.0f} ms/object)")
     if args.json:
         from annotator.atomic import write_json_atomic
 
@@ -445,6 +467,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--per-scene", type=Path, default=None, metavar="OUT.jsonl",
                    help="write one JSON line per scene (key, n_objects, errors, correct)")
     p.add_argument("--limit", type=int, default=None, help="only the first N scenes")
+    p.add_argument("--sim", action="store_true",
+                   help="grasps: simulated top-1 success per object (synthetic scenes; the "
+                        "network's top grasp lifted to 3D and tried with a floating Panda hand)")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("predict", help="predict objects, relations and the grasp order of a scene")

@@ -1,0 +1,45 @@
+"""``stacklens eval grasps --sim`` on one generated isolated scene, and where the pads close."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from app.grasp_sim_eval import closing_centre
+from models.grasp_pose import GripperPose
+
+
+def _pose(z: float) -> GripperPose:
+    return GripperPose(np.array([0.1, 0.0, z]), np.array([0.0, 0.0, -1.0]),
+                       np.array([1.0, 0.0, 0.0]), 0.0, 0.05, 0.01)
+
+
+def test_pads_close_below_the_surface_but_above_the_table():
+    assert np.allclose(closing_centre(_pose(0.10)), [0.1, 0.0, 0.08])  # the full 2 cm
+    assert np.allclose(closing_centre(_pose(0.02)), [0.1, 0.0, 0.01])  # half way to the table
+    assert np.allclose(closing_centre(_pose(-0.01)), [0.1, 0.0, -0.01])  # below it: as seen
+
+
+def _stacklens(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent.parent)}
+    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True,
+                          text=True, env=env, timeout=300)
+
+
+def test_eval_grasps_sim_on_an_isolated_scene(tmp_path: Path):
+    data = tmp_path / "isolated"
+    gen = _stacklens("generate", "--out", str(data), "--n", "1", "--objects", "1", "1",
+                     "--split", "test", "--seed", "5")
+    assert gen.returncode == 0, gen.stderr
+    out = tmp_path / "sim.json"
+    run = _stacklens("eval", "grasps", "--data", str(data), "--sim", "--json", str(out))
+    assert run.returncode == 0, run.stderr
+    metrics = json.loads(out.read_text())
+    assert metrics["n"] == 1 and metrics["n_scenes"] == 1
+    assert metrics["sim_success"] in (0.0, 1.0)
+    assert metrics["successes"] + sum(metrics["failures"].values()) == 1
+    assert "simulated top-1 grasp success" in run.stdout
