@@ -1,5 +1,7 @@
 """The 3D-shape layers of one tab: voxels as batched cubes (one scene node per layer, not one
-per voxel), grasp areas as highlighted voxels, PCA axes as arrows labelled with the wrist angle.
+per voxel), grasp areas as highlighted voxels, PCA axes as arrows labelled with the wrist angle,
+the top grasps as small two-finger grippers (line segments, app.grasp_view) and as rectangles on
+an RGB image the panel shows (``grasp_image``).
 
 Which source (labels or prediction) and which object (one, or all) is shown is part of the
 tab's ShapeLayerState; changing it redraws from the cached ShapeViewData (no recomputation).
@@ -12,13 +14,16 @@ import numpy as np
 import trimesh
 import viser
 
+from .grasp_view import draw_grasp_rectangles, gripper_lines
 from .palette import object_color
 from .shape_view import SOURCES, ObjectShapeView, ShapeViewData
 
 ROOT = "/shape"
-SHAPE_LAYERS: tuple[str, ...] = ("partial", "completed", "areas", "axes")
+SHAPE_LAYERS: tuple[str, ...] = ("partial", "completed", "areas", "axes", "rectangles", "gripper")
 LAYER_LABELS = {"partial": "Partial-view voxels", "completed": "Completed voxels",
-                "areas": "Grasp areas", "axes": "PCA axes"}
+                "areas": "Grasp areas", "axes": "PCA axes",
+                "rectangles": "Grasp rectangles (image)", "gripper": "Gripper at top grasps"}
+GRIPPER_LINE_M = 0.002  # drawn line thickness
 ALL = 0  # object selection: every object
 VOXEL_FILL = 0.9  # cubes slightly smaller than a voxel, so neighbours stay distinguishable
 _CUBE = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
@@ -31,6 +36,8 @@ class ShapeLayerState:
     completed: bool = False
     areas: bool = False
     axes: bool = False
+    rectangles: bool = False
+    gripper: bool = False
     source: str = "prediction"
     object_id: int = ALL
 
@@ -96,6 +103,7 @@ class ShapeLayers:
         self.state = state or ShapeLayerState()
         self._nodes: dict[str, viser.SceneNodeHandle] = {}
         self.view: ShapeViewData | None = None
+        self.grasp_image: np.ndarray | None = None  # RGB with the chosen grasps' rectangles
 
     def draw(self, view: ShapeViewData) -> None:
         """Replace the drawn shapes by ``view`` for the current source and object."""
@@ -123,6 +131,14 @@ class ShapeLayers:
                                       position=tuple(position),
                                       font_screen_scale=0.8)
             self._nodes["axes"] = node
+        grasps = view.grasps.get(st.source, ())
+        segments, seg_colors = gripper_lines(grasps, st.object_id)
+        if len(segments):
+            self._nodes["gripper"] = self._scene.add_line_segments(
+                f"{ROOT}/gripper", segments, seg_colors, thickness=GRIPPER_LINE_M,
+                visible=st.gripper)
+        if view.rgb is not None:
+            self.grasp_image = draw_grasp_rectangles(view.rgb, grasps, st.object_id)
 
     def redraw(self) -> None:
         if self.view is not None:
@@ -133,6 +149,7 @@ class ShapeLayers:
             handle.remove()
         self._nodes.clear()
         self.view = None
+        self.grasp_image = None
 
     def set_visible(self, layer: str, visible: bool) -> None:
         if layer not in SHAPE_LAYERS:

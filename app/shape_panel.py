@@ -1,6 +1,7 @@
 """The "3D shape" folder of a tab and its controller: layer checkboxes, source and object
 choice, a status line; the 3D views are computed off the event loop (one worker per tab, the
-results cached per scene and shared by the tabs) and drawn when ready."""
+results cached per scene and shared by the tabs) and drawn when ready. The grasp-rectangle
+layer is an RGB image in the folder (the tab's Images panel stays as it is)."""
 from __future__ import annotations
 
 import logging
@@ -11,6 +12,7 @@ import viser
 
 from annotator import Store
 
+from .image_views import placeholder_image, resize_to_width
 from .shape_layers import ALL, LAYER_LABELS, SHAPE_LAYERS, ShapeLayers, ShapeLayerState
 from .shape_view import ShapeViewData, shape_cache
 
@@ -18,6 +20,7 @@ log = logging.getLogger(__name__)
 
 SOURCE_LABELS = {"Prediction": "prediction", "Labels": "labels"}
 ALL_LABEL = "All objects"
+GRASP_IMAGE_WIDTH = 640  # pixels sent to the browser
 
 
 class ShapePanel:
@@ -38,6 +41,9 @@ class ShapePanel:
             self.object = gui.add_dropdown("Object", options=(ALL_LABEL,), initial_value=ALL_LABEL)
             self.progress = gui.add_progress_bar(100.0, animated=True, visible=False)
             self.status = gui.add_markdown("")
+            self.grasp_image = gui.add_image(placeholder_image(text="no grasps"),
+                                             label="Grasp rectangles (thick sides: the fingers)",
+                                             format="jpeg", jpeg_quality=85, visible=False)
         for name, box in self.checkboxes.items():
             box.on_update(lambda e, name=name: self.set_layer(name, e.target.value))
         self.source.on_update(lambda e: self.set_source(SOURCE_LABELS[e.target.value]))
@@ -50,6 +56,7 @@ class ShapePanel:
             if key != self.key:
                 self.layers.clear()
                 self.status.content = ""
+                self._show_grasp_image()
             self.key = key
             if not self.layers.state.any_on():
                 return None
@@ -61,6 +68,7 @@ class ShapePanel:
         with self._lock:
             self.layers.set_visible(layer, visible)
             self.checkboxes[layer].value = visible
+            self._show_grasp_image()
             return self.show(self.key) if self.key and visible else None
 
     def set_source(self, source: str) -> None:
@@ -68,6 +76,7 @@ class ShapePanel:
             self.layers.set_source(source)
             label = next(k for k, v in SOURCE_LABELS.items() if v == source)
             self.source.value = label
+            self._show_grasp_image()
             self._update_status()
 
     def set_object(self, label: str) -> None:
@@ -75,12 +84,14 @@ class ShapePanel:
             object_id = ALL if label == ALL_LABEL else int(label.split("#")[1].split()[0])
             self.layers.set_object(object_id)
             self.object.value = label
+            self._show_grasp_image()
 
     def clear(self) -> None:
         with self._lock:
             self.key = None
             self.layers.clear()
             self.status.content = ""
+            self._show_grasp_image()
 
     def close(self) -> None:
         self._worker.shutdown(wait=False, cancel_futures=True)
@@ -108,6 +119,7 @@ class ShapePanel:
             with self.client.atomic():
                 self._set_objects(view)
                 self.layers.draw(view)
+                self._show_grasp_image()
                 self.progress.visible = False
                 self._update_status()
 
@@ -119,6 +131,12 @@ class ShapePanel:
         self.object.value = current
         self.layers.state.object_id = ALL if current == ALL_LABEL else int(current[1:])
 
+    def _show_grasp_image(self) -> None:
+        image = self.layers.grasp_image
+        if image is not None:
+            self.grasp_image.image = resize_to_width(image, GRASP_IMAGE_WIDTH)
+        self.grasp_image.visible = self.layers.state.rectangles and image is not None
+
     def _update_status(self) -> None:
         view = self.layers.view
         if view is None:
@@ -126,8 +144,17 @@ class ShapePanel:
         source = self.layers.state.source
         message = view.messages.get(source, "")
         lines = [message] if message else []
+        grasp_message = view.grasp_messages.get(source, "")
+        if grasp_message:
+            lines.append(f"grasps: {grasp_message}")
+        best = {g.object_id: g for g in view.grasps.get(source, ()) if g.rank == 0}
         for obj in view.objects.get(source, ()):
             angle = obj.axes.label if obj.axes is not None else "no axes"
-            lines.append(f"- **#{obj.object_id}**: {angle}"
+            g = best.get(obj.object_id)
+            grasp = "" if g is None else (
+                "; top grasp " + (f"q {g.quality:.2f}" if g.quality is not None else "labelled")
+                + (f", opening {100 * g.pose.opening_m:.1f} cm" if g.pose is not None
+                   else ", not liftable to 3D"))
+            lines.append(f"- **#{obj.object_id}**: {angle}{grasp}"
                          + "".join(f"; {n}" for n in obj.notes if "ill-defined" not in n))
         self.status.content = "\n".join(lines)

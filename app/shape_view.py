@@ -65,6 +65,9 @@ class ShapeViewData:
     key: str
     objects: dict[str, tuple[ObjectShapeView, ...]]  # by source
     messages: dict[str, str]  # by source: why a whole source is empty ("" when fine)
+    grasps: dict[str, tuple] = field(default_factory=dict)  # by source: app.grasp_view.GraspView
+    grasp_messages: dict[str, str] = field(default_factory=dict)  # by source, "" when fine
+    rgb: np.ndarray | None = None  # the image the grasp rectangles are drawn on
 
 
 def axes_view(pca, grid_pitch: float) -> Axes3D:
@@ -146,12 +149,45 @@ def _prediction_view(scene: Scene, labels: Labels, by_instance: dict[int, np.nda
     return out, ""
 
 
-def build_shape_view(key: str, scene: Scene, labels: Labels, stage=None) -> ShapeViewData:
-    """Both sources for every labelled object (the heavy part: run it off the event loop)."""
+def _grasp_views(scene: Scene, labels: Labels, predictor) -> tuple[dict, dict]:
+    """(views by source, messages by source) of the grasp layers: the labelled grasps and the
+    grasp network's (``predictor``: a models.grasp_predict.GraspPredictor or None)."""
+    from models.geometric import usable_instance_image
+
+    from .grasp_view import label_grasp_views, predicted_grasp_views
+
+    views, messages = {}, {}
+    depth = scene.depth_m()
+    views["labels"] = label_grasp_views(labels, depth, scene.camera)
+    messages["labels"] = "" if views["labels"] else "no labelled grasps (stacklens label-grasps)"
+    if predictor is None:
+        views["prediction"], messages["prediction"] = (), "no grasp network (stacklens train grasps)"
+        return views, messages
+    boxes = np.array([o.bbox for o in labels.objects], np.float64).reshape(-1, 4)
+    instance_ids = [o.instance for o in labels.objects]
+    rgb = scene.rgb() if predictor.config.input == "rgbd" else None
+    pred = predictor.predict(rgb, depth, scene.camera, boxes, labels.object_ids,
+                             usable_instance_image(scene, instance_ids), instance_ids)
+    views["prediction"] = predicted_grasp_views(pred.per_object)
+    messages["prediction"] = "" if views["prediction"] else "the grasp network found no grasp"
+    return views, messages
+
+
+def build_shape_view(key: str, scene: Scene, labels: Labels, stage=None,
+                     grasps=None) -> ShapeViewData:
+    """Both sources for every labelled object (the heavy part: run it off the event loop).
+    ``grasps``: the grasp network (GraspPredictor) of the predicted grasp layers, or None."""
+    try:
+        grasp_views, grasp_messages = _grasp_views(scene, labels, grasps)
+    except Exception as exc:  # no depth, a bad checkpoint …: the shape layers still work
+        log.exception("grasps of %s", key)
+        grasp_views = {s: () for s in SOURCES}
+        grasp_messages = {s: f"cannot compute grasps: {type(exc).__name__}: {exc}" for s in SOURCES}
+    extra = {"grasps": grasp_views, "grasp_messages": grasp_messages, "rgb": scene.rgb()}
     instances = scene.instances()
     if instances is None:
         msg = "the scene has no instance masks: no per-object depth points"
-        return ShapeViewData(key, {s: () for s in SOURCES}, {s: msg for s in SOURCES})
+        return ShapeViewData(key, {s: () for s in SOURCES}, {s: msg for s in SOURCES}, **extra)
     pts, flat = depth_to_points_world(scene.depth_m(), scene.camera)
     by_instance = object_points(pts, flat, instances)
     objects, messages = {}, {}
@@ -163,7 +199,7 @@ def build_shape_view(key: str, scene: Scene, labels: Labels, stage=None) -> Shap
             log.exception("3D %s of %s", source, key)
             views, message = [], f"unexpected error: {type(exc).__name__}: {exc}"
         objects[source], messages[source] = tuple(views), message
-    return ShapeViewData(key, objects, messages)
+    return ShapeViewData(key, objects, messages, **extra)
 
 
 # -- one cache per scene folder, shared by the tabs ------------------------------------------------
@@ -182,7 +218,15 @@ def bundled_stage():
     return ShapeStage.from_checkpoints(completion, areas if areas.exists() else None)
 
 
-def shape_cache(store: Store, stage_factory=bundled_stage, capacity: int = 8) -> SceneCache:
+def bundled_grasp_predictor():
+    """The bundled GR-ConvNet, or None when it is not there."""
+    from models.grasp_predict import GraspPredictor, bundled_grasp_net
+
+    return GraspPredictor.load("grconvnet") if bundled_grasp_net("grconvnet").exists() else None
+
+
+def shape_cache(store: Store, stage_factory=bundled_stage, capacity: int = 8,
+                grasp_factory=bundled_grasp_predictor) -> SceneCache:
     """The 3D-view cache of ``store`` (entries recomputed when the scene's files change)."""
     with _caches_lock:
         cache = _caches.get(store.root)
@@ -194,7 +238,8 @@ def shape_cache(store: Store, stage_factory=bundled_stage, capacity: int = 8) ->
                 with lock:  # load the models once, in the worker that first needs them
                     if "stage" not in holder:
                         holder["stage"] = stage_factory()
-                return build_shape_view(key, scene, labels, holder["stage"])
+                        holder["grasps"] = grasp_factory()
+                return build_shape_view(key, scene, labels, holder["stage"], holder["grasps"])
 
             cache = _caches[store.root] = SceneCache(store, capacity, builder)
         return cache

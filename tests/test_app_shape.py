@@ -145,3 +145,39 @@ def test_build_shape_view_without_instances(scenes: Path, tmp_path: Path):
     scene, labels = Store(tmp_path).load("c")
     view = build_shape_view("c", scene, labels, tiny_stage())
     assert "no instance masks" in view.messages["prediction"]
+
+
+def test_grasp_layers_draw_grippers_and_rectangles(tab):
+    probe, session = tab
+    start = len(probe.messages())
+    session.shape.set_layer("gripper", True).result(timeout=300)
+    probe.wait_for(lambda m: m.type == "LineSegmentsMessage"
+                   and m.fields.get("name") == "/shape/gripper", start=start, timeout=120)
+    layers = session.shape.layers
+    predicted = layers.view.grasps["prediction"]  # the bundled GR-ConvNet's
+    assert {g.object_id for g in predicted if g.rank == 0} == {1, 2}  # a top-1 grasp each
+    posed = [g for g in predicted if g.pose is not None]
+    node = layers.node("gripper")
+    assert node.visible and node.points.shape == (5 * len(posed), 2, 3)
+    tip = posed[0].pose.position - 0.5 * posed[0].pose.opening_m * posed[0].pose.closing
+    assert np.allclose(node.points[0, 0], tip, atol=1e-5)  # the first finger's tip
+    assert "top grasp q" in session.shape.status.content
+
+    assert not session.shape.grasp_image.visible
+    session.shape.set_layer("rectangles", True)
+    assert session.shape.grasp_image.visible
+    assert layers.grasp_image.shape == layers.view.rgb.shape
+    assert not np.array_equal(layers.grasp_image, layers.view.rgb)  # rectangles drawn on it
+
+    session.shape.set_source("labels")  # the simulated label grasps, posed from their contacts
+    labelled = [g for g in layers.view.grasps["labels"] if g.pose is not None]
+    assert labelled and layers.node("gripper").points.shape == (5 * len(labelled), 2, 3)
+    session.shape.set_object("#2")
+    assert {g.object_id for g in labelled} == {2} or layers.node("gripper") is not None
+    session.shape.set_object("#1")  # object 1 has no labelled grasp: no gripper, plain image
+    assert layers.node("gripper") is None
+    assert np.array_equal(layers.grasp_image, layers.view.rgb)
+    session.shape.set_object("All objects")
+    session.shape.set_source("prediction")
+    session.shape.set_layer("rectangles", False)
+    assert not session.shape.grasp_image.visible
