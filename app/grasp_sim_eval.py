@@ -3,8 +3,8 @@
 For every object of the scenes, the grasp network's top-1 grasp on that object is lifted to a
 3D gripper pose (models.grasp_pose) and tried once with the floating Panda hand in the scene's
 rebuilt world (sim.grasp_labels.try_grasp, no search over other approaches). The lifted pose's
-position is the first surface the fingers meet; the fingers close a little below it
-(:func:`closing_centre`), as a real top-down grasp would. This module joins models and sim,
+position is the first surface the camera sees; the fingers close inside the object, at half its
+seen height (:func:`closing_centre`). This module joins models and sim,
 which never import each other.
 """
 from __future__ import annotations
@@ -20,17 +20,24 @@ from models.geometric import usable_instance_image
 from models.grasp_pose import GripperPose
 from models.grasp_predict import GraspPredictor
 
-GRASP_DEPTH_M = 0.02  # how far below the seen surface the finger pads close (at most)
 TABLE_Z = 0.0  # sim.world: the table top is the plane z = 0
+FINGERTIP_CLEARANCE_M = 0.015  # the pads reach ~1.2 cm beyond their centre (sim.grasp_trials)
 
 
-def closing_centre(pose: GripperPose, depth_m: float = GRASP_DEPTH_M) -> np.ndarray:
-    """Where the pads close: ``depth_m`` along the approach from the seen surface, but never
-    deeper than half way down to the table (thin objects are gripped at mid height)."""
-    above_table = max(float(pose.position[2]) - TABLE_Z, 0.0)
-    down = float(-pose.approach[2])  # the approach's share towards the table
-    depth = depth_m if down <= 1e-6 else min(depth_m, 0.5 * above_table / down)
-    return np.asarray(pose.position, float) + depth * np.asarray(pose.approach, float)
+def closing_centre(pose: GripperPose, camera_origin: np.ndarray) -> np.ndarray:
+    """Where the pads close. The lifted position is the first surface the camera ray through
+    the rectangle's centre meets; the grasp's centre (between the contacts) lies farther along
+    that ray, inside the object. For an object resting on the table take the ray's point at
+    half the seen height, but high enough that the fingertips stay
+    :data:`FINGERTIP_CLEARANCE_M` above the table."""
+    position = np.asarray(pose.position, float)
+    ray = position - np.asarray(camera_origin, float)
+    ray /= np.linalg.norm(ray)
+    height = float(position[2]) - TABLE_Z
+    target = max(0.5 * height, FINGERTIP_CLEARANCE_M)
+    if ray[2] >= -1e-6 or height <= target:  # a ray that does not descend, or a thin object
+        return position
+    return position + (height - target) / -ray[2] * ray
 
 
 def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = None,
@@ -68,7 +75,8 @@ def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = N
                     reason = "not visible" if top is None else "no 3D pose"
                     failures[reason] = failures.get(reason, 0) + 1
                     continue
-                result = try_grasp(client, scene, labels, oid, closing_centre(top.pose),
+                centre = closing_centre(top.pose, scene.camera.T_world_camera[:3, 3])
+                result = try_grasp(client, scene, labels, oid, centre,
                                    top.pose.closing, top.pose.approach)
                 if result.success:
                     successes += 1

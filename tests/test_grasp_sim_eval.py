@@ -18,10 +18,13 @@ def _pose(z: float) -> GripperPose:
                        np.array([1.0, 0.0, 0.0]), 0.0, 0.05, 0.01)
 
 
-def test_pads_close_below_the_surface_but_above_the_table():
-    assert np.allclose(closing_centre(_pose(0.10)), [0.1, 0.0, 0.08])  # the full 2 cm
-    assert np.allclose(closing_centre(_pose(0.02)), [0.1, 0.0, 0.01])  # half way to the table
-    assert np.allclose(closing_centre(_pose(-0.01)), [0.1, 0.0, -0.01])  # below it: as seen
+def test_pads_close_inside_the_object_along_the_line_of_sight():
+    above = np.array([0.1, 0.0, 1.0])
+    assert np.allclose(closing_centre(_pose(0.10), above), [0.1, 0.0, 0.05])  # half the height
+    assert np.allclose(closing_centre(_pose(0.02), above), [0.1, 0.0, 0.015])  # tips clear the table
+    assert np.allclose(closing_centre(_pose(0.01), above), [0.1, 0.0, 0.01])  # thin: as seen
+    oblique = np.array([-0.9, 0.0, 1.1])  # looking down at 45°: the centre lies beyond
+    assert np.allclose(closing_centre(_pose(0.10), oblique), [0.15, 0.0, 0.05])
 
 
 def _stacklens(*args: str) -> subprocess.CompletedProcess:
