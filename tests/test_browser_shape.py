@@ -82,3 +82,33 @@ def test_completed_voxels_and_axes_in_chromium(server_url: str, tmp_path: Path):
     target = os.environ.get("STACKLENS_SHAPE_SCREENSHOT")
     if target:
         shutil.copyfile(shot, target)
+
+
+def test_grasp_rectangles_and_grippers_in_chromium(server_url: str, tmp_path: Path):
+    """Switch on the grippers and the grasp-rectangle image; the predicted top grasps appear.
+    ``STACKLENS_GRASP_SCREENSHOT=docs/graspview.png`` keeps the screenshot."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    shot = tmp_path / "grasps.png"
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 900})
+            page.goto(server_url)
+            page.get_by_text("Manipulation order:").wait_for(timeout=60_000)
+            _dismiss_webgl_notice(page)
+            page.get_by_text("3D shape").first.click()
+            page.get_by_text("Gripper at top grasps").first.click()
+            page.get_by_text("Grasp rectangles (image)").first.click()
+            page.wait_for_function("() => /top grasp q/.test(document.body.innerText)",
+                                   timeout=240_000)
+            page.get_by_text("Grasp rectangles (thick sides").first.wait_for(timeout=30_000)
+            page.get_by_text("Grasp rectangles (thick sides").first.scroll_into_view_if_needed()
+            time.sleep(3)
+            page.screenshot(path=str(shot))
+            body = page.locator("body").inner_text()
+            assert "Traceback" not in body and "cannot compute grasps" not in body
+        finally:
+            browser.close()
+    target = os.environ.get("STACKLENS_GRASP_SCREENSHOT")
+    if target:
+        shutil.copyfile(shot, target)
