@@ -3,8 +3,8 @@
 For every object of the scenes, the grasp network's top-1 grasp on that object is lifted to a
 3D gripper pose (models.grasp_pose) and tried once with the floating Panda hand in the scene's
 rebuilt world (sim.grasp_labels.try_grasp, no search over other approaches). The lifted pose's
-position is the first surface the camera sees; the fingers close inside the object, at half its
-seen height (:func:`closing_centre`). This module joins models and sim,
+position is the first surface the camera sees; the fingers close inside the object, along the line of
+sight, at 0.8 of its seen height (:func:`closing_centre`). This module joins models and sim,
 which never import each other.
 """
 from __future__ import annotations
@@ -21,20 +21,26 @@ from models.grasp_pose import GripperPose
 from models.grasp_predict import GraspPredictor
 
 TABLE_Z = 0.0  # sim.world: the table top is the plane z = 0
-FINGERTIP_CLEARANCE_M = 0.015  # the pads reach ~1.2 cm beyond their centre (sim.grasp_trials)
+HEIGHT_SHARE = 0.8  # of the seen height above the table, where the pads close (chosen on the
+# sample scenes' lifted label rectangles: 0.5 → 9, 0.7 → 16, 0.8 → 21, 1.0 → 19 of 57 held)
+FINGERTIP_CLEARANCE_M = 0.02  # lowest pad centre: the pads reach ~1.2 cm beyond it (sim.panda_hand)
 
 
-def closing_centre(pose: GripperPose, camera_origin: np.ndarray) -> np.ndarray:
+def closing_centre(pose: GripperPose, camera_origin: np.ndarray,
+                   height_share: float | None = None, clearance_m: float | None = None
+                   ) -> np.ndarray:
     """Where the pads close. The lifted position is the first surface the camera ray through
     the rectangle's centre meets; the grasp's centre (between the contacts) lies farther along
     that ray, inside the object. For an object resting on the table take the ray's point at
-    half the seen height, but high enough that the fingertips stay
-    :data:`FINGERTIP_CLEARANCE_M` above the table."""
+    :data:`HEIGHT_SHARE` of the seen height, but high enough that the fingertips stay clear of
+    the table (:data:`FINGERTIP_CLEARANCE_M`)."""
     position = np.asarray(pose.position, float)
     ray = position - np.asarray(camera_origin, float)
     ray /= np.linalg.norm(ray)
     height = float(position[2]) - TABLE_Z
-    target = max(0.5 * height, FINGERTIP_CLEARANCE_M)
+    share = HEIGHT_SHARE if height_share is None else height_share
+    clearance = FINGERTIP_CLEARANCE_M if clearance_m is None else clearance_m
+    target = max(share * height, clearance)
     if ray[2] >= -1e-6 or height <= target:  # a ray that does not descend, or a thin object
         return position
     return position + (height - target) / -ray[2] * ray

@@ -20,11 +20,13 @@ def _pose(z: float) -> GripperPose:
 
 def test_pads_close_inside_the_object_along_the_line_of_sight():
     above = np.array([0.1, 0.0, 1.0])
-    assert np.allclose(closing_centre(_pose(0.10), above), [0.1, 0.0, 0.05])  # half the height
-    assert np.allclose(closing_centre(_pose(0.02), above), [0.1, 0.0, 0.015])  # tips clear the table
-    assert np.allclose(closing_centre(_pose(0.01), above), [0.1, 0.0, 0.01])  # thin: as seen
+    half = lambda pose, eye: closing_centre(pose, eye, height_share=0.5, clearance_m=0.015)  # noqa: E731
+    assert np.allclose(half(_pose(0.10), above), [0.1, 0.0, 0.05])  # half the height
+    assert np.allclose(half(_pose(0.02), above), [0.1, 0.0, 0.015])  # tips clear the table
+    assert np.allclose(half(_pose(0.01), above), [0.1, 0.0, 0.01])  # thin: as seen
     oblique = np.array([-0.9, 0.0, 1.1])  # looking down at 45°: the centre lies beyond
-    assert np.allclose(closing_centre(_pose(0.10), oblique), [0.15, 0.0, 0.05])
+    assert np.allclose(half(_pose(0.10), oblique), [0.15, 0.0, 0.05])
+    assert np.allclose(closing_centre(_pose(0.10), oblique), [0.12, 0.0, 0.08])  # defaults
 
 
 def _stacklens(*args: str) -> subprocess.CompletedProcess:
