@@ -1,0 +1,50 @@
+"""``stacklens eval grasps --sim`` on one generated isolated scene, and where the pads close."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from app.grasp_sim_eval import closing_centre
+from models.grasp_pose import GripperPose
+
+
+def _pose(z: float) -> GripperPose:
+    return GripperPose(np.array([0.1, 0.0, z]), np.array([0.0, 0.0, -1.0]),
+                       np.array([1.0, 0.0, 0.0]), 0.0, 0.05, 0.01)
+
+
+def test_pads_close_inside_the_object_along_the_line_of_sight():
+    above = np.array([0.1, 0.0, 1.0])
+    half = lambda pose, eye: closing_centre(pose, eye, height_share=0.5, clearance_m=0.015)  # noqa: E731
+    assert np.allclose(half(_pose(0.10), above), [0.1, 0.0, 0.05])  # half the height
+    assert np.allclose(half(_pose(0.02), above), [0.1, 0.0, 0.015])  # tips clear the table
+    assert np.allclose(half(_pose(0.01), above), [0.1, 0.0, 0.01])  # thin: as seen
+    oblique = np.array([-0.9, 0.0, 1.1])  # looking down at 45°: the centre lies beyond
+    assert np.allclose(half(_pose(0.10), oblique), [0.15, 0.0, 0.05])
+    assert np.allclose(closing_centre(_pose(0.10), oblique), [0.12, 0.0, 0.08])  # defaults
+
+
+def _stacklens(*args: str) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent.parent)}
+    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True,
+                          text=True, env=env, timeout=300)
+
+
+def test_eval_grasps_sim_on_an_isolated_scene(tmp_path: Path):
+    data = tmp_path / "isolated"
+    gen = _stacklens("generate", "--out", str(data), "--n", "1", "--objects", "1", "1",
+                     "--split", "test", "--seed", "5")
+    assert gen.returncode == 0, gen.stderr
+    out = tmp_path / "sim.json"
+    run = _stacklens("eval", "grasps", "--data", str(data), "--sim", "--json", str(out))
+    assert run.returncode == 0, run.stderr
+    metrics = json.loads(out.read_text())
+    assert metrics["n"] == 1 and metrics["n_scenes"] == 1
+    assert metrics["sim_success"] in (0.0, 1.0)
+    assert metrics["successes"] + sum(metrics["failures"].values()) == 1
+    assert "simulated top-1 grasp success" in run.stdout
