@@ -74,7 +74,8 @@ def test_scene_view_in_chromium(server_url: str, tmp_path: Path):
             page.goto(server_url)
             # The scene browser and the first scene's info card.
             page.get_by_text("Next ▶").wait_for(timeout=30_000)
-            page.get_by_text("stack-of-four").first.wait_for(timeout=30_000)
+            # other tabs' hidden panels name the scene too: wait for a visible mention
+            page.get_by_text("stack-of-four").filter(visible=True).first.wait_for(timeout=30_000)
             page.get_by_text("Manipulation order:").wait_for(timeout=30_000)
             _dismiss_webgl_notice(page)
             time.sleep(2.5)  # let software WebGL draw the point cloud
@@ -88,7 +89,8 @@ def test_scene_view_in_chromium(server_url: str, tmp_path: Path):
 
             # Next wraps back around: the server kept serving.
             page.get_by_text("Next ▶").click()
-            page.get_by_text("source: synthetic").first.wait_for(timeout=10_000)
+            page.get_by_text("source: synthetic").filter(visible=True).first.wait_for(
+                timeout=30_000)
             assert "stack-of-four" in page.locator("body").inner_text()
         finally:
             browser.close()
