@@ -104,6 +104,7 @@ def test_labels_show_the_true_solid_and_pca_axes(tab):
     assert len(completed.batched_positions) == sum(len(o.completed.centers) for o in truth)
     axes = session.shape.layers.node("axes")
     assert axes is not None and axes.visible
+    probe.sync(session.client)  # everything sent so far has arrived
     labels = [m for m in probe.messages() if m.type == "LabelMessage"
               and m.fields.get("name", "").startswith("/shape/axes/")]
     assert labels and any("wrist" in m.fields["props"]["text"]
