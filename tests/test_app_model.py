@@ -69,15 +69,6 @@ def app(root: Path):
     stacklens.stop()
 
 
-@pytest.fixture
-def tab(app: StackLensApp):
-    before = app.newest_client_id()
-    probe = ViserProbe(app.url)
-    session = app.wait_for_session(newer_than=before)
-    yield probe, session
-    probe.close()
-
-
 def _choose(session, detector: str, relations: str) -> None:
     session.model.panel.detector.value = detector
     session.model.panel.relations.value = relations

@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 
-from app.probe import ViserProbe
 from app.server import StackLensApp
 from scene_factory import make_box_scene
 
@@ -29,15 +28,6 @@ def app(scenes: Path):
     stacklens = StackLensApp(scenes, port=0)
     yield stacklens
     stacklens.stop()
-
-
-@pytest.fixture
-def tab(app: StackLensApp):
-    before = app.newest_client_id()
-    probe = ViserProbe(app.url)
-    session = app.wait_for_session(newer_than=before)
-    yield probe, session
-    probe.close()
 
 
 def _fast(robot) -> None:

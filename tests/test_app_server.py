@@ -56,15 +56,6 @@ def app(scenes: Path):
     stacklens.stop()
 
 
-@pytest.fixture
-def tab(app: StackLensApp):
-    before = app.newest_client_id()
-    probe = ViserProbe(app.url)
-    session = app.wait_for_session(newer_than=before)
-    yield probe, session
-    probe.close()
-
-
 def _wait_for_markdown(probe: ViserProbe, text: str, start: int = 0):
     """The first GUI update from ``start`` on whose markdown contains ``text``."""
     return probe.wait_for(lambda m: m.type == "GuiUpdateMessage"

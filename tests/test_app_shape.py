@@ -11,7 +11,6 @@ import pytest
 import torch
 
 from annotator import Store
-from app.probe import ViserProbe
 from app.server import StackLensApp
 from app.shape_view import build_shape_view, shape_cache
 from models.shape_nets import ShapeNetConfig, build_shape_net
@@ -59,15 +58,6 @@ def app(scenes: Path):
     stacklens = StackLensApp(scenes, port=0)
     yield stacklens
     stacklens.stop()
-
-
-@pytest.fixture
-def tab(app: StackLensApp):
-    before = app.newest_client_id()
-    probe = ViserProbe(app.url)
-    session = app.wait_for_session(newer_than=before)
-    yield probe, session
-    probe.close()
 
 
 def _batched(probe, name, start=0):
