@@ -17,8 +17,7 @@ import numpy as np
 from ..atomic import write_bytes_atomic, write_json_atomic
 from ..errors import FormatError
 from ..native_format import load_labels, load_scene
-from ..validation import find_scenes
-from .output import check_scene_id, prepare_out
+from .output import check_scene_id, export_sources
 from .report import ImportReport
 
 ANNOTATIONS_FILE = "annotations.json"
@@ -36,13 +35,7 @@ def mask_rle(mask: np.ndarray) -> dict:
 
 def export_coco(src: Path, out: Path, progress: Progress | None = None) -> ImportReport:
     """Write the scenes below ``src`` as one COCO detection dataset in ``out``."""
-    folders, layout = find_scenes(Path(src))
-    report = ImportReport()
-    for p in layout:
-        report.problem(p.path, 0, f"{p.field}: {p.expected}")
-    if not folders:
-        raise FormatError(src, "folder", "a scene folder or a folder of scenes")
-    out = prepare_out(out)
+    folders, report, out = export_sources(src, out)
     (out / IMAGES_DIR).mkdir(exist_ok=True)
     images, annotations, relations = [], [], []
     categories: dict[str, int] = {}

@@ -17,6 +17,8 @@ import numpy as np
 from ..errors import FormatError
 from ..labels import Labels
 from ..native_format import write_scene
+from ..validation import find_scenes
+from .report import ImportReport
 
 SAFE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 
@@ -36,6 +38,18 @@ def prepare_out(out: Path) -> Path:
         raise FormatError(out, "--out", "a folder (a file of that name exists)")
     out.mkdir(parents=True, exist_ok=True)
     return out
+
+
+def export_sources(src: Path, out: Path) -> tuple[list[Path], ImportReport, Path]:
+    """The scene folders below ``src`` (a scene or a folder of scenes) to export, a report
+    already holding the layout problems found there, and the prepared output folder."""
+    folders, layout = find_scenes(Path(src))
+    report = ImportReport()
+    for p in layout:
+        report.problem(p.path, 0, f"{p.field}: {p.expected}")
+    if not folders:
+        raise FormatError(src, "folder", "a scene folder or a folder of scenes")
+    return folders, report, prepare_out(out)
 
 
 def scene_target(out: Path, scene_id: str) -> tuple[Path | None, str | None]:

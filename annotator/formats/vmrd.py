@@ -28,9 +28,9 @@ from ..errors import FormatError, RelationError
 from ..labels import Grasp, LabeledObject, Labels, Relation
 from ..native_format import SCENE_SCHEMA, load_labels, load_scene
 from ..relation_graph import RelationGraph
-from ..validation import find_scenes
 from .grasp_rect import corners_to_grasp, grasp_to_corners
-from .output import check_scene_id, prepare_out, scene_target, write_scene_folder
+from .output import (check_scene_id, export_sources, prepare_out, scene_target,
+                     write_scene_folder)
 from .report import ImportReport
 from .xml_safe import XmlProblem, parse_xml
 
@@ -353,13 +353,7 @@ def _jpeg_bytes(rgb: np.ndarray) -> bytes:
 
 def export_vmrd(src: Path, out: Path, progress: Progress = _no_progress) -> ImportReport:
     """Write the scenes below ``src`` (a scene or a folder of scenes) as a VMRD folder ``out``."""
-    folders, layout = find_scenes(Path(src))
-    report = ImportReport()
-    for p in layout:
-        report.problem(p.path, 0, f"{p.field}: {p.expected}")
-    if not folders:
-        raise FormatError(src, "folder", "a scene folder or a folder of scenes")
-    out = prepare_out(out)
+    folders, report, out = export_sources(src, out)
     for sub in ("Annotations", "Grasps", "JPEGImages", "ImageSets/Main"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     split_ids: dict[str, list[str]] = {"trainval": [], "test": []}
