@@ -4,6 +4,7 @@ Set ``STACKLENS_SCREENSHOT=docs/screenshot.png`` to also write the README screen
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -44,17 +45,17 @@ def scenes(tmp_path: Path) -> Path:
     return root
 
 
-@pytest.fixture
-def server_url(scenes: Path):
-    """Start ``python -m app serve`` on a free port and yield the URL it prints."""
+@contextlib.contextmanager
+def serving(scenes: Path, *options: str, port: int | None = None, timeout: float = 30):
+    """Run ``stacklens serve --scenes SCENES [OPTIONS]`` as a user does; yields the URL it
+    prints and stops it with Ctrl+C (SIGINT) afterwards."""
     proc = subprocess.Popen(
-        [str(STACKLENS), "serve", "--scenes", str(scenes), "--port",
-         str(_free_port())],
+        [str(STACKLENS), "serve", "--scenes", str(scenes), *options, "--port",
+         str(port or _free_port())],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
-        url = _read_url(proc, timeout=30)
-        yield url
+        yield _read_url(proc, timeout=timeout)
     finally:
         proc.send_signal(signal.SIGINT)  # serve() stops viser cleanly on Ctrl+C
         try:
@@ -62,6 +63,13 @@ def server_url(scenes: Path):
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+@pytest.fixture
+def server_url(scenes: Path):
+    """``stacklens serve`` on the test scenes; the URL it prints."""
+    with serving(scenes) as url:
+        yield url
 
 
 def test_scene_view_in_chromium(server_url: str, tmp_path: Path):

@@ -8,8 +8,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
-import subprocess
 import time
 from pathlib import Path
 
@@ -17,8 +15,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from test_browser import (CHROMIUM, CHROMIUM_ARGS, REPO, STACKLENS, _dismiss_webgl_notice,
-                          _free_port, _read_url)
+from test_browser import CHROMIUM, CHROMIUM_ARGS, REPO, _dismiss_webgl_notice, serving
 
 pytestmark = [
     pytest.mark.browser,
@@ -37,19 +34,8 @@ def server_url(tmp_path: Path):
     keep = {o["id"] for o in labels["objects"]}
     labels["relations"] = [r for r in labels["relations"] if {r["child"], r["parent"]} <= keep]
     (root / "sample" / "labels.json").write_text(json.dumps(labels))
-    proc = subprocess.Popen([str(STACKLENS), "serve", "--scenes", str(root), "--port",
-                             str(_free_port())], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    try:
-        yield _read_url(proc, timeout=60)
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    with serving(root, timeout=60) as url:
+        yield url
 
 
 def test_completed_voxels_and_axes_in_chromium(server_url: str, tmp_path: Path):
