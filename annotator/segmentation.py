@@ -59,7 +59,7 @@ def segment_rectangle(depth_m: np.ndarray, rgb: np.ndarray | None, camera: Camer
         fg &= ~occupied[y1:y2, x1:x2]
     if fg.sum() < MIN_PIXELS:
         raise ValueError("nothing stands above the table inside this rectangle")
-    cut = _discontinuities(z, rgb[y1:y2, x1:x2] if rgb is not None else None,
+    cut = discontinuities(z, rgb[y1:y2, x1:x2] if rgb is not None else None,
                            depth_step, color_step)
     n, comp = cv2.connectedComponents((fg & ~cut).astype(np.uint8), connectivity=4)
     best, best_depth = 0, np.inf
@@ -94,7 +94,7 @@ def _shifted_K(K: np.ndarray, x0: int, y0: int) -> np.ndarray:
     return K
 
 
-def _discontinuities(z: np.ndarray, rgb: np.ndarray | None, depth_step: float,
+def discontinuities(z: np.ndarray, rgb: np.ndarray | None, depth_step: float,
                      color_step: float) -> np.ndarray:
     """Pixels where depth (relative) or colour jumps to a 4-neighbour."""
     cut = np.zeros(z.shape, bool)
@@ -104,8 +104,9 @@ def _discontinuities(z: np.ndarray, rgb: np.ndarray | None, depth_step: float,
         dy = np.abs(np.diff(zz, axis=0)) > depth_step * np.fmin(zz[1:], zz[:-1])
     if rgb is not None:
         c = rgb.astype(np.float32)
-        dx |= np.linalg.norm(np.diff(c, axis=1), axis=-1) > color_step
-        dy |= np.linalg.norm(np.diff(c, axis=0), axis=-1) > color_step
+        step2 = np.float32(color_step) ** 2  # squared distances: no square roots
+        dx |= np.square(np.diff(c, axis=1)).sum(axis=-1) > step2
+        dy |= np.square(np.diff(c, axis=0)).sum(axis=-1) > step2
     # mark the far side of each jump, so the nearer surface keeps its rim
     far_x = np.fmax(zz[:, 1:], zz[:, :-1]) == zz[:, 1:]
     cut[:, 1:] |= dx & far_x

@@ -84,7 +84,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     if args.what == "grasps":
         return _train_grasps(args)
-    if args.what == "segmenter":
+    if args.what == "classifier":
+        from models.train_classifier import train_classifier
+
+        reports = [train_classifier(args.data, args.out, epochs=args.epochs, seed=args.seed,
+                                    command=_command_line(), limit_minutes=args.limit_minutes)]
+    elif args.what == "segmenter":
         from models.train_segmenter import train_segmenter
 
         reports = [train_segmenter(args.data, args.out, epochs=args.epochs, seed=args.seed,
@@ -277,8 +282,8 @@ def _cmd_bench_sequence(args: argparse.Namespace) -> int:
 
 def _model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--detector", type=Path, default=None,
-                   help="object model checkpoint, a segmenter or a box detector "
-                        "(default: the bundled one)")
+                   help="object model checkpoint: a crop classifier (depth segments), a "
+                        "segmenter or a box detector (default: the bundled one)")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--relations", default=None,
                        help="relation checkpoint, or a bundled head: vmrn, gvmrn, gsaged (default)")
@@ -432,10 +437,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="draw object categories uniformly instead of by catalog weight")
     p.set_defaults(func=_cmd_generate)
 
-    p = sub.add_parser("train", help="train the segmenter, the box detector, a relation head, "
-                                     "a grasp network or a 3D shape network on generated scenes")
-    p.add_argument("what", choices=("segmenter", "detector", "relations", "grasps", "shape",
-                                    "areas"))
+    p = sub.add_parser("train", help="train the crop classifier of the depth segments, the "
+                                     "segmenter, the box detector, a relation head, a grasp "
+                                     "network or a 3D shape network on generated scenes")
+    p.add_argument("what", choices=("classifier", "segmenter", "detector", "relations", "grasps",
+                                    "shape", "areas"))
     p.add_argument("--data", type=Path, required=True, help="folder of training scenes")
     p.add_argument("--out", type=Path, required=True, help="checkpoint to write")
     p.add_argument("--arch", choices=("vmrn", "gvmrn", "gsaged", "all", "grconvnet", "ggcnn"),

@@ -20,6 +20,8 @@ from .pipeline import Pipeline
 
 GT_BOXES = "GT boxes"
 GEOMETRIC = "geometric"
+SEGMENTS = "depth segments + classifier (bundled)"
+OBJECT_MODEL_KINDS = ("detector", "segmenter", "classifier")
 
 
 @dataclass(frozen=True)
@@ -63,8 +65,11 @@ def find_models(extra: Path | None = None) -> ModelCatalog:
     """The bundled models plus every ``*.pt`` under ``extra``. A file whose kind cannot be read
     is still offered in both lists (choosing it reports why it cannot be loaded), so a broken
     checkpoint is never silently hidden."""
-    detectors = [ModelEntry(GT_BOXES, "detector"),
-                 ModelEntry("detector (bundled)", "detector", CHECKPOINT_DIR / BUNDLED["detector"])]
+    detectors = [ModelEntry(GT_BOXES, "detector")]
+    if (CHECKPOINT_DIR / BUNDLED["classifier"]).exists():  # the default object model
+        detectors.append(ModelEntry(SEGMENTS, "detector", CHECKPOINT_DIR / BUNDLED["classifier"]))
+    detectors.append(ModelEntry("detector (bundled)", "detector",
+                                CHECKPOINT_DIR / BUNDLED["detector"]))
     relations = [ModelEntry(f"{n.upper()} (bundled)", "relations", CHECKPOINT_DIR / BUNDLED[n])
                  for n in ("gsaged", "gvmrn", "vmrn")]
     relations.append(ModelEntry(GEOMETRIC, "relations"))
@@ -78,6 +83,8 @@ def find_models(extra: Path | None = None) -> ModelCatalog:
                 problems.append(str(exc))
                 kinds = ["detector", "relations"]
             for kind in kinds:
+                if kind in OBJECT_MODEL_KINDS:
+                    kind = "detector"  # the list of object models, whatever their kind
                 target = detectors if kind == "detector" else relations
                 target.append(ModelEntry(name, kind, path))
     return ModelCatalog(tuple(detectors), tuple(relations), tuple(problems))

@@ -26,7 +26,7 @@ from annotator import FormatError, RelationError, RelationGraph, Store
 from annotator.native_format import LABELS_FILE
 
 from .diff import CAUSES, class_agnostic_match, diff_prediction, match_to_labels
-from .loading import bundled
+from .loading import bundled, bundled_object_model
 from .metrics import (ImageRelationResult, RelationMetrics, detection_map, gt_pair_class_counts,
                       score_image_relations)
 from .pipeline import Pipeline
@@ -144,7 +144,7 @@ def _checkpoint_path(name: Path | str | None) -> Path | None:
     if name is None or name == "geometric":
         return None
     if name == "bundled":
-        return bundled("detector")
+        return bundled_object_model()
     if name in ("vmrn", "gvmrn", "gsaged"):
         return bundled(str(name))
     return Path(name)

@@ -6,12 +6,13 @@ from pathlib import Path
 from torchvision.models.detection import FasterRCNN
 
 from .checkpoint import CheckpointError, load_checkpoint, load_state_strict
+from .crop_classifier import ClassifierConfig, CropClassifier, build_crop_classifier
 from .detector import DetectorConfig, build_detector
 from .relations import RelationConfig, RelationNet
 from .segmenter import Segmenter, SegmenterConfig, build_segmenter
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
-BUNDLED = {"detector": "detector.pt", "segmenter": "segmenter.pt", "vmrn": "vmrn.pt",
+BUNDLED = {"detector": "detector.pt", "segmenter": "segmenter.pt", "classifier": "classifier.pt", "vmrn": "vmrn.pt",
            "gvmrn": "gvmrn.pt", "gsaged": "gsaged.pt", "completion": "completion.pt",
            "areas": "areas.pt"}
 DEFAULT_RELATIONS = "gsaged"
@@ -22,9 +23,12 @@ def bundled(name: str) -> Path:
 
 
 def bundled_object_model() -> Path:
-    """The bundled segmenter when there is one, else the bundled box detector."""
-    segmenter = CHECKPOINT_DIR / BUNDLED["segmenter"]
-    return segmenter if segmenter.exists() else bundled("detector")
+    """The bundled depth segments + crop classifier when there is one, else the bundled
+    segmenter when there is one, else the bundled box detector."""
+    for name in ("classifier", "segmenter"):
+        if (CHECKPOINT_DIR / BUNDLED[name]).exists():
+            return CHECKPOINT_DIR / BUNDLED[name]
+    return bundled("detector")
 
 
 def training_detector(recorded: str | None, relations_path: Path) -> Path:
@@ -50,12 +54,15 @@ def _build_object_model(ckpt, path: Path | str):
     if ckpt.kind == "segmenter":
         config = _config(SegmenterConfig, ckpt.config, Path(path))
         model = build_segmenter(config)
+    elif ckpt.kind == "classifier":
+        config = _config(ClassifierConfig, ckpt.config, Path(path))
+        model = build_crop_classifier(config)
     elif ckpt.kind == "detector":
         config = _config(DetectorConfig, ckpt.config, Path(path))
         model = build_detector(config)
     else:
-        raise CheckpointError(f"{path}: kind: expected a detector or segmenter checkpoint, "
-                              f"got {ckpt.kind!r}")
+        raise CheckpointError(f"{path}: kind: expected a detector, segmenter or classifier "
+                              f"checkpoint, got {ckpt.kind!r}")
     load_state_strict(model, ckpt, path)
     return model.eval(), config
 
@@ -68,9 +75,11 @@ def load_segmenter(path: Path | str) -> tuple[Segmenter, SegmenterConfig]:
     return _build_object_model(load_checkpoint(Path(path), "segmenter"), path)
 
 
-def load_object_model(path: Path | str) -> tuple[FasterRCNN | Segmenter,
-                                                 DetectorConfig | SegmenterConfig]:
-    """The object model of a checkpoint: a box detector or a segmenter, whichever it holds."""
+def load_object_model(path: Path | str
+                      ) -> tuple[FasterRCNN | Segmenter | CropClassifier,
+                                 DetectorConfig | SegmenterConfig | ClassifierConfig]:
+    """The object model of a checkpoint: a box detector, a segmenter or a crop classifier (with
+    its depth segments), whichever it holds."""
     return _build_object_model(load_checkpoint(Path(path)), path)
 
 

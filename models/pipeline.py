@@ -13,9 +13,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from annotator import Labels, RelationGraph, Scene
+from annotator import Labels, RelationGraph, Scene, bbox_from_mask
 
+from .crop_classifier import CropClassifier, classify, scene_examples
 from .data import image_from_arrays
+from .depth_segments import segment_objects
 from .depth_geometry import depth_geometry_table
 from .geometric import (GeometricConfig, geometric_pair_probabilities, object_points,
                         usable_instance_image)
@@ -109,11 +111,12 @@ class Pipeline:
             path = bundled_object_model() if detector == "bundled" else Path(detector)
             self.detector, self.detector_config = load_object_model(path)
         self.segmenter = self.detector if isinstance(self.detector, Segmenter) else None
+        self.classifier = self.detector if isinstance(self.detector, CropClassifier) else None
         self.geometric = relations == "geometric"
         self.relations = self.relation_config = None
         # the box detector's backbone feeds its own heads and the learned relation heads
         self.feature_model = self.feature_config = None
-        if self.detector is not None and self.segmenter is None:
+        if self.detector is not None and self.segmenter is None and self.classifier is None:
             self.feature_model, self.feature_config = self.detector, self.detector_config
         if not self.geometric:
             path = bundled(str(relations)) if str(relations) in ("vmrn", "gvmrn", "gsaged") \
@@ -121,7 +124,7 @@ class Pipeline:
             self.relations, self.relation_config, meta = load_relations(path)
             if self.feature_model is None:
                 # Learned heads pool the box detector's feature maps: load the one they were
-                # trained with when the boxes come from the labels or from the segmenter.
+                # trained with when the boxes come from the labels, segments or the segmenter.
                 det_path = training_detector(meta.get("detector_checkpoint"), path)
                 self.feature_model, self.feature_config = load_detector(det_path)
         config = self.detector_config or self.feature_config
@@ -140,7 +143,8 @@ class Pipeline:
         # read once: the object model, the RGB-D features, the depth descriptors and the
         # baseline all use them
         rgb = scene.rgb()
-        depth = scene.depth_m() if (self.segmenter is not None or rgbd_features or self.geometric
+        masks_from_depth = self.segmenter is not None or self.classifier is not None
+        depth = scene.depth_m() if (masks_from_depth or rgbd_features or self.geometric
                                     or self.relation_config.depth_geometry) else None
         if self.feature_model is not None:
             img = image_from_arrays(rgb, depth if rgbd_features else None)
@@ -150,7 +154,9 @@ class Pipeline:
             scale = image_size[0] / img.shape[1]
             timings["features"] = (time.perf_counter() - t0) * 1e3
         t = time.perf_counter()
-        if self.segmenter is not None:
+        if self.classifier is not None:
+            objects = self._classify_segments(rgb, depth, scene, score_threshold)
+        elif self.segmenter is not None:
             objects = self._segment(rgb, depth, scene, score_threshold)
         elif self.detector is not None:
             objects = self._detect(images, features, img.shape[1:], score_threshold)
@@ -244,6 +250,32 @@ class Pipeline:
         image = instance_image(found, (scene.camera.height, scene.camera.width))
         ids = list(range(1, len(found) + 1))
         return Objects(boxes, scores, cats, ids, ids, image, (all_boxes, all_scores, all_cats))
+
+    def _classify_segments(self, rgb: np.ndarray, depth: np.ndarray, scene: Scene,
+                           score_threshold: float) -> Objects:
+        """Depth segments, each classified from its crop. A segment is an object when its most
+        likely class is a category (not "none") with probability above ``score_threshold``.
+        For mAP each segment also counts as a detection of its two most likely categories."""
+        cfg = self.classifier.config
+        segments = segment_objects(rgb, depth, scene.camera, cfg.segments)
+        probs = classify(self.classifier, scene_examples(segments, rgb, depth, scene.camera, cfg))
+        n = len(probs)
+        boxes_all = np.array([bbox_from_mask(segments == v) for v in range(1, n + 1)],
+                             dtype=np.float64).reshape(-1, 4)
+        category_probs = probs[:, 1:]
+        guesses = [(k, int(c)) for k in range(n) for c in np.argsort(category_probs[k])[::-1][:2]]
+        all_detections = (boxes_all[[k for k, _ in guesses]].reshape(-1, 4),
+                          np.array([float(category_probs[k, c]) for k, c in guesses]),
+                          [cfg.categories[c] for _, c in guesses])
+        best = probs.argmax(axis=1) if n else np.zeros(0, int)
+        keep = [k for k in range(n) if best[k] != 0 and probs[k, best[k]] > score_threshold]
+        image = np.zeros(segments.shape, np.uint16)
+        for new_id, k in enumerate(keep, 1):
+            image[segments == k + 1] = new_id
+        ids = list(range(1, len(keep) + 1))
+        scores = np.array([float(probs[k, best[k]]) for k in keep])
+        return Objects(boxes_all[keep].reshape(-1, 4), scores,
+                       [cfg.categories[best[k] - 1] for k in keep], ids, ids, image, all_detections)
 
     def _relations(self, features: dict[str, Tensor], image_size, scale: float, scene: Scene,
                    depth: np.ndarray | None, objects: Objects) -> np.ndarray:

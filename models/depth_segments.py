@@ -1,0 +1,133 @@
+"""Class-agnostic object segments from one RGB-D image, without learning.
+
+Depth makes "where is an object" easy: every pixel standing more than ``min_height_m`` above
+the table plane (world z = 0, from depth and ``T_world_camera``) belongs to some object. Where
+one object ends and the next begins is found in three steps:
+
+1. **cut** pixels where depth jumps (relative step) or the colour changes sharply between
+   4-neighbours (``annotator.segmentation.discontinuities``); the rest of the foreground splits
+   into connected components, and components too small to be an object are dropped;
+2. **grow** every other foreground pixel (the cuts themselves, specks) into its nearest
+   component, so a segment covers its object up to the rim;
+3. **merge** touching segments whose shared border is continuous in depth and whose mean
+   chromaticity (colour with the brightness divided out) is the same: a generated object has
+   one colour, so such pieces are one object split by shading or a highlight.
+
+The cut thresholds were chosen on the val split (``docs/notes/segments.md``): a low colour step
+over-segments on purpose, and the merge joins what shading split.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import cv2
+import networkx as nx
+import numpy as np
+from scipy import ndimage
+
+from annotator import Camera, bbox_from_mask
+from annotator.segmentation import discontinuities
+
+from .segmenter import height_above_table
+
+
+@dataclass
+class SegmentConfig:
+    min_height_m: float = 0.006  # table noise is not an object
+    depth_step: float = 0.03  # relative depth jump between neighbours that cuts
+    color_step: float = 30.0  # RGB distance between neighbours that cuts
+    min_seed_px: int = 30  # components smaller than this are grown into their neighbours
+    chroma_step: float = 0.05  # L1 distance of mean chromaticities below which pieces merge
+    continuity: float = 0.5  # share of a shared border continuous in depth needed to merge
+    min_border_px: int = 5  # borders shorter than this never merge
+    min_area_px: int = 40  # segments smaller than this after merging are dropped
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def segment_objects(rgb: np.ndarray, depth_m: np.ndarray, camera: Camera,
+                    config: SegmentConfig | None = None) -> np.ndarray:
+    """(H, W) int32 segment image: 0 = table / no reading, 1..n = segments, largest first."""
+    cfg = config or SegmentConfig()
+    depth = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0)
+    height = height_above_table(depth.astype(np.float32), camera)
+    foreground = (depth > 0) & (height > cfg.min_height_m)
+    out = np.zeros(depth.shape, np.int32)
+    box = bbox_from_mask(foreground)
+    if box is None:
+        return out
+    # work on the objects' part of the image only (often a fifth of it): same result, faster
+    x1, y1, x2, y2 = box
+    y1, x1 = max(0, y1 - 1), max(0, x1 - 1)
+    y2, x2 = min(depth.shape[0], y2 + 1), min(depth.shape[1], x2 + 1)
+    window = (slice(y1, y2), slice(x1, x2))
+    d, c = depth[window], rgb[window]
+    cut = discontinuities(d, c, cfg.depth_step, cfg.color_step)
+    labels = _grown_components(foreground[window], cut, cfg.min_seed_px)
+    labels = _merge_same_surface(labels, d, c, cfg)
+    out[window] = _relabel_by_size(labels, cfg.min_area_px)
+    return out
+
+
+def _grown_components(foreground: np.ndarray, cut: np.ndarray, min_seed_px: int) -> np.ndarray:
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(
+        (foreground & ~cut).astype(np.uint8), connectivity=4)
+    small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_seed_px)
+    labels[np.isin(labels, small)] = 0
+    if not labels.any():
+        return np.zeros(foreground.shape, np.int32)
+    # every foreground pixel takes the label of its nearest seed pixel
+    _, (rows, cols) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
+    return np.where(foreground, labels[rows, cols], 0).astype(np.int32)
+
+
+def _border_pairs(labels: np.ndarray, depth: np.ndarray, depth_step: float) -> np.ndarray:
+    """(k, 3) rows (a, b, continuous) for every pair of 4-neighbour pixels of two segments."""
+    rows = []
+    for a, b, za, zb in ((labels[:, :-1], labels[:, 1:], depth[:, :-1], depth[:, 1:]),
+                         (labels[:-1], labels[1:], depth[:-1], depth[1:])):
+        m = (a != b) & (a != 0) & (b != 0)
+        continuous = np.abs(za[m] - zb[m]) <= depth_step * np.minimum(za[m], zb[m])
+        rows.append(np.stack([np.minimum(a[m], b[m]), np.maximum(a[m], b[m]), continuous], 1))
+    return np.concatenate(rows).astype(np.int64)
+
+
+def _merge_same_surface(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray,
+                        cfg: SegmentConfig) -> np.ndarray:
+    ids = np.unique(labels)
+    ids = ids[ids != 0]
+    if len(ids) < 2:
+        return labels
+    pairs = _border_pairs(labels, depth, cfg.depth_step)
+    if len(pairs) == 0:
+        return labels
+    colour = rgb.astype(np.float64) + 1.0
+    chroma = colour / colour.sum(axis=-1, keepdims=True)
+    flat = labels.ravel()
+    counts = np.bincount(flat, minlength=ids.max() + 1).astype(np.float64)
+    mean = np.stack([np.bincount(flat, weights=chroma[..., c].ravel(), minlength=ids.max() + 1)
+                     for c in range(3)], 1) / np.maximum(counts, 1)[:, None]
+    keys, inverse = np.unique(pairs[:, :2], axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    border = np.bincount(inverse)
+    continuous = np.bincount(inverse, weights=pairs[:, 2])
+    graph = nx.Graph()
+    graph.add_nodes_from(ids.tolist())
+    for (a, b), n, k in zip(keys, border, continuous):
+        if (n >= cfg.min_border_px and k / n >= cfg.continuity
+                and np.abs(mean[a] - mean[b]).sum() < cfg.chroma_step):
+            graph.add_edge(int(a), int(b))
+    lut = np.zeros(ids.max() + 1, np.int32)
+    for k, component in enumerate(nx.connected_components(graph), 1):
+        lut[list(component)] = k
+    return lut[labels]
+
+
+def _relabel_by_size(labels: np.ndarray, min_area_px: int) -> np.ndarray:
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    order = [v for v in np.argsort(-sizes, kind="stable") if sizes[v] >= min_area_px]
+    lut = np.zeros(len(sizes), np.int32)
+    lut[order] = np.arange(1, len(order) + 1, dtype=np.int32)
+    return lut[labels]

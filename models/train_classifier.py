@@ -1,0 +1,201 @@
+"""Training the crop classifier (``stacklens train classifier``) on the segments of generated
+scenes.
+
+Examples are what the classifier will see at run time: every segment ``segment_objects`` cuts
+from a training image, labelled with the category of the object it overlaps at IoU ≥ 0.5, or
+NONE (a piece, a merge, the table); plus one example per labelled object cut with its true
+mask. They are cached next to the data (``DIR/.crop-examples-<hash>.npz``), so a second run or
+an evaluation starts at once. Deterministic for a seed, resumable, tqdm progress.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from annotator import Store
+
+from . import distributed
+from .checkpoint import state_digest
+from .crop_classifier import (ClassifierConfig, CropExample, as_tensors, build_crop_classifier,
+                              scene_examples)
+from .data import scan_categories
+from .depth_segments import segment_objects
+from .train import (TrainReport, _finish, _resume, _save_final, _save_state, _time_is_up,
+                    seed_everything)
+
+MATCH_IOU = 0.5
+
+
+@dataclass
+class ExampleSet:
+    images: np.ndarray  # (n, C, s, s) uint8
+    features: np.ndarray  # (n, F) float32
+    labels: np.ndarray  # (n,) int64 class index (0 = NONE)
+    from_segments: np.ndarray  # (n,) bool: cut by the segmenter (False: a true mask)
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+
+def segment_labels(segments: np.ndarray, instances: np.ndarray | None,
+                   class_of_instance: dict[int, int]) -> np.ndarray:
+    """Class of each segment 1..n: the class of the instance it overlaps at IoU ≥ 0.5 (a
+    segment can match at most one), else 0."""
+    n = int(segments.max())
+    out = np.zeros(n, np.int64)
+    if instances is None or n == 0:
+        return out
+    inst = instances.astype(np.int64)
+    both = np.bincount(segments.ravel() * (inst.max() + 1) + inst.ravel(),
+                       minlength=(n + 1) * (inst.max() + 1)).reshape(n + 1, inst.max() + 1)
+    seg_area, inst_area = both.sum(1), both.sum(0)
+    for s in range(1, n + 1):
+        for i, cls in class_of_instance.items():
+            if i <= inst.max() and both[s, i]:
+                iou = both[s, i] / (seg_area[s] + inst_area[i] - both[s, i])
+                if iou >= MATCH_IOU:
+                    out[s - 1] = cls
+    return out
+
+
+def _cache_path(data: Path, config: ClassifierConfig) -> Path:
+    key = json.dumps([config.crop_px, config.margin, config.categories, config.segments.to_dict()],
+                     sort_keys=True).encode()
+    return Path(data) / f".crop-examples-{hashlib.sha1(key).hexdigest()[:10]}.npz"
+
+
+def build_examples(data: Path, config: ClassifierConfig, true_masks: bool = True) -> ExampleSet:
+    """Examples of every scene in ``data`` (cached)."""
+    cache = _cache_path(data, config)
+    if cache.exists():
+        z = np.load(cache)
+        return ExampleSet(z["images"], z["features"], z["labels"], z["from_segments"])
+    store = Store(data)
+    index = {c: k + 1 for k, c in enumerate(config.categories)}
+    examples: list[CropExample] = []
+    labels: list[int] = []
+    from_segments: list[bool] = []
+    for key in tqdm(store.keys(), desc="crop examples", unit="scene", file=sys.stderr):
+        scene, lab = store.load(key)
+        rgb, depth, instances = scene.rgb(), scene.depth_m(), scene.instances()
+        classes = {o.instance: index.get(o.category, 0) for o in lab.objects
+                   if o.instance is not None}
+        segments = segment_objects(rgb, depth, scene.camera, config.segments)
+        examples += scene_examples(segments, rgb, depth, scene.camera, config)
+        labels += segment_labels(segments, instances, classes).tolist()
+        from_segments += [True] * int(segments.max())
+        if true_masks and instances is not None:
+            ids = [i for i in classes if (instances == i).any()]
+            truth = np.zeros(instances.shape, np.int32)
+            for k, i in enumerate(ids, 1):
+                truth[instances == i] = k
+            examples += scene_examples(truth, rgb, depth, scene.camera, config)
+            labels += [classes[i] for i in ids]
+            from_segments += [False] * len(ids)
+    out = ExampleSet(np.stack([e.image for e in examples]), np.stack([e.features for e in examples]),
+                     np.array(labels, np.int64), np.array(from_segments, bool))
+    tmp = cache.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, images=out.images, features=out.features, labels=out.labels,
+                        from_segments=out.from_segments)
+    tmp.replace(cache)
+    return out
+
+
+def _augment(images: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    """Horizontal flips and a brightness change of the colour channels (the renderer's light
+    varies from scene to scene)."""
+    flip = torch.rand(len(images), generator=gen) < 0.5
+    images = images.clone()
+    images[flip] = images[flip].flip(-1)
+    gain = 0.8 + 0.4 * torch.rand(len(images), 1, 1, 1, generator=gen)
+    images[:, :3] = (images[:, :3] * gain).clamp(0, 1)
+    return images
+
+
+def train_classifier(data: Path, out: Path, epochs: int = 30, seed: int = 0,
+                     batch_size: int = 64, lr: float = 2e-3, command: str = "",
+                     limit_minutes: float | None = None, categories: list[str] | None = None
+                     ) -> TrainReport:
+    """AdamW with warm-up and cosine decay, label smoothing 0.05."""
+    rank, size = distributed.world()
+    gen = seed_everything(seed)
+    store = Store(data)
+    config = ClassifierConfig(categories=categories or scan_categories(store))
+    examples = build_examples(data, config)
+    dev = distributed.device()
+    model = build_crop_classifier(config).to(dev)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    steps_per_epoch = max(1, len(examples) // (batch_size * size))
+    total = steps_per_epoch * epochs
+    warmup = min(100, total // 10)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: float(min(1.0, (s + 1) / max(1, warmup))
+                             * 0.5 * (1 + np.cos(np.pi * min(s, total) / total))))
+    start_epoch, history = _resume(out, model, opt, sched, gen)
+    ddp = distributed.wrap(model)
+    images_all = torch.from_numpy(examples.images)
+    features_all = torch.from_numpy(examples.features)
+    labels_all = torch.from_numpy(examples.labels)
+    t0 = time.perf_counter()
+    for epoch in range(start_epoch, epochs):
+        ddp.train()
+        order = distributed.shard(torch.randperm(len(examples), generator=gen).tolist(), rank, size)
+        bar = tqdm(range(steps_per_epoch), desc=f"classifier epoch {epoch + 1}/{epochs}",
+                   file=sys.stderr, disable=rank != 0)
+        running = []
+        for step in bar:
+            idx = torch.tensor(order[step * batch_size:(step + 1) * batch_size])
+            images = _augment(images_all[idx].float() / 255, gen)
+            logits = ddp(images.to(dev), features_all[idx].to(dev))
+            loss = F.cross_entropy(logits, labels_all[idx].to(dev), label_smoothing=0.05)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            running.append(float(loss.detach()))
+            bar.set_postfix(loss=f"{np.mean(running[-20:]):.3f}")
+        history.append(distributed.mean_over_ranks(sum(running), len(running)))
+        if rank == 0:
+            _save_state(out, {"model": distributed.unwrap(ddp).state_dict(),
+                              "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                              "generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
+                              "epoch": epoch + 1, "history": history})
+            _save_final(out, "classifier", config.to_dict(), model, data, command, seed,
+                        history, time.perf_counter() - t0, epoch + 1,
+                        extra={"examples": len(examples)})
+        if _time_is_up(t0, limit_minutes):
+            if rank == 0:
+                print(f"stopping after epoch {epoch + 1}: time limit of {limit_minutes} min "
+                      "reached", file=sys.stderr)
+            break
+    distributed.barrier()
+    _finish(out, rank, len(history), epochs)
+    return TrainReport(out, len(history), time.perf_counter() - t0,
+                       history[-1] if history else 0.0, history, rank == 0,
+                       state_digest(model.state_dict()))
+
+
+@torch.no_grad()
+def example_accuracy(model, examples: ExampleSet) -> dict[str, float]:
+    """Top-1 accuracy on the segmenter's examples (all, and those that are objects)."""
+    model.eval()
+    seg = examples.from_segments
+    images, features = as_tensors([CropExample(i, f) for i, f in
+                                   zip(examples.images[seg], examples.features[seg])])
+    pred = torch.cat([model(images[k:k + 256], features[k:k + 256]).argmax(1)
+                      for k in range(0, len(images), 256)]).numpy()
+    truth = examples.labels[seg]
+    objects = truth > 0
+    return {"accuracy": float((pred == truth).mean()),
+            "accuracy_objects": float((pred[objects] == truth[objects]).mean()),
+            "none_recall": float((pred[~objects] == 0).mean()) if (~objects).any() else 1.0,
+            "n": int(len(truth))}

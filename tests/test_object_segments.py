@@ -1,0 +1,189 @@
+"""Depth segments + crop classifier: segmentation on analytic and generated scenes, the merge
+rule, segment labels, the classifier overfitting a tiny set, exact resume, the pipeline."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from annotator import Camera, Store, load_scene
+from models.checkpoint import CheckpointError, load_checkpoint
+from models.crop_classifier import (N_FEATURES, NONE, ClassifierConfig, build_crop_classifier,
+                                    classify, scene_examples, segment_features)
+from models.depth_segments import SegmentConfig, segment_objects
+from models.loading import load_object_model
+from models.segmenter import height_above_table
+from models.train_classifier import build_examples, segment_labels, train_classifier
+from scene_factory import default_camera, make_box_scene
+
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_scenes"
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max((a | b).sum(), 1))
+
+
+def _best_ious(segments: np.ndarray, instances: np.ndarray, ids) -> list[float]:
+    masks = [segments == v for v in range(1, int(segments.max()) + 1)]
+    return [max([_iou(m, instances == i) for m in masks] or [0.0]) for i in ids]
+
+
+def test_every_box_of_the_analytic_tower_is_its_own_segment(tmp_path: Path):
+    scene = load_scene(make_box_scene(tmp_path, n_objects=4))
+    inst = scene.instances()
+    segments = segment_objects(scene.rgb(), scene.depth_m(), scene.camera)
+    ids = [i for i in range(1, 5) if (inst == i).any()]
+    assert min(_best_ious(segments, inst, ids)) > 0.9
+    assert segments.max() == len(ids)
+    assert (segments[inst == 0] == 0).mean() > 0.99  # the table is no segment
+    sizes = np.bincount(segments.ravel())[1:]
+    assert list(sizes) == sorted(sizes, reverse=True)  # numbered largest first
+
+
+def _flat_camera(width: int = 40, height: int = 30) -> Camera:
+    """Looking straight down from 1 m: depth 1 m is the table, less is above it."""
+    K = np.array([[50.0, 0, width / 2], [0, 50.0, height / 2], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[2, 3] = 1.0
+    return Camera(width, height, K, T)
+
+
+def test_shading_is_merged_and_a_colour_change_is_not():
+    cam = _flat_camera()
+    depth = np.ones((30, 40))
+    depth[5:25, 5:35] = 0.9  # one 10 cm slab
+    rgb = np.zeros((30, 40, 3), np.uint8)
+    rgb[5:25, 5:20] = (200, 60, 50)
+    rgb[5:25, 20:35] = (100, 30, 25)  # the same colour in shadow: one object
+    seg = segment_objects(rgb, depth, cam)
+    assert seg.max() == 1 and (seg[5:25, 5:35] == 1).all()
+    rgb[5:25, 20:35] = (50, 90, 200)  # another colour at the same height: two objects
+    seg = segment_objects(rgb, depth, cam)
+    assert seg.max() == 2
+    assert len(set(np.unique(seg[5:25, 6:19]))) == 1 and len(set(np.unique(seg[5:25, 21:34]))) == 1
+
+
+def test_empty_nan_and_tiny_inputs_give_no_segments():
+    cam = _flat_camera()
+    rgb = np.zeros((30, 40, 3), np.uint8)
+    assert segment_objects(rgb, np.ones((30, 40)), cam).max() == 0  # empty table
+    depth = np.full((30, 40), np.nan)
+    assert segment_objects(rgb, depth, cam).max() == 0  # no reading anywhere
+    depth = np.ones((30, 40))
+    depth[10, 10] = 0.9  # one pixel is no object
+    assert segment_objects(rgb, depth, cam).max() == 0
+    f = segment_features(np.zeros((30, 40), bool), rgb, depth, height_above_table(depth, cam), cam)
+    assert f.shape == (N_FEATURES,) and not f.any()
+
+
+def test_generated_scenes_objects_are_found():
+    """On PyBullet-rendered sample scenes most objects get a segment at IoU ≥ 0.5."""
+    store = Store(SAMPLES)
+    found = []
+    for key in store.keys()[:8]:
+        scene, labels = store.load(key)
+        inst = scene.instances()
+        segments = segment_objects(scene.rgb(), scene.depth_m(), scene.camera)
+        ids = [o.instance for o in labels.objects if (inst == o.instance).any()]
+        found += [iou >= 0.5 for iou in _best_ious(segments, inst, ids)]
+    assert np.mean(found) > 0.85, np.mean(found)
+
+
+def test_segment_labels_match_at_iou_half():
+    inst = np.zeros((10, 10), np.uint16)
+    inst[0:5, 0:5] = 3  # 25 px, category 2
+    inst[5:10, 5:10] = 4  # 25 px, category 1
+    seg = np.zeros((10, 10), np.int32)
+    seg[0:5, 0:5] = 1  # exactly object 3
+    seg[5:10, 5:8] = 2  # 15 of object 4's 25 px: IoU 0.6
+    seg[5:10, 8:10] = 3  # the other 10 px: IoU 0.4 → none
+    assert segment_labels(seg, inst, {3: 2, 4: 1}).tolist() == [2, 1, 0]
+    assert segment_labels(seg, None, {}).tolist() == [0, 0, 0]
+
+
+@pytest.fixture(scope="module")
+def tiny_classifier(tmp_path_factory) -> tuple[Path, Path]:
+    """A classifier fitted to three analytic views of the box tower (box / book / block)."""
+    root = tmp_path_factory.mktemp("clf")
+    data = root / "scenes"
+    cams = [default_camera(), default_camera(eye=(-0.5, -0.35, 0.6)),
+            default_camera(eye=(0.4, 0.5, 0.7))]
+    for k, cam in enumerate(cams):
+        make_box_scene(data, n_objects=4, scene_id=f"s{k}", camera=cam)
+    out = root / "clf.pt"
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        train_classifier(data, out, epochs=40, batch_size=8, lr=3e-3)
+    finally:
+        torch.set_num_threads(threads)
+    return data, out
+
+
+def test_classifier_overfits_a_tiny_set(tiny_classifier):
+    data, ckpt = tiny_classifier
+    model, config = load_object_model(ckpt)
+    assert config.classes[0] == NONE and config.categories == ["block", "book", "box"]
+    store = Store(data)
+    for key in store.keys():
+        scene, labels = store.load(key)
+        segments = segment_objects(scene.rgb(), scene.depth_m(), scene.camera, config.segments)
+        probs = classify(model, scene_examples(segments, scene.rgb(), scene.depth_m(),
+                                               scene.camera, config))
+        index = {c: k + 1 for k, c in enumerate(config.categories)}
+        truth = segment_labels(segments, scene.instances(),
+                               {o.instance: index[o.category] for o in labels.objects})
+        assert (probs.argmax(1) == truth).all(), (key, probs.argmax(1), truth)
+
+
+def test_examples_are_cached_and_hold_segments_and_true_masks(tiny_classifier):
+    data, ckpt = tiny_classifier
+    config = ClassifierConfig(**load_checkpoint(ckpt).config)
+    examples = build_examples(data, config)
+    assert list(data.glob(".crop-examples-*.npz"))
+    assert examples.from_segments.sum() > 0 and (~examples.from_segments).sum() == 12
+    assert examples.images.dtype == np.uint8 and examples.images.shape[1:] == (5, 64, 64)
+
+
+def test_resume_is_exact(tiny_classifier, tmp_path: Path):
+    data, _ = tiny_classifier
+    torch.set_num_threads(1)
+    whole = train_classifier(data, tmp_path / "a.pt", epochs=2, batch_size=8)
+    first = train_classifier(data, tmp_path / "b.pt", epochs=2, batch_size=8, limit_minutes=0)
+    assert first.epochs == 1 and (tmp_path / "b.pt.train-state").exists()
+    resumed = train_classifier(data, tmp_path / "b.pt", epochs=2, batch_size=8)
+    assert resumed.state_digest == whole.state_digest
+    assert not (tmp_path / "b.pt.train-state").exists()
+
+
+def test_pipeline_runs_on_a_classifier_checkpoint(tiny_classifier):
+    from models.pipeline import Pipeline
+
+    data, ckpt = tiny_classifier
+    scene, labels = Store(data).load("s1")
+    pred = Pipeline(detector=ckpt, relations="geometric").predict(scene)
+    assert sorted(pred.categories) == sorted(o.category for o in labels.objects)
+    assert set(np.unique(pred.instance_image)) - {0} == set(pred.object_ids)
+    boxes, scores, cats = pred.all_detections
+    assert len(boxes) == len(scores) == len(cats) >= 2 * len(pred.boxes)
+    learned = Pipeline(detector=ckpt, relations="gsaged").predict(scene)
+    n = len(learned.boxes)
+    assert learned.pair_probs.shape == (n, n, 3) and n == len(labels.objects)
+
+
+def test_a_classifier_checkpoint_is_an_object_model(tiny_classifier):
+    from models.loading import bundled
+
+    _, ckpt = tiny_classifier
+    assert isinstance(load_object_model(ckpt)[1], ClassifierConfig)
+    assert isinstance(load_object_model(ckpt)[1].segments, SegmentConfig)
+    with pytest.raises(CheckpointError, match="detector, segmenter or classifier"):
+        load_object_model(bundled("gsaged"))
+
+
+def test_classifier_needs_categories():
+    with pytest.raises(ValueError, match="at least one category"):
+        build_crop_classifier(ClassifierConfig(categories=[]))
