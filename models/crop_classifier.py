@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from annotator import Camera, bbox_from_mask, depth_to_points_camera, gravity_aligned_box
+from annotator import Camera, bbox_from_mask, gravity_aligned_box
 from annotator import transform_points
 
 from .depth_segments import SegmentConfig
@@ -63,6 +63,18 @@ def _crop_transform(box: tuple[int, int, int, int], size: int, margin: float) ->
     return np.array([[s, 0, size / 2 - s * cx], [0, s, size / 2 - s * cy]], np.float64)
 
 
+def _world_points(valid: np.ndarray, depth_m: np.ndarray, camera: Camera,
+                  x0: int = 0, y0: int = 0) -> np.ndarray:
+    """(n, 3) world points of the ``valid`` pixels of an image window whose top-left pixel is
+    (``x0``, ``y0``) — only those: a segment is a small part of the image."""
+    rows, cols = np.nonzero(valid)
+    z = depth_m[rows, cols].astype(np.float64)
+    K = camera.K
+    cam = np.stack([(cols + x0 - K[0, 2]) / K[0, 0] * z, (rows + y0 - K[1, 2]) / K[1, 1] * z, z],
+                   axis=1)
+    return transform_points(camera.T_world_camera, cam)
+
+
 def segment_features(mask: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray,
                      height: np.ndarray, camera: Camera) -> np.ndarray:
     """Metric measurements of one segment (all roughly in [0, 1]): its gravity-aligned box
@@ -73,23 +85,24 @@ def segment_features(mask: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray,
     if box is None:
         return out
     x1, y1, x2, y2 = box
-    valid = mask & (depth_m > 0)
-    z = height[valid]
-    pts_cam, _ = depth_to_points_camera(np.where(valid, depth_m, 0).astype(np.float32), camera)
-    world = transform_points(camera.T_world_camera, pts_cam) if len(pts_cam) else pts_cam
+    window = (slice(y1, y2), slice(x1, x2))  # everything below looks at the segment's box only
+    m, depth = mask[window], depth_m[window]
+    valid = m & (depth > 0)
+    z = height[window][valid]
+    world = _world_points(valid, depth, camera, x1, y1)
     b = gravity_aligned_box(world) if len(world) >= 4 else None
     if b is not None:
         long_side, short_side = sorted(b.extents[:2])[::-1]
         out[0:3] = long_side * 5, short_side * 5, b.extents[2] * 5
     if z.size:
         out[3:5] = np.quantile(z, 0.98) * 5, np.quantile(z, 0.02) * 5
-        out[5] = float(np.median(depth_m[valid])) / 2
+        out[5] = float(np.median(depth[valid])) / 2
         out[6] = float(z.std()) * 10
-    area = float(mask.sum())
+    area = float(m.sum())
     out[7] = np.sqrt(area) / 100
     out[8] = area / max(1.0, (x2 - x1) * (y2 - y1))
     out[9] = (x2 - x1) / max(1.0, (x2 - x1) + (y2 - y1))
-    colour = rgb[mask].astype(np.float32) / 255
+    colour = rgb[window][m].astype(np.float32) / 255
     out[10:13] = colour.mean(axis=0)
     out[13:16] = colour.std(axis=0) * 2
     return out
@@ -159,9 +172,13 @@ def as_tensors(examples: list[CropExample]) -> tuple[Tensor, Tensor]:
 
 
 @torch.no_grad()
-def classify(model: CropClassifier, examples: list[CropExample]) -> np.ndarray:
-    """(n, 1 + n_categories) class probabilities, NONE first."""
+def classify(model: CropClassifier, examples: list[CropExample], flip: bool = True) -> np.ndarray:
+    """(n, 1 + n_categories) class probabilities, NONE first; with ``flip`` the mean of the
+    crop's and its mirror image's (training flips crops, so both are as likely)."""
     if not examples:
         return np.zeros((0, len(model.config.classes)), np.float32)
     images, features = as_tensors(examples)
-    return model(images, features).softmax(dim=1).numpy()
+    probs = model(images, features).softmax(dim=1)
+    if flip:
+        probs = (probs + model(images.flip(-1), features).softmax(dim=1)) / 2
+    return probs.numpy()

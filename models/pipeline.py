@@ -253,9 +253,10 @@ class Pipeline:
 
     def _classify_segments(self, rgb: np.ndarray, depth: np.ndarray, scene: Scene,
                            score_threshold: float) -> Objects:
-        """Depth segments, each classified from its crop. A segment is an object when its most
-        likely class is a category (not "none") with probability above ``score_threshold``.
-        For mAP each segment also counts as a detection of its two most likely categories."""
+        """Depth segments, each classified from its crop. A segment's score is the probability
+        that it is an object (1 − p("none")); it is kept when that is above ``score_threshold``,
+        with its most likely category. For mAP each segment also counts as a detection of its
+        two most likely categories at their probabilities."""
         cfg = self.classifier.config
         segments = segment_objects(rgb, depth, scene.camera, cfg.segments)
         probs = classify(self.classifier, scene_examples(segments, rgb, depth, scene.camera, cfg))
@@ -267,15 +268,15 @@ class Pipeline:
         all_detections = (boxes_all[[k for k, _ in guesses]].reshape(-1, 4),
                           np.array([float(category_probs[k, c]) for k, c in guesses]),
                           [cfg.categories[c] for _, c in guesses])
-        best = probs.argmax(axis=1) if n else np.zeros(0, int)
-        keep = [k for k in range(n) if best[k] != 0 and probs[k, best[k]] > score_threshold]
+        objectness = 1.0 - probs[:, 0]
+        keep = [k for k in range(n) if objectness[k] > score_threshold]
         image = np.zeros(segments.shape, np.uint16)
         for new_id, k in enumerate(keep, 1):
             image[segments == k + 1] = new_id
         ids = list(range(1, len(keep) + 1))
-        scores = np.array([float(probs[k, best[k]]) for k in keep])
-        return Objects(boxes_all[keep].reshape(-1, 4), scores,
-                       [cfg.categories[best[k] - 1] for k in keep], ids, ids, image, all_detections)
+        return Objects(boxes_all[keep].reshape(-1, 4), objectness[keep].astype(np.float64),
+                       [cfg.categories[int(np.argmax(category_probs[k]))] for k in keep], ids, ids,
+                       image, all_detections)
 
     def _relations(self, features: dict[str, Tensor], image_size, scale: float, scene: Scene,
                    depth: np.ndarray | None, objects: Objects) -> np.ndarray:

@@ -57,11 +57,13 @@ def height_above_table(depth_m: np.ndarray, camera: Camera) -> np.ndarray:
     """(H, W) float32 world z of every pixel (0 where depth has no reading)."""
     K = camera.K
     h, w = depth_m.shape
-    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
     T = np.asarray(camera.T_world_camera, dtype=np.float32)
-    x = (u - np.float32(K[0, 2])) / np.float32(K[0, 0]) * depth_m
-    y = (v - np.float32(K[1, 2])) / np.float32(K[1, 1]) * depth_m
-    z = T[2, 0] * x + T[2, 1] * y + T[2, 2] * depth_m + T[2, 3]
+    # world z = (T20·(u − cx)/fx + T21·(v − cy)/fy + T22)·depth + T23, one row and one column
+    # of factors broadcast over the image
+    u = (np.arange(w, dtype=np.float32) - np.float32(K[0, 2])) / np.float32(K[0, 0])
+    v = (np.arange(h, dtype=np.float32) - np.float32(K[1, 2])) / np.float32(K[1, 1])
+    factor = T[2, 0] * u[None, :] + T[2, 1] * v[:, None] + T[2, 2]
+    z = factor * depth_m + T[2, 3]
     return np.where(depth_m > 0, z, 0.0).astype(np.float32)
 
 

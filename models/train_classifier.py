@@ -110,22 +110,43 @@ def build_examples(data: Path, config: ClassifierConfig, true_masks: bool = True
     return out
 
 
-def _augment(images: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-    """Horizontal flips and a brightness change of the colour channels (the renderer's light
-    varies from scene to scene)."""
-    flip = torch.rand(len(images), generator=gen) < 0.5
+def _augment(images: torch.Tensor, gen: torch.Generator, jitter: float = 0.1) -> torch.Tensor:
+    """Horizontal flips, a brightness change of the colour channels (the renderer's light
+    varies from scene to scene) and a random zoom and shift of up to ``jitter`` of the crop
+    (a segment's box is never exactly the object's)."""
+    n = len(images)
+    flip = torch.rand(n, generator=gen) < 0.5
     images = images.clone()
     images[flip] = images[flip].flip(-1)
-    gain = 0.8 + 0.4 * torch.rand(len(images), 1, 1, 1, generator=gen)
+    gain = 0.8 + 0.4 * torch.rand(n, 1, 1, 1, generator=gen)
     images[:, :3] = (images[:, :3] * gain).clamp(0, 1)
+    if jitter > 0:
+        scale = 1 + jitter * (2 * torch.rand(n, generator=gen) - 1)
+        shift = jitter * (2 * torch.rand(n, 2, generator=gen) - 1)
+        theta = torch.zeros(n, 2, 3)
+        theta[:, 0, 0] = theta[:, 1, 1] = scale
+        theta[:, :, 2] = shift
+        grid = F.affine_grid(theta, list(images.shape), align_corners=False)
+        images = F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros",
+                               align_corners=False)
     return images
+
+
+def class_weights(labels: np.ndarray, n_classes: int, power: float) -> torch.Tensor:
+    """Loss weight per class ∝ (1 / frequency) ** ``power`` (0: all 1), mean 1 over examples:
+    boxes are a quarter of the objects and would otherwise absorb every doubtful segment."""
+    counts = np.bincount(labels, minlength=n_classes).astype(np.float64)
+    w = np.where(counts > 0, (counts.sum() / np.maximum(counts, 1)) ** power, 0.0)
+    w = w / max(float((w[labels]).mean()), 1e-12)
+    return torch.tensor(w, dtype=torch.float32)
 
 
 def train_classifier(data: Path, out: Path, epochs: int = 30, seed: int = 0,
                      batch_size: int = 64, lr: float = 2e-3, command: str = "",
-                     limit_minutes: float | None = None, categories: list[str] | None = None
-                     ) -> TrainReport:
-    """AdamW with warm-up and cosine decay, label smoothing 0.05."""
+                     limit_minutes: float | None = None, categories: list[str] | None = None,
+                     balance: float = 0.0, jitter: float = 0.0) -> TrainReport:
+    """AdamW with warm-up and cosine decay, label smoothing 0.05, class weights
+    ``class_weights(..., balance)``, augmentation ``_augment(..., jitter)``."""
     rank, size = distributed.world()
     gen = seed_everything(seed)
     store = Store(data)
@@ -145,6 +166,7 @@ def train_classifier(data: Path, out: Path, epochs: int = 30, seed: int = 0,
     images_all = torch.from_numpy(examples.images)
     features_all = torch.from_numpy(examples.features)
     labels_all = torch.from_numpy(examples.labels)
+    weights = class_weights(examples.labels, len(config.classes), balance).to(dev)
     t0 = time.perf_counter()
     for epoch in range(start_epoch, epochs):
         ddp.train()
@@ -154,9 +176,10 @@ def train_classifier(data: Path, out: Path, epochs: int = 30, seed: int = 0,
         running = []
         for step in bar:
             idx = torch.tensor(order[step * batch_size:(step + 1) * batch_size])
-            images = _augment(images_all[idx].float() / 255, gen)
+            images = _augment(images_all[idx].float() / 255, gen, jitter)
             logits = ddp(images.to(dev), features_all[idx].to(dev))
-            loss = F.cross_entropy(logits, labels_all[idx].to(dev), label_smoothing=0.05)
+            loss = F.cross_entropy(logits, labels_all[idx].to(dev), weight=weights,
+                                   label_smoothing=0.05)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -171,7 +194,8 @@ def train_classifier(data: Path, out: Path, epochs: int = 30, seed: int = 0,
                               "epoch": epoch + 1, "history": history})
             _save_final(out, "classifier", config.to_dict(), model, data, command, seed,
                         history, time.perf_counter() - t0, epoch + 1,
-                        extra={"examples": len(examples)})
+                        extra={"examples": len(examples), "balance": balance,
+                               "jitter": jitter})
         if _time_is_up(t0, limit_minutes):
             if rank == 0:
                 print(f"stopping after epoch {epoch + 1}: time limit of {limit_minutes} min "

@@ -187,3 +187,25 @@ def test_a_classifier_checkpoint_is_an_object_model(tiny_classifier):
 def test_classifier_needs_categories():
     with pytest.raises(ValueError, match="at least one category"):
         build_crop_classifier(ClassifierConfig(categories=[]))
+
+
+def test_class_weights_favour_rare_classes_and_average_one():
+    from models.train_classifier import class_weights
+
+    labels = np.array([0, 1, 1, 1, 2, 2, 2, 2, 2, 2, 2, 2, 2])  # class 3 never occurs
+    w = class_weights(labels, 4, 0.5)
+    assert w[0] > w[1] > w[2] and w[3] == 0
+    assert float(w[labels].mean()) == pytest.approx(1.0)
+    assert torch.equal(class_weights(labels, 4, 0.0)[:3], torch.ones(3))
+
+
+def test_augmentation_keeps_shape_and_range():
+    from models.train_classifier import _augment
+
+    images = torch.rand(6, 5, 64, 64)
+    out = _augment(images, torch.Generator().manual_seed(0), jitter=0.1)
+    assert out.shape == images.shape and out.min() >= 0 and out.max() <= 1
+    # without jitter the height and mask channels are at most mirrored
+    plain = _augment(images, torch.Generator().manual_seed(0), jitter=0.0)
+    for a, b in zip(plain[:, 3:], images[:, 3:]):
+        assert torch.equal(a, b) or torch.equal(a, b.flip(-1))

@@ -1,0 +1,71 @@
+"""How well and how fast the class-agnostic depth segments find the labelled objects.
+
+Prints, for a folder of labelled scenes with instance masks: the share of objects that have a
+segment at IoU ≥ 0.5 (any class: the segments have none), segments per object, and the time
+per image of ``models.depth_segments.segment_objects``.
+
+    .venv/bin/python benchmarks/bench_segments.py [--scenes DIR] [--limit N]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from annotator import Store  # noqa: E402
+from benchmarks.machine import describe  # noqa: E402
+from models.depth_segments import segment_objects  # noqa: E402
+import sample_scenes  # noqa: E402
+
+
+def best_ious(segments: np.ndarray, instances: np.ndarray, ids: list[int]) -> list[float]:
+    """Per labelled instance, the IoU of its best-overlapping segment."""
+    n = int(segments.max())
+    both = np.zeros((n + 1, int(instances.max()) + 1), np.int64)
+    np.add.at(both, (segments.ravel(), instances.ravel().astype(np.int64)), 1)
+    seg_area, inst_area = both.sum(1), both.sum(0)
+    out = []
+    for i in ids:
+        inter = both[1:, i]
+        union = seg_area[1:] + inst_area[i] - inter
+        out.append(float((inter / np.maximum(union, 1)).max()) if n else 0.0)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenes", type=Path, default=sample_scenes.path())
+    ap.add_argument("--limit", type=int, default=None)
+    args = ap.parse_args()
+    print(describe())
+    store = Store(args.scenes)
+    keys = store.keys()[:args.limit]
+    ious, times, n_segments = [], [], 0
+    for key in keys:
+        scene, labels = store.load(key)
+        instances = scene.instances()
+        rgb, depth = scene.rgb(), scene.depth_m()
+        t = time.perf_counter()
+        segments = segment_objects(rgb, depth, scene.camera)
+        times.append((time.perf_counter() - t) * 1e3)
+        n_segments += int(segments.max())
+        ids = [o.instance for o in labels.objects
+               if o.instance is not None and (instances == o.instance).any()]
+        ious += best_ious(segments, instances, ids)
+    found = np.mean(np.array(ious) >= 0.5)
+    print(f"{len(keys)} scenes, {len(ious)} objects from {args.scenes}")
+    print(f"objects found at IoU >= 0.5: {found:.3f}; segments per object "
+          f"{n_segments / max(1, len(ious)):.2f}; median IoU {np.median(ious):.3f}")
+    print(f"segment_objects: median {statistics.median(times):.1f} ms/image, "
+          f"max {max(times):.1f} ms")
+
+
+if __name__ == "__main__":
+    main()
