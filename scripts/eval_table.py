@@ -9,8 +9,11 @@ import json
 import sys
 from pathlib import Path
 
+# "detected": the bundled object model (depth segments + crop classifier); "detector": the
+# previous one, the box detector (kept for comparison)
 ROWS = [(arch, boxes, test) for arch in ("vmrn", "gvmrn", "gsaged", "geometric")
-        for boxes, test in (("gt", "2–5"), ("detected", "2–5"), ("crowded-gt", "6–12"))]
+        for boxes, test in (("gt", "2–5"), ("detected", "2–5"), ("detector", "2–5"),
+                            ("crowded-gt", "6–12"))]
 
 
 def pct(v: float | None) -> str:
@@ -23,7 +26,8 @@ def row(folder: Path, arch: str, boxes: str, test: str) -> str:
         return f"| {arch} · {boxes} · {test} | (missing {path.name}) |"
     m = json.loads(path.read_text())
     by_count = ", ".join(f"{k}: {pct(v)}" for k, v in m["IA_by_count"].items())
-    kind = "GT" if m["boxes"] == "gt" else "detected"
+    kind = "GT" if m["boxes"] == "gt" else ("box detector" if boxes == "detector"
+                                            else "segments + classifier")
     return (f"| {arch} · {kind} · {test} | {pct(m['mAP'])} | {pct(m['OR'])} | {pct(m['OP'])} | "
             f"{pct(m['IA'])} | {pct(m['Rel'])} | {by_count} | {m['ms_per_image']:.0f} |")
 

@@ -209,3 +209,15 @@ def test_augmentation_keeps_shape_and_range():
     plain = _augment(images, torch.Generator().manual_seed(0), jitter=0.0)
     for a, b in zip(plain[:, 3:], images[:, 3:]):
         assert torch.equal(a, b) or torch.equal(a, b.flip(-1))
+
+
+def test_train_classifier_command(tmp_path: Path):
+    from app.cli import main
+
+    for k, cam in enumerate([default_camera(), default_camera(eye=(-0.5, -0.35, 0.6))]):
+        make_box_scene(tmp_path / "scenes", n_objects=3, scene_id=f"v{k}", camera=cam)
+    out = tmp_path / "clf.pt"
+    assert main(["train", "classifier", "--data", str(tmp_path / "scenes"), "--out", str(out),
+                 "--epochs", "1", "--threads", "1"]) == 0
+    ckpt = load_checkpoint(out)
+    assert ckpt.kind == "classifier" and ckpt.metadata["epochs"] == 1
