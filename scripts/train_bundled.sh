@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Rebuilds the bundled checkpoints in models/checkpoints/ and their evaluation JSON from nothing:
-# generate the data, train the detector, train the three relation heads, evaluate on held-out
-# test-split objects. Takes about 2 hours on a 2-core CPU. Usage: bash scripts/train_bundled.sh [WORK]
+# generate the data, train the detector, the crop classifier and the three relation heads,
+# evaluate on held-out test-split objects. Takes about 3 hours on a 2-core CPU. Usage: bash scripts/train_bundled.sh [WORK]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-data}
@@ -18,15 +18,25 @@ mkdir -p "$work" "$ck/eval"
 [ -d "$work/test_crowded" ] || $sl generate --out "$work/test_crowded" --n 120 --seed 3 --split test --objects 6 12 --workers 2
 
 $sl train detector --data "$work/train" --out "$ck/detector.pt" --input rgbd --epochs 7 --seed 0 --threads 1
+# The object model: depth segments + crop classifier, trained on the first 821 training scenes
+# (what existed when it was trained; about 35 min on 2 cores).
+if [ ! -d "$work/train821" ]; then
+  mkdir -p "$work/train821"
+  for d in $(ls -d "$work"/train/*/ | sort | head -n 821); do ln -s "$(cd "$d" && pwd)" "$work/train821/"; done
+fi
+$sl train classifier --data "$work/train821" --out "$ck/classifier.pt" --epochs 30 --seed 0 --threads 1
 # the three heads on features pooled once (writes $ck/vmrn.pt, gvmrn.pt, gsaged.pt)
 $sl train relations --data "$work/train" --detector "$ck/detector.pt" --out "$ck" \
   --arch all --epochs 12 --seed 0 --threads 2
 
+# "detected" = the bundled object model (classifier.pt); "detector" = the box detector
 for arch in vmrn gvmrn gsaged; do
   $sl eval relations --data "$work/test" --relations "$ck/$arch.pt" --json "$ck/eval/$arch-detected.json"
+  $sl eval relations --data "$work/test" --relations "$ck/$arch.pt" --detector "$ck/detector.pt" --json "$ck/eval/$arch-detector.json"
   $sl eval relations --data "$work/test" --relations "$ck/$arch.pt" --boxes gt --json "$ck/eval/$arch-gt.json"
   $sl eval relations --data "$work/test_crowded" --relations "$ck/$arch.pt" --boxes gt --json "$ck/eval/$arch-crowded-gt.json"
 done
 $sl eval relations --data "$work/test" --geometric --json "$ck/eval/geometric-detected.json"
+$sl eval relations --data "$work/test" --geometric --detector "$ck/detector.pt" --json "$ck/eval/geometric-detector.json"
 $sl eval relations --data "$work/test" --geometric --boxes gt --json "$ck/eval/geometric-gt.json"
 $sl eval relations --data "$work/test_crowded" --geometric --boxes gt --json "$ck/eval/geometric-crowded-gt.json"
