@@ -23,18 +23,20 @@ import pybullet as p
 from scipy.spatial.transform import Rotation
 
 from .grasp_poses import GraspPose
-from .panda import FINGER_FRICTION, LONG_STROKE_M, Panda
+from .panda import FINGER_FRICTION, GRASP_LINK, LONG_STROKE_M, Panda, Reach
 from .probes import fell_off_table
 from .scene_world import SceneWorld
-from .world import TIME_STEP
+from .world import TABLE_HALF_EXTENTS, TIME_STEP
 
 DISTURB_M = 0.02  # the safe-sequence thresholds (issue 10 / GSAGED Table VI): 2 cm or 10°
 DISTURB_DEG = 10.0
 TOPPLE_DEG = 45.0
 LIFTED_M = 0.05  # the target counts as lifted when it rose this much with a finger on it
-RELEASE_SPEED = 0.05  # m/s per finger while opening
+RELEASE_SPEED = 0.1  # m/s per finger while opening
+RELEASE_GAP_M = 0.04  # the fingers open this much wider than the object to let it go
 RIDE_ALONG_M = 0.03  # another object that rose this much was lifted with the target
 SETTLE_CHECK_STEPS = 8  # how often a move checks whether the joints arrived
+MAX_CANDIDATES = 60  # candidate grasps looked at per pick
 
 
 @dataclass(frozen=True)
@@ -42,16 +44,20 @@ class ArmConfig:
     stroke_m: float = LONG_STROKE_M  # finger travel (see sim.panda)
     base_offset: tuple[float, float] = (-0.45, 0.0)  # robot base from the objects' centre (x, y)
     bin_offset: tuple[float, float] = (-0.15, 0.55)  # bin centre from the objects' centre
-    bin_half: tuple[float, float] = (0.12, 0.11)
+    bin_half: tuple[float, float] = (0.18, 0.16)  # room for a book or a plate at any yaw
     bin_floor_z: float = -0.25
+    floor_z: float = -0.27  # the room's floor: what falls off the table stops here
     carry_z: float = 0.3  # height of the grasp target while travelling
     approach_m: float = 0.10  # the last part of the descent is slow
     speed_m_s: float = 0.8
     slow_speed_m_s: float = 0.25
-    close_s: float = 0.35
-    release_s: float = 0.6
+    close_s: float = 0.8  # longest close; it ends when the fingers stop
+    release_s: float = 0.35
+    release_gap_m: float = 0.03  # the held object is lowered to this above the bin floor
     settle_s: float = 0.4  # after a pick, before the others are judged
-    joint_speed_rad_s: float = 0.8  # fastest joint on a transfer
+    joint_speed_share: float = 0.6  # a transfer's mean joint speed, as a share of each joint's
+    # URDF velocity limit (the smooth profile peaks at 1.5× the mean: 90 % of the limit)
+    grasp_checks: int = 10  # candidate grasps checked by a simulated trial per pick (0: none)
     ik_every: int = 6  # physics steps per IK update along a straight line
     frame_every: int = 4  # physics steps per yielded frame (60 per simulated second: a viewer
     # still gets ≥ 20 a second when the simulation runs slower than real time)
@@ -73,6 +79,7 @@ class PickOutcome:
     max_rotation_deg: float = 0.0
     sim_seconds: float = 0.0
     message: str = ""
+    rejected: tuple[str, ...] = ()  # why the candidate grasps before the executed one failed
 
     @property
     def removed(self) -> bool:
@@ -91,7 +98,7 @@ class PickOutcome:
                 "max_displacement_m": round(self.max_displacement_m, 4),
                 "max_rotation_deg": round(self.max_rotation_deg, 2),
                 "sim_seconds": round(self.sim_seconds, 3), "safe": self.safe,
-                "message": self.message}
+                "message": self.message, "rejected": list(self.rejected)}
 
     def describe(self) -> str:
         """One line for people."""
@@ -203,9 +210,9 @@ class ArmRun:
         centre = self._objects_centre()
         self.centre = centre
         self.base = (centre[0] + config.base_offset[0], centre[1] + config.base_offset[1], 0.0)
-        self.bin_centre = np.array([centre[0] + config.bin_offset[0],
-                                    centre[1] + config.bin_offset[1]])
+        self.bin_centre = self._bin_place(centre)
         self._bin_bodies = self._add_bin()
+        self._floor = self._add_floor()
         self.panda = Panda(self.client, self.base, config.stroke_m)
         self.removed: set[int] = set()  # in the bin
         self.lost: set[int] = set()  # fell off the table
@@ -213,12 +220,23 @@ class ArmRun:
         self._pick = 0
         self._object: int | None = None
         self._phase = "ready"
+        self._rejected: list[str] = []
+        self._held: int | None = None  # the constraint holding the grasped object
 
     # -- geometry of the cell ------------------------------------------------------------------
     def _objects_centre(self) -> np.ndarray:
         pts = np.array([p.getBasePositionAndOrientation(o.body, physicsClientId=self.client)[0]
                         for o in self.world.objects])
         return (pts.min(axis=0) + pts.max(axis=0)) / 2 if len(pts) else np.zeros(3)
+
+    def _bin_place(self, centre: np.ndarray) -> np.ndarray:
+        """The bin beside the table edge nearer to the objects (``bin_offset`` from their
+        centre, mirrored), and never under the table top."""
+        c = self.config
+        side = -1.0 if centre[1] < 0 else 1.0
+        y = centre[1] + side * c.bin_offset[1]
+        edge = TABLE_HALF_EXTENTS[1] + c.bin_half[1] + 0.02
+        return np.array([centre[0] + c.bin_offset[0], side * max(abs(y), edge)])
 
     def _add_bin(self) -> list[int]:
         """A static open box beside the table (floor and four walls)."""
@@ -241,6 +259,15 @@ class ArmRun:
                 float(self.bin_centre[0] + x), float(self.bin_centre[1] + y), z],
                 physicsClientId=self.client))
         return bodies
+
+    def _add_floor(self) -> int:
+        """The room's floor below the table and the bin (not drawn): a knocked-off object stops
+        there instead of falling for ever, so its displacement stays a real distance."""
+        plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=self.client)
+        body = p.createMultiBody(0.0, plane, -1, basePosition=[0.0, 0.0, self.config.floor_z],
+                                 physicsClientId=self.client)
+        p.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=self.client)
+        return body
 
     def bin_parts(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """(centre, half extents) of the bin's boxes, for drawing."""
@@ -276,15 +303,19 @@ class ArmRun:
                 yield self.frame()
 
     def _line(self, start: np.ndarray, end: np.ndarray, yaw: float, opening: float,
-              speed: float, end_yaw: float | None = None) -> Iterator[ArmFrame]:
+              speed: float, end_yaw: float | None = None, smooth: bool = False
+              ) -> Iterator[ArmFrame]:
         """Move the grasp target along a straight line (IK along the way), turning the hand
-        from ``yaw`` to ``end_yaw``, then let the joints catch up."""
+        from ``yaw`` to ``end_yaw``, then let the joints catch up. ``smooth`` starts and stops
+        gently (``speed`` is then the mean)."""
         c = self.config
         end_yaw = yaw if end_yaw is None else end_yaw
         n = max(int(math.ceil(np.linalg.norm(end - start) / speed / TIME_STEP)), c.ik_every)
         q = self.panda.arm_q()
         for k in range(c.ik_every, n + 1, c.ik_every):
             s = k / n
+            if smooth:
+                s = s * s * (3 - 2 * s)
             q = self.panda.ik(start + (end - start) * s, yaw + (end_yaw - yaw) * s, q)
             self.panda.command(q, opening)
             yield from self._steps(c.ik_every)
@@ -297,11 +328,13 @@ class ArmRun:
 
     def _joint_move(self, q_end: tuple[float, ...], opening: float) -> Iterator[ArmFrame]:
         """Move to verified joint angles along a smooth joint-space path (transfers above the
-        pile: IK along a straight line there could flip the wrist at a joint limit)."""
+        pile: IK along a straight line there could flip the wrist at a joint limit). It takes
+        as long as the joint slowest to arrive at its share of the velocity limit needs."""
         c = self.config
         q0 = np.asarray(self.panda.arm_q())
         q1 = np.asarray(q_end)
-        seconds = max(float(np.max(np.abs(q1 - q0))) / c.joint_speed_rad_s, 0.2)
+        limits = np.asarray(self.panda.max_velocity) * c.joint_speed_share
+        seconds = max(float(np.max(np.abs(q1 - q0) / limits)), 0.2)
         n = max(int(seconds / TIME_STEP), c.ik_every)
         for k in range(c.ik_every, n + 1, c.ik_every):
             s = k / n
@@ -310,7 +343,7 @@ class ArmRun:
             yield from self._steps(c.ik_every)
         for _ in range(int(0.3 / TIME_STEP / SETTLE_CHECK_STEPS)):
             yield from self._steps(SETTLE_CHECK_STEPS)
-            if np.max(np.abs(np.subtract(self.panda.arm_q(), q1))) < 5e-3:
+            if np.max(np.abs(np.subtract(self.panda.arm_q(), q1))) < 1e-2:
                 break
 
     def _hand_yaw(self) -> float:
@@ -318,19 +351,195 @@ class ArmRun:
         R = np.asarray(p.getMatrixFromQuaternion(list(quat))).reshape(3, 3)
         return math.atan2(float(R[1, 1]), float(R[0, 1]))
 
-    def _gripper(self, q: tuple[float, ...], opening: float, seconds: float) -> Iterator[ArmFrame]:
-        self.panda.command(q, opening)
-        yield from self._steps(int(seconds / TIME_STEP))
+    def _close(self, q: tuple[float, ...]) -> Iterator[ArmFrame]:
+        """Close the fingers until they stop (on the object, or shut), at most ``close_s``."""
+        self.panda.command(q, 0.0)
+        window = 12
+        last = self.panda.opening()
+        for _ in range(max(int(self.config.close_s / TIME_STEP) // window, 1)):
+            yield from self._steps(window)
+            now = self.panda.opening()
+            if abs(now - last) < 5e-4 or now < 1e-3:
+                break
+            last = now
+        yield from self._steps(window)  # let the squeeze build up
 
     # -- one pick ------------------------------------------------------------------------------
-    def _grasp_for(self, object_id: int) -> GraspPose | None:
+    def _candidates(self, object_id: int) -> list[GraspPose]:
+        """The grasps to consider, best first: a grasp passed in (labels, a model), then the
+        planner's candidates as fallbacks. An id passed in as None has no grasp."""
+        out: list[GraspPose] = []
         if object_id in self.grasps:
-            return self.grasps[object_id]
-        return self.plan(self.world, object_id) if self.plan is not None else None
+            if self.grasps[object_id] is None:
+                return []
+            out.append(self.grasps[object_id])
+        if self.plan is not None:
+            planned = self.plan(self.world, object_id)
+            out += [planned] if isinstance(planned, GraspPose) else list(planned or [])
+        return out
 
     def _on_table(self) -> list[int]:
         return [o.id for o in self.world.objects
                 if o.id not in self.removed and o.id not in self.lost]
+
+    def _reaches(self, grasp: GraspPose, solids: list[int] | None = None
+                 ) -> tuple[dict[str, Reach], dict[str, np.ndarray], str]:
+        """IK for the grasp, the approach above it, the carry height and the bin, stopping at
+        the first pose out of reach — or, with ``solids``, where the open hand would cut into
+        one of them (third item: why the grasp cannot be done, "" when it can)."""
+        c = self.config
+        target = np.asarray(grasp.position, dtype=float)
+        points = {"grasp": target, "approach": target + [0.0, 0.0, c.approach_m],
+                  "carry": np.r_[target[:2], c.carry_z], "bin": np.r_[self.bin_centre, c.carry_z]}
+        reaches = {"grasp": self.panda.best_reach(target, grasp.yaw)}
+        yaw = reaches["grasp"].yaw
+        for name in ("grasp", "approach", "carry", "bin"):
+            if name == "approach" or name == "carry":
+                reaches[name] = self.panda.reach(points[name], yaw, reaches["grasp"].q)
+            elif name == "bin":
+                reaches[name] = self.panda.best_reach(points[name], yaw, reaches["carry"].q)
+            if not reaches[name].ok:
+                return reaches, points, name
+            if solids is not None and name in ("grasp", "approach") and self._collides(
+                    reaches[name].q, grasp.opening, solids):
+                return reaches, points, f"the open hand would cut into an object at the {name}"
+        return reaches, points, ""
+
+    def _grasp_and_lift(self, grasp: GraspPose, yaw: float, held: int) -> Iterator[ArmFrame]:
+        """From above the grasp: down (slowly at the end), close, hold ``held`` if both fingers
+        are on it, lift to the carry height."""
+        c = self.config
+        target = np.asarray(grasp.position, dtype=float)
+        above, near = np.r_[target[:2], c.carry_z], target + [0.0, 0.0, c.approach_m]
+        self._phase = "descend"
+        yield from self._line(above, near, yaw, grasp.opening, c.speed_m_s)
+        yield from self._line(near, target, yaw, grasp.opening, c.slow_speed_m_s)
+        self._phase = "close"
+        yield from self._close(self.panda.arm_q())
+        if self.panda.finger_contacts(held) == 2:
+            self._hold(held)
+        self._phase = "lift"
+        yield from self._line(target, above, yaw, 0.0, c.slow_speed_m_s)
+
+    def _hold(self, body: int) -> None:
+        """Hold the object as the closed fingers found it: a fixed constraint between the hand
+        and the object whose force is capped at what friction can carry (two fingers, their
+        friction coefficient, the squeeze). The URDF's soft finger contacts alone squirt light
+        compound shapes out of the grip during a fast transfer, and keep some stuck to a finger
+        on release; real grippers do neither."""
+        hand_pos, hand_quat = self.panda.grasp_pose()
+        pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        inv_pos, inv_quat = p.invertTransform(hand_pos.tolist(), hand_quat.tolist())
+        rel_pos, rel_quat = p.multiplyTransforms(inv_pos, inv_quat, pos, quat)
+        self._held = p.createConstraint(
+            self.panda.body, GRASP_LINK, body, -1, p.JOINT_FIXED, [0, 0, 0], rel_pos,
+            [0, 0, 0], rel_quat, physicsClientId=self.client)
+        p.changeConstraint(self._held, maxForce=2 * FINGER_FRICTION * self.panda.finger_force,
+                           physicsClientId=self.client)
+
+    def _let_go(self) -> None:
+        if self._held is not None:
+            p.removeConstraint(self._held, physicsClientId=self.client)
+            self._held = None
+
+    def _collides(self, q: tuple[float, ...], opening: float, bodies: list[int]) -> bool:
+        """Whether the arm at ``q`` with the fingers at ``opening`` cuts into a body (more than
+        a few millimetres). The world is left as it was."""
+        state = p.saveState(physicsClientId=self.client)
+        try:
+            for j, v in zip(range(7), q):
+                p.resetJointState(self.panda.body, j, v, physicsClientId=self.client)
+            for j in (9, 10):
+                p.resetJointState(self.panda.body, j, opening / 2, physicsClientId=self.client)
+            return any(p.getClosestPoints(self.panda.body, b, -0.003,
+                                          physicsClientId=self.client) for b in bodies)
+        finally:
+            p.restoreState(state, physicsClientId=self.client)
+            p.removeState(state, physicsClientId=self.client)
+
+    def _check(self, object_id: int, grasp: GraspPose, reaches: dict[str, Reach]) -> str:
+        """Try the grasp in a simulated rehearsal from the current state (the world is
+        restored afterwards): "" when the target comes up alone, held by both fingers, and
+        nothing else moved by more than half the disturbance limits; else the reason."""
+        obj = self.world.object(object_id)
+        body = self.world.body_of()
+        others = [i for i in self._on_table() if i != object_id]
+        state = p.saveState(physicsClientId=self.client)
+        t, phase = self._t, self._phase
+        try:
+            self.panda.reset(reaches["carry"].q, grasp.opening)
+            before = self._poses()
+            for _ in self._grasp_and_lift(grasp, reaches["grasp"].yaw, obj.body):
+                pass
+            for _ in self._steps(int(0.25 / TIME_STEP)):  # hold: does it stay, do others fall?
+                pass
+            after = self._poses()
+            if (after[object_id][0][2] - before[object_id][0][2] < LIFTED_M
+                    or self.panda.finger_contacts(obj.body) < 2):
+                return "the rehearsal did not lift it"
+            for i in others:
+                if after[i][0][2] - before[i][0][2] > RIDE_ALONG_M:
+                    return "another object came up with it"
+                if (np.linalg.norm(np.subtract(after[i][0], before[i][0])) > DISTURB_M / 2
+                        or turn_deg(before[i][1], after[i][1]) > DISTURB_DEG / 2):
+                    return "another object moved"
+            if any(self.panda.finger_contacts(body[i]) for i in others):
+                return "a finger touches another object"
+            for _ in self._joint_move(reaches["bin"].q, 0.0):  # and does it stay on the way?
+                pass
+            if self.panda.finger_contacts(obj.body) < 2:
+                return "the rehearsal dropped it on the way to the bin"
+            return ""
+        finally:
+            self._let_go()  # (restoreState does not remove constraints)
+            p.restoreState(state, physicsClientId=self.client)
+            p.removeState(state, physicsClientId=self.client)
+            self._t, self._phase = t, phase
+            self.panda.command(self.panda.arm_q(), self.panda.opening())
+
+    def _solids(self) -> list[int]:
+        return [self.world.table, *(self.world.object(i).body for i in self._on_table())]
+
+    def _choose(self, object_id: int, candidates: list[GraspPose]
+                ) -> tuple[GraspPose, dict[str, Reach]] | str:
+        """The first candidate the arm reaches without the open hand cutting into anything and
+        whose rehearsal holds (at most ``grasp_checks`` rehearsals); failing that the first
+        rehearsed one, then the first reachable one; or why none is reachable."""
+        unreachable = ""
+        rehearsed = reachable = None
+        checks = 0
+        self._rejected = []
+        solids = self._solids()
+        for grasp in candidates[:MAX_CANDIDATES]:
+            reaches, points, why = self._reaches(grasp, solids)
+            if why in points:  # out of reach
+                self._rejected.append(f"{grasp.source}: {why} pose out of reach")
+                if not unreachable:
+                    r, pt = reaches[why], points[why]
+                    unreachable = (f"the {why} pose at ({pt[0]:.2f}, {pt[1]:.2f}, {pt[2]:.2f}) m "
+                                   f"is out of reach (IK misses it by "
+                                   f"{100 * r.position_error_m:.1f} cm, "
+                                   f"{math.degrees(r.angle_error_rad):.0f}°)")
+                continue
+            if why:  # in collision
+                reachable = reachable or grasp
+                self._rejected.append(f"{grasp.source}: {why}")
+                continue
+            if self.config.grasp_checks == 0:
+                return grasp, reaches
+            if checks >= self.config.grasp_checks:
+                break
+            checks += 1
+            rehearsed = rehearsed or (grasp, reaches)
+            why = self._check(object_id, grasp, reaches)
+            if not why:
+                return grasp, reaches
+            self._rejected.append(f"{grasp.source}: {why}")
+        if rehearsed is None and reachable is not None:
+            reaches, _, why = self._reaches(reachable)
+            if not why:
+                rehearsed = reachable, reaches
+        return rehearsed or unreachable or "no candidate grasp can be reached"
 
     def _pick_object(self, object_id: int) -> Iterator[ArmFrame]:
         c = self.config
@@ -346,73 +555,37 @@ class ArmRun:
             outcome = PickOutcome(object_id, obj.category, "no grasp", None,
                                   message=f"an earlier pick already moved it {where}")
             return (yield from self._finish(outcome))
-        grasp = self._grasp_for(object_id)
-        if grasp is None:
+        self.panda.grip_for(p.getDynamicsInfo(obj.body, -1, physicsClientId=self.client)[0])
+        candidates = self._candidates(object_id)
+        if not candidates:
             outcome = PickOutcome(object_id, obj.category, "no grasp", None,
                                   message="no grasp could be planned on this object")
             return (yield from self._finish(outcome))
-        target = np.asarray(grasp.position, dtype=float)
-        above = np.r_[target[:2], c.carry_z]
-        near = target + [0.0, 0.0, c.approach_m]
-        drop = np.r_[self.bin_centre, c.carry_z]
-        grasp_reach = self.panda.best_reach(target, grasp.yaw)
-        yaw = grasp_reach.yaw
-        reaches = {"grasp": grasp_reach,
-                   "approach": self.panda.reach(near, yaw, grasp_reach.q),
-                   "carry": self.panda.reach(above, yaw, grasp_reach.q)}
-        reaches["bin"] = self.panda.best_reach(drop, yaw, reaches["carry"].q)
-        points = {"grasp": target, "approach": near, "carry": above, "bin": drop}
-        for name, reach in reaches.items():
-            if not reach.ok:
-                point = points[name]
-                outcome = PickOutcome(
-                    object_id, obj.category, "unreachable", grasp,
-                    message=f"the {name} pose at ({point[0]:.2f}, {point[1]:.2f}, "
-                            f"{point[2]:.2f}) m is out of reach (IK misses it by "
-                            f"{100 * reach.position_error_m:.1f} cm, "
-                            f"{math.degrees(reach.angle_error_rad):.0f}°)")
-                return (yield from self._finish(outcome))
+        chosen = self._choose(object_id, candidates)
+        if isinstance(chosen, str):
+            outcome = PickOutcome(object_id, obj.category, "unreachable", candidates[0],
+                                  message=chosen)
+            return (yield from self._finish(outcome))
+        grasp, reaches = chosen
+        yaw = reaches["grasp"].yaw
 
         others = [i for i in self._on_table() if i != object_id]
         body = self.world.body_of()
         before = self._poses()
-        opening = grasp.opening
         hand, _ = self.panda.grasp_pose()
         self._phase = "approach"
-        if hand[2] < c.carry_z - 0.01:  # straight up first, out of the pile
-            yield from self._line(hand, np.r_[hand[:2], c.carry_z], self._hand_yaw(), opening,
-                                  c.speed_m_s)
-        yield from self._joint_move(reaches["carry"].q, opening)
-        self._phase = "descend"
-        yield from self._line(above, near, yaw, opening, c.speed_m_s)
-        yield from self._line(near, target, yaw, opening, c.slow_speed_m_s)
-        self._phase = "close"
-        q = self.panda.arm_q()
-        yield from self._gripper(q, 0.0, c.close_s)
-        self._phase = "lift"
-        yield from self._line(target, above, yaw, 0.0, c.slow_speed_m_s)
+        if hand[2] < c.carry_z - 0.01:  # straight up first, out of the bin (fingers as they are)
+            yield from self._line(hand, np.r_[hand[:2], c.carry_z], self._hand_yaw(),
+                                  min(self.panda.opening(), grasp.opening), c.speed_m_s)
+        yield from self._joint_move(reaches["carry"].q, grasp.opening)
+        yield from self._grasp_and_lift(grasp, yaw, obj.body)
         lifted_pose = self._poses()
         rise = {i: lifted_pose[i][0][2] - before[i][0][2] for i in before}
         lifted = rise[object_id] > LIFTED_M and self.panda.finger_contacts(obj.body) > 0
         alone = lifted and all(rise[i] < RIDE_ALONG_M for i in others)
         self._phase = "carry"
         yield from self._joint_move(reaches["bin"].q, 0.0)
-        self._phase = "release"
-        release = min(grasp.opening + 0.04, 2 * c.stroke_m)
-        # Soft finger contacts (the URDF's) keep a squeezed object stuck to one finger as the
-        # hand opens, and then fling it: the fingers let go frictionless (the drop only).
-        self.panda.set_finger_friction(0.0)
-        p.changeDynamics(obj.body, -1, frictionAnchor=0, physicsClientId=self.client)
-        q = self.panda.arm_q()
-        n = int(c.release_s / TIME_STEP) // c.ik_every
-        for k in range(1, n + 1):  # open slowly: a fast release flings light objects away
-            self.panda.command(q, 0.0)
-            self.panda.command_fingers(release, max_speed=RELEASE_SPEED)
-            yield from self._steps(c.ik_every)
-        hand, _ = self.panda.grasp_pose()  # up and away: nothing stays hanging on a finger
-        yield from self._line(hand, hand + [0.0, 0.0, 0.08], self._hand_yaw(), release,
-                              c.slow_speed_m_s)
-        self.panda.set_finger_friction(FINGER_FRICTION)
+        yield from self._release(obj.body, grasp)
         self._phase = "settle"
         yield from self._steps(int(c.settle_s / TIME_STEP))
 
@@ -438,8 +611,43 @@ class ArmRun:
             object_id, obj.category, status, grasp, lifted, alone, in_bin, disturbed, toppled,
             fallen, max(moves.values(), default=0.0), max(turns.values(), default=0.0),
             (self._t - t_start) * TIME_STEP,
-            "" if in_bin else "the object did not reach the bin")
+            "" if in_bin else "the object did not reach the bin", tuple(self._rejected))
         return (yield from self._finish(outcome))
+
+    def _release(self, held: int, grasp: GraspPose) -> Iterator[ArmFrame]:
+        """Lower the held object into the bin until it is just above the floor, open, and go
+        up: an object set down is not flung by a finger it sticks to."""
+        c = self.config
+        self._phase = "release"
+        hand, _ = self.panda.grasp_pose()
+        lowest = p.getAABB(held, physicsClientId=self.client)[0][2]
+        drop = max(float(lowest) - (c.bin_floor_z + c.release_gap_m), 0.0)
+        yaw = self._hand_yaw()
+        if drop > 0.01 and (self._held is not None or self.panda.finger_contacts(held)):
+            low = hand - [0.0, 0.0, drop]
+            if self.panda.reach(low, yaw, self.panda.arm_q()).ok:
+                # straight down, smoothly (a sudden jerk shakes light objects loose), and stop
+                # if the object slips out: the hand must not come down on it in the bin
+                for frame in self._line(hand, low, yaw, 0.0, c.speed_m_s, smooth=True):
+                    yield frame
+                    if self._held is None and not self.panda.finger_contacts(held):
+                        break
+        # a little wider than the object: fully open fingers would catch on the bin's walls
+        release = min(self.panda.opening() + RELEASE_GAP_M, 2 * c.stroke_m)
+        # Soft finger contacts (the URDF's) keep a squeezed object stuck to one finger as the
+        # hand opens: the fingers let go frictionless (the drop only).
+        self._let_go()
+        self.panda.set_finger_friction(0.0)
+        p.changeDynamics(held, -1, frictionAnchor=0, physicsClientId=self.client)
+        q = self.panda.arm_q()
+        for _ in range(int(c.release_s / TIME_STEP) // c.ik_every):
+            self.panda.command(q, 0.0)
+            self.panda.command_fingers(release, max_speed=RELEASE_SPEED)
+            yield from self._steps(c.ik_every)
+        hand, _ = self.panda.grasp_pose()  # up and away: nothing stays hanging on a finger
+        yield from self._line(hand, hand + [0.0, 0.0, 0.08], self._hand_yaw(), release,
+                              c.speed_m_s)
+        self.panda.set_finger_friction(FINGER_FRICTION)
 
     def _finish(self, outcome: PickOutcome) -> Iterator[ArmFrame]:
         self.summary.outcomes.append(outcome)

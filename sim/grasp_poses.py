@@ -116,3 +116,91 @@ def lift_rectangle(grasp: Grasp, depth_m: np.ndarray, camera: Camera, max_openin
     surface = world[2]
     z_target = max(float(surface[2]) - FINGER_DEPTH_M, floor_z + FLOOR_CLEARANCE_M)
     return GraspPose((float(surface[0]), float(surface[1]), z_target), yaw, opening, "labels")
+
+
+# -- candidates for the arm's grasp check ---------------------------------------------------------
+PAD_HALF_M = 0.012  # half the finger pad's width across the closing direction
+SHIFTS = (0.0, -0.25, 0.25)  # along the object's long side, as a share of its length
+TURNS_DEG = (0.0, 20.0, -20.0, 45.0, -45.0, 70.0, -70.0)  # about the narrow-side direction
+TIGHT_CLEARANCE_M = 0.016  # a narrower opening for a gap between close neighbours
+RIM_DIRECTIONS = 8  # rim grasps tried around wide objects
+RIM_VARIANTS = ((RIM_INSET_M, RIM_DEPTH_M), (0.006, 0.008))  # (inset, depth below the top)
+
+
+def _strip(points: np.ndarray, centre: np.ndarray, closing: np.ndarray, half_width: float
+           ) -> np.ndarray:
+    """The points between the fingers of a grasp at ``centre`` closing along ``closing``."""
+    rel = points[:, :2] - centre
+    across = np.array([-closing[1], closing[0]])
+    keep = (np.abs(rel @ closing) <= half_width) & (np.abs(rel @ across) <= PAD_HALF_M)
+    return points[keep]
+
+
+def _local_grasp(points: np.ndarray, centre: np.ndarray, yaw: float, max_opening: float,
+                 depth: float, clearance: float, source: str) -> GraspPose | None:
+    """A top grasp at ``centre`` closing along ``yaw``: opening from the object's extent along
+    the closing direction there, height from the local top (a tilted or stepped object's top is
+    not its highest point)."""
+    closing = np.array([math.cos(yaw), math.sin(yaw)])
+    strip = _strip(points, centre, closing, max_opening / 2)
+    if len(strip) < 3:
+        return None
+    width = 2 * float(np.max(np.abs((strip[:, :2] - centre) @ closing)))
+    if width + clearance > max_opening:
+        return None
+    top, bottom = float(strip[:, 2].max()), float(points[:, 2].min())
+    z = max(top - min(depth, (top - bottom) / 2), bottom + FLOOR_CLEARANCE_M)
+    return GraspPose((float(centre[0]), float(centre[1]), z), yaw, width + clearance, source)
+
+
+def top_grasp_candidates(points: np.ndarray, max_opening: float) -> list[GraspPose]:
+    """Top grasps on an object's surface points, the likeliest first: across the narrow side
+    at the centre, turned, shifted along the long side, deeper, with a tighter opening; then
+    rim grasps around the object (the only ones for objects too wide to take whole). The arm
+    checks them in this order (``sim.arm``) and executes the first that holds."""
+    box = gravity_aligned_box(points, trim=0.0)
+    if box is None:
+        return []
+    pts = np.asarray(points, dtype=np.float64)
+    narrow = int(np.argmin(box.extents[:2]))
+    wide = 1 - narrow
+    axes = box.rotation[:2, :2].T  # rows: the box's x and y directions
+    base_yaw = math.atan2(float(axes[narrow][1]), float(axes[narrow][0]))
+    long_side = float(box.extents[wide])
+    specs = [(s, t, FINGER_DEPTH_M, FINGER_CLEARANCE_M) for s in SHIFTS for t in TURNS_DEG]
+    specs += [(0.0, t, 2 * FINGER_DEPTH_M, FINGER_CLEARANCE_M) for t in (0.0, 90.0)]
+    specs += [(0.0, 90.0, FINGER_DEPTH_M, FINGER_CLEARANCE_M)]
+    specs += [(s, t, FINGER_DEPTH_M, TIGHT_CLEARANCE_M) for s in SHIFTS for t in (0.0, 90.0)]
+    out: list[GraspPose] = []
+    for shift, turn, depth, clearance in specs:
+        at = box.center[:2] + axes[wide] * shift * long_side
+        g = _local_grasp(pts, at, base_yaw + math.radians(turn), max_opening, depth, clearance,
+                         "analytic")
+        if g is not None and g not in out:
+            out.append(g)
+    for inset, depth in RIM_VARIANTS:
+        out += rim_grasp_candidates(pts, max_opening, inset, depth)
+    return out
+
+
+def rim_grasp_candidates(points: np.ndarray, max_opening: float, inset: float = RIM_INSET_M,
+                         depth: float = RIM_DEPTH_M) -> list[GraspPose]:
+    """Rim grasps around an object: the fingers straddle its outermost wall in each of
+    ``RIM_DIRECTIONS`` directions from its centre (bowls, plates, trays, wide boxes)."""
+    pts = np.asarray(points, dtype=np.float64)
+    centre = (pts[:, :2].min(axis=0) + pts[:, :2].max(axis=0)) / 2
+    bottom = float(pts[:, 2].min())
+    out = []
+    for k in range(RIM_DIRECTIONS):
+        a = 2 * math.pi * k / RIM_DIRECTIONS
+        d = np.array([math.cos(a), math.sin(a)])
+        reach = float(np.max((pts[:, :2] - centre) @ d))
+        at = centre + d * (reach - inset)
+        strip = _strip(pts, at, d, inset + 0.01)
+        if len(strip) < 3:
+            continue
+        z = max(float(strip[:, 2].max()) - depth, bottom + FLOOR_CLEARANCE_M)
+        out.append(GraspPose((float(at[0]), float(at[1]), z), a,
+                             min(2 * inset + FINGER_CLEARANCE_M + 0.02, max_opening),
+                             "analytic rim"))
+    return out

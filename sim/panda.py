@@ -24,14 +24,19 @@ from .mesh_cache import cache_dir
 
 PANDA_DIR = Path(pybullet_data.getDataPath()) / "franka_panda"
 STOCK_STROKE_M = 0.04
-LONG_STROKE_M = 0.11  # per finger: opens 22 cm, enough for the catalog's books and trays
+LONG_STROKE_M = 0.15  # per finger: opens 30 cm, enough for the catalog's books, trays, plates
 ARM_JOINTS = tuple(range(7))
 FINGER_JOINTS = (9, 10)
 GRASP_LINK = 11  # panda_grasptarget: between the fingertips, 10.5 cm below the hand
 HOME = (0.0, -0.6, 0.0, -2.4, 0.0, 1.9, math.pi / 4)  # hand above the table, pointing down
 ARM_FORCE = 240.0
-FINGER_FORCE = 30.0
+FINGER_FORCE = 60.0  # the firmest squeeze: books of ~0.9 kg slipped out at 30 N
+MIN_FINGER_FORCE = 30.0
+GRIP_SAFETY = 20.0  # squeeze per newton of the held object's weight (friction 1.2, two fingers:
+# about three times what holding it against gravity and the carry's acceleration takes)
+FINGER_SPEED = 0.25  # m/s per finger while closing (the URDF says 0.2)
 FINGER_FRICTION = 1.2
+FINGER_SPINNING_FRICTION = 0.05
 REACH_TOLERANCE_M = 0.01
 REACH_TOLERANCE_RAD = math.radians(8.0)
 
@@ -85,6 +90,7 @@ class Panda:
                  stroke_m: float = LONG_STROKE_M) -> None:
         self.client = client
         self.stroke_m = stroke_m
+        self.finger_force = FINGER_FORCE
         self.body = p.loadURDF(str(panda_urdf(stroke_m)), basePosition=list(base_position),
                                useFixedBase=True, flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT,
                                physicsClientId=client)
@@ -93,13 +99,16 @@ class Panda:
         self.joint_names = {j: row[1].decode() for j, row in enumerate(info)}
         self.lower = [info[j][8] for j in ARM_JOINTS]
         self.upper = [info[j][9] for j in ARM_JOINTS]
+        self.max_velocity = [info[j][11] for j in ARM_JOINTS]  # rad/s, from the URDF
         gear = p.createConstraint(self.body, FINGER_JOINTS[0], self.body, FINGER_JOINTS[1],
                                   p.JOINT_GEAR, [1, 0, 0], [0, 0, 0], [0, 0, 0],
                                   physicsClientId=client)
-        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50, physicsClientId=client)
+        p.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=100, physicsClientId=client)
         for j in FINGER_JOINTS:
             # The URDF's friction anchor makes released objects stick to a finger.
-            p.changeDynamics(self.body, j, lateralFriction=FINGER_FRICTION, spinningFriction=0.01,
+            # Spinning friction resists a held object pivoting about the closing axis.
+            p.changeDynamics(self.body, j, lateralFriction=FINGER_FRICTION,
+                             spinningFriction=FINGER_SPINNING_FRICTION,
                              frictionAnchor=0, contactStiffness=3e5, contactDamping=3e3,
                              physicsClientId=client)
         self.reset(HOME, opening=2 * stroke_m)
@@ -200,18 +209,25 @@ class Panda:
         return min(tries, key=lambda r: (not r.ok, r.position_error_m + 0.05 * r.angle_error_rad))
 
     # -- motors --------------------------------------------------------------------------------
-    def command(self, q: tuple[float, ...], opening: float, finger_force: float = FINGER_FORCE
+    def grip_for(self, mass_kg: float) -> None:
+        """Squeeze just firmly enough for an object of ``mass_kg``: the full force squirts a
+        light object out of the soft finger contacts."""
+        self.finger_force = float(np.clip(GRIP_SAFETY * 9.81 * mass_kg, MIN_FINGER_FORCE,
+                                          FINGER_FORCE))
+
+    def command(self, q: tuple[float, ...], opening: float, finger_force: float | None = None
                 ) -> None:
         p.setJointMotorControlArray(self.body, list(ARM_JOINTS), p.POSITION_CONTROL,
                                     targetPositions=list(q), forces=[ARM_FORCE] * 7,
                                     positionGains=[0.3] * 7, physicsClientId=self.client)
         self.command_fingers(opening, finger_force)
 
-    def command_fingers(self, opening: float, force: float = FINGER_FORCE,
+    def command_fingers(self, opening: float, force: float | None = None,
                         max_speed: float | None = None) -> None:
         """Drive both fingers to ``opening``; ``max_speed`` (m/s per finger) opens gently."""
         half = float(np.clip(opening / 2, 0.0, self.stroke_m))
+        force = self.finger_force if force is None else force
         for j in FINGER_JOINTS:
-            kwargs = {} if max_speed is None else {"maxVelocity": max_speed}
+            kwargs = {"maxVelocity": FINGER_SPEED if max_speed is None else max_speed}
             p.setJointMotorControl2(self.body, j, p.POSITION_CONTROL, targetPosition=half,
                                     force=force, physicsClientId=self.client, **kwargs)

@@ -34,6 +34,12 @@ HULL_SHRINK_M = 0.002
 MASS_RANGE_KG = (0.02, 1.0)
 HULL_SETTLE_S = 1.5
 MIN_POINTS = 12
+SURFACE_SAMPLES = 1500
+
+
+def _surface_samples(mesh: trimesh.Trimesh, count: int) -> np.ndarray:
+    pts, _ = trimesh.sample.sample_surface(mesh, count, seed=0)
+    return np.concatenate([np.asarray(pts), mesh.vertices])
 
 
 class PreviewUnavailable(Exception):
@@ -71,6 +77,14 @@ class SceneWorld:
         obj = self.object(object_id)
         pos, quat = p.getBasePositionAndOrientation(obj.body, physicsClientId=self.client)
         return Rotation.from_quat(quat).apply(obj.mesh.vertices) + np.asarray(pos)
+
+    def surface_samples(self, object_id: int, count: int = SURFACE_SAMPLES) -> np.ndarray:
+        """Points spread evenly over the object's surface (the same ones on every call), in
+        the world *now*: a box's 8 corners say little about where a finger can go."""
+        obj = self.object(object_id)
+        local = _surface_samples(obj.mesh, count)
+        pos, quat = p.getBasePositionAndOrientation(obj.body, physicsClientId=self.client)
+        return Rotation.from_quat(quat).apply(local) + np.asarray(pos)
 
 
 def is_generated(scene: Scene) -> bool:

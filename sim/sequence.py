@@ -13,7 +13,7 @@ import numpy as np
 from annotator import Labels, RelationGraph, Scene
 
 from .arm import ArmConfig, ArmRun
-from .grasp_poses import GraspPose, analytic_top_grasp, lift_rectangle
+from .grasp_poses import GraspPose, lift_rectangle, top_grasp_candidates
 from .scene_world import SceneWorld, build_world
 
 ORDERS = ("labels", "predicted", "random", "reverse")
@@ -45,9 +45,10 @@ def order_for(source: str, labels: Labels, seed: int = 0, scene_id: str = "") ->
 
 
 def analytic_plan(scene_world: SceneWorld, object_id: int, max_opening: float
-                  ) -> GraspPose | None:
-    """An analytic top grasp on the object's points where the object is *now*."""
-    return analytic_top_grasp(scene_world.surface_points(object_id), max_opening)
+                  ) -> list[GraspPose]:
+    """Analytic top grasps on the object's surface where the object is *now*, best first
+    (the arm rehearses them in this order and takes the first that holds)."""
+    return top_grasp_candidates(scene_world.surface_samples(object_id), max_opening)
 
 
 def labelled_grasps(scene: Scene, labels: Labels, max_opening: float) -> dict[int, GraspPose]:
