@@ -33,6 +33,7 @@ DISTURB_DEG = 10.0
 TOPPLE_DEG = 45.0
 LIFTED_M = 0.05  # the target counts as lifted when it rose this much with a finger on it
 RELEASE_SPEED = 0.1  # m/s per finger while opening
+BIN_HEAP_Z = 0.1  # an object whose centre is lower than this over the bin is in it
 RELEASE_GAP_M = 0.04  # the fingers open this much wider than the object to let it go
 RIDE_ALONG_M = 0.03  # another object that rose this much was lifted with the target
 SETTLE_CHECK_STEPS = 8  # how often a move checks whether the joints arrived
@@ -242,7 +243,7 @@ class ArmRun:
         """A static open box beside the table (floor and four walls)."""
         c = self.config
         hx, hy = c.bin_half
-        wall, height = 0.01, 0.12
+        wall, height = 0.01, 0.2  # walls up to 5 cm below the table top
         floor = c.bin_floor_z
         parts = [((0, 0, floor - wall), (hx, hy, wall)),
                  ((hx, 0, floor + height / 2), (wall, hy, height / 2)),
@@ -281,7 +282,8 @@ class ArmRun:
         pos = np.asarray(p.getBasePositionAndOrientation(body, physicsClientId=self.client)[0])
         hx, hy = self.config.bin_half
         d = np.abs(pos[:2] - self.bin_centre)
-        return bool(d[0] < hx and d[1] < hy and pos[2] < 0.0)
+        # below the table top, or heaped on what is already in the bin (not still in the hand)
+        return bool(d[0] < hx and d[1] < hy and pos[2] < BIN_HEAP_Z)
 
     # -- frames --------------------------------------------------------------------------------
     def _poses(self) -> dict[int, Pose]:
@@ -347,9 +349,12 @@ class ArmRun:
                 break
 
     def _hand_yaw(self) -> float:
+        """The closing direction of the hand as it is now, in the convention of
+        ``down_quaternion`` (whose hand y axis points along −yaw: asking for the y axis's own
+        direction would turn the wrist half round)."""
         _, quat = self.panda.grasp_pose()
         R = np.asarray(p.getMatrixFromQuaternion(list(quat))).reshape(3, 3)
-        return math.atan2(float(R[1, 1]), float(R[0, 1]))
+        return math.atan2(-float(R[1, 1]), -float(R[0, 1]))
 
     def _close(self, q: tuple[float, ...]) -> Iterator[ArmFrame]:
         """Close the fingers until they stop (on the object, or shut), at most ``close_s``."""
@@ -382,11 +387,16 @@ class ArmRun:
         return [o.id for o in self.world.objects
                 if o.id not in self.removed and o.id not in self.lost]
 
-    def _reaches(self, grasp: GraspPose, solids: list[int] | None = None
+    def _reaches(self, grasp: GraspPose, solids: list[int] | None = None,
+                 hang_m: float | None = None
                  ) -> tuple[dict[str, Reach], dict[str, np.ndarray], str]:
         """IK for the grasp, the approach above it, the carry height and the bin, stopping at
         the first pose out of reach — or, with ``solids``, where the open hand would cut into
-        one of them (third item: why the grasp cannot be done, "" when it can)."""
+        one of them (third item: why the grasp cannot be done, "" when it can). With
+        ``hang_m`` (how far the object reaches below the grasp) also the pose lowering it into
+        the bin, "lower" (optional: without it the object is let go from the carry height).
+        All IK is done here, before the object is held: teleporting the joints to check a
+        reach while a held object is constrained to the hand upsets the constraint solver."""
         c = self.config
         target = np.asarray(grasp.position, dtype=float)
         points = {"grasp": target, "approach": target + [0.0, 0.0, c.approach_m],
@@ -403,6 +413,11 @@ class ArmRun:
             if solids is not None and name in ("grasp", "approach") and self._collides(
                     reaches[name].q, grasp.opening, solids):
                 return reaches, points, f"the open hand would cut into an object at the {name}"
+        if hang_m is not None:  # where to let go: the object just above the bin's floor
+            points["lower"] = np.r_[self.bin_centre, c.bin_floor_z + c.release_gap_m + hang_m]
+            if points["lower"][2] < c.carry_z - 0.01:
+                reaches["lower"] = self.panda.reach(points["lower"], reaches["bin"].yaw,
+                                                    reaches["bin"].q)
         return reaches, points, ""
 
     def _grasp_and_lift(self, grasp: GraspPose, yaw: float, held: int) -> Iterator[ArmFrame]:
@@ -475,7 +490,7 @@ class ArmRun:
                 pass
             after = self._poses()
             if (after[object_id][0][2] - before[object_id][0][2] < LIFTED_M
-                    or self.panda.finger_contacts(obj.body) < 2):
+                    or self._held is None):
                 return "the rehearsal did not lift it"
             for i in others:
                 if after[i][0][2] - before[i][0][2] > RIDE_ALONG_M:
@@ -487,7 +502,8 @@ class ArmRun:
                 return "a finger touches another object"
             for _ in self._joint_move(reaches["bin"].q, 0.0):  # and does it stay on the way?
                 pass
-            if self.panda.finger_contacts(obj.body) < 2:
+            if p.getBasePositionAndOrientation(obj.body, physicsClientId=self.client)[0][2] < \
+                    after[object_id][0][2] - LIFTED_M:
                 return "the rehearsal dropped it on the way to the bin"
             return ""
         finally:
@@ -510,8 +526,10 @@ class ArmRun:
         checks = 0
         self._rejected = []
         solids = self._solids()
+        bottom = p.getAABB(self.world.object(object_id).body, physicsClientId=self.client)[0][2]
         for grasp in candidates[:MAX_CANDIDATES]:
-            reaches, points, why = self._reaches(grasp, solids)
+            hang = max(grasp.position[2] - float(bottom), 0.0)
+            reaches, points, why = self._reaches(grasp, solids, hang)
             if why in points:  # out of reach
                 self._rejected.append(f"{grasp.source}: {why} pose out of reach")
                 if not unreachable:
@@ -536,7 +554,8 @@ class ArmRun:
                 return grasp, reaches
             self._rejected.append(f"{grasp.source}: {why}")
         if rehearsed is None and reachable is not None:
-            reaches, _, why = self._reaches(reachable)
+            reaches, _, why = self._reaches(reachable, None,
+                                            max(reachable.position[2] - float(bottom), 0.0))
             if not why:
                 rehearsed = reachable, reaches
         return rehearsed or unreachable or "no candidate grasp can be reached"
@@ -581,11 +600,12 @@ class ArmRun:
         yield from self._grasp_and_lift(grasp, yaw, obj.body)
         lifted_pose = self._poses()
         rise = {i: lifted_pose[i][0][2] - before[i][0][2] for i in before}
-        lifted = rise[object_id] > LIFTED_M and self.panda.finger_contacts(obj.body) > 0
+        lifted = rise[object_id] > LIFTED_M and (self._held is not None
+                                                 or self.panda.finger_contacts(obj.body) > 0)
         alone = lifted and all(rise[i] < RIDE_ALONG_M for i in others)
         self._phase = "carry"
         yield from self._joint_move(reaches["bin"].q, 0.0)
-        yield from self._release(obj.body, grasp)
+        yield from self._release(obj.body, reaches.get("lower"))
         self._phase = "settle"
         yield from self._steps(int(c.settle_s / TIME_STEP))
 
@@ -614,24 +634,26 @@ class ArmRun:
             "" if in_bin else "the object did not reach the bin", tuple(self._rejected))
         return (yield from self._finish(outcome))
 
-    def _release(self, held: int, grasp: GraspPose) -> Iterator[ArmFrame]:
-        """Lower the held object into the bin until it is just above the floor, open, and go
-        up: an object set down is not flung by a finger it sticks to."""
+    def _release(self, held: int, lower: Reach | None) -> Iterator[ArmFrame]:
+        """Lower the held object into the bin (to the ``lower`` pose, or until it touches the
+        floor or what is already there), open, and go up: an object set down is not flung by
+        a finger it sticks to."""
         c = self.config
         self._phase = "release"
-        hand, _ = self.panda.grasp_pose()
-        lowest = p.getAABB(held, physicsClientId=self.client)[0][2]
-        drop = max(float(lowest) - (c.bin_floor_z + c.release_gap_m), 0.0)
-        yaw = self._hand_yaw()
-        if drop > 0.01 and (self._held is not None or self.panda.finger_contacts(held)):
-            low = hand - [0.0, 0.0, drop]
-            if self.panda.reach(low, yaw, self.panda.arm_q()).ok:
-                # straight down, smoothly (a sudden jerk shakes light objects loose), and stop
-                # if the object slips out: the hand must not come down on it in the bin
-                for frame in self._line(hand, low, yaw, 0.0, c.speed_m_s, smooth=True):
-                    yield frame
-                    if self._held is None and not self.panda.finger_contacts(held):
-                        break
+        if lower is not None and lower.ok and (self._held is not None
+                                               or self.panda.finger_contacts(held)):
+            hand, _ = self.panda.grasp_pose()
+            low = np.r_[hand[:2], lower.target[2]]
+            yaw = self._hand_yaw()
+            # straight down, smoothly (a sudden jerk shakes light objects loose); stop when it
+            # touches something, or slips out (the hand must not come down on it in the bin)
+            for frame in self._line(hand, low, yaw, 0.0, c.speed_m_s, smooth=True):
+                yield frame
+                if self._held is None and not self.panda.finger_contacts(held):
+                    break
+                if any(cp[2] != self.panda.body for cp in p.getContactPoints(
+                        bodyA=held, physicsClientId=self.client)):
+                    break
         # a little wider than the object: fully open fingers would catch on the bin's walls
         release = min(self.panda.opening() + RELEASE_GAP_M, 2 * c.stroke_m)
         # Soft finger contacts (the URDF's) keep a squeezed object stuck to one finger as the

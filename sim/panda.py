@@ -78,6 +78,7 @@ class Reach:
     position_error_m: float
     angle_error_rad: float
     yaw: float = 0.0  # the closing direction reached (the asked one, or it plus a half turn)
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the asked grasp-target position
 
     @property
     def ok(self) -> bool:
@@ -198,7 +199,7 @@ class Panda:
         approach = math.acos(float(np.clip(want[:, 2] @ have[:, 2], -1, 1)))
         closing = math.acos(float(np.clip(abs(want[:, 1] @ have[:, 1]), 0, 1)))
         return Reach(q, float(np.linalg.norm(got - np.asarray(position))), max(approach, closing),
-                     yaw)
+                     yaw, tuple(float(v) for v in position))
 
     def best_reach(self, position: np.ndarray, yaw: float, seed: tuple[float, ...] | None = None
                    ) -> Reach:
