@@ -37,6 +37,8 @@ BIN_HEAP_Z = 0.1  # an object whose centre is lower than this over the bin is in
 RELEASE_GAP_M = 0.04  # the fingers open this much wider than the object to let it go
 RIDE_ALONG_M = 0.03  # another object that rose this much was lifted with the target
 SETTLE_CHECK_STEPS = 8  # how often a move checks whether the joints arrived
+LIFT_MIN_M = 0.12  # the target is lifted at least this much before it travels
+CLEARANCE_M = 0.05  # a carried object's bottom passes this high over the pile
 MAX_CANDIDATES = 60  # candidate grasps looked at per pick
 
 
@@ -388,7 +390,7 @@ class ArmRun:
                 if o.id not in self.removed and o.id not in self.lost]
 
     def _reaches(self, grasp: GraspPose, solids: list[int] | None = None,
-                 hang_m: float | None = None
+                 hang_m: float | None = None, carry_z: float | None = None
                  ) -> tuple[dict[str, Reach], dict[str, np.ndarray], str]:
         """IK for the grasp, the approach above it, the carry height and the bin, stopping at
         the first pose out of reach — or, with ``solids``, where the open hand would cut into
@@ -399,8 +401,9 @@ class ArmRun:
         reach while a held object is constrained to the hand upsets the constraint solver."""
         c = self.config
         target = np.asarray(grasp.position, dtype=float)
+        carry_z = c.carry_z if carry_z is None else carry_z
         points = {"grasp": target, "approach": target + [0.0, 0.0, c.approach_m],
-                  "carry": np.r_[target[:2], c.carry_z], "bin": np.r_[self.bin_centre, c.carry_z]}
+                  "carry": np.r_[target[:2], carry_z], "bin": np.r_[self.bin_centre, carry_z]}
         reaches = {"grasp": self.panda.best_reach(target, grasp.yaw)}
         yaw = reaches["grasp"].yaw
         for name in ("grasp", "approach", "carry", "bin"):
@@ -415,17 +418,19 @@ class ArmRun:
                 return reaches, points, f"the open hand would cut into an object at the {name}"
         if hang_m is not None:  # where to let go: the object just above the bin's floor
             points["lower"] = np.r_[self.bin_centre, c.bin_floor_z + c.release_gap_m + hang_m]
-            if points["lower"][2] < c.carry_z - 0.01:
+            if points["lower"][2] < carry_z - 0.01:
                 reaches["lower"] = self.panda.reach(points["lower"], reaches["bin"].yaw,
                                                     reaches["bin"].q)
         return reaches, points, ""
 
-    def _grasp_and_lift(self, grasp: GraspPose, yaw: float, held: int) -> Iterator[ArmFrame]:
+    def _grasp_and_lift(self, grasp: GraspPose, reaches: dict[str, Reach], held: int
+                        ) -> Iterator[ArmFrame]:
         """From above the grasp: down (slowly at the end), close, hold ``held`` if both fingers
         are on it, lift to the carry height."""
         c = self.config
         target = np.asarray(grasp.position, dtype=float)
-        above, near = np.r_[target[:2], c.carry_z], target + [0.0, 0.0, c.approach_m]
+        above, near = np.asarray(reaches["carry"].target), target + [0.0, 0.0, c.approach_m]
+        yaw = reaches["grasp"].yaw
         self._phase = "descend"
         yield from self._line(above, near, yaw, grasp.opening, c.speed_m_s)
         yield from self._line(near, target, yaw, grasp.opening, c.slow_speed_m_s)
@@ -484,7 +489,7 @@ class ArmRun:
         try:
             self.panda.reset(reaches["carry"].q, grasp.opening)
             before = self._poses()
-            for _ in self._grasp_and_lift(grasp, reaches["grasp"].yaw, obj.body):
+            for _ in self._grasp_and_lift(grasp, reaches, obj.body):
                 pass
             for _ in self._steps(int(0.25 / TIME_STEP)):  # hold: does it stay, do others fall?
                 pass
@@ -516,6 +521,12 @@ class ArmRun:
     def _solids(self) -> list[int]:
         return [self.world.table, *(self.world.object(i).body for i in self._on_table())]
 
+    def _carry_height(self, grasp: GraspPose, hang_m: float, top_z: float) -> float:
+        """The grasp target's height while travelling: ``carry_z``, or higher so that the
+        object comes well up and its bottom clears the highest object left on the table."""
+        return max(self.config.carry_z, grasp.position[2] + LIFT_MIN_M,
+                   top_z + hang_m + CLEARANCE_M)
+
     def _choose(self, object_id: int, candidates: list[GraspPose]
                 ) -> tuple[GraspPose, dict[str, Reach]] | str:
         """The first candidate the arm reaches without the open hand cutting into anything and
@@ -527,9 +538,12 @@ class ArmRun:
         self._rejected = []
         solids = self._solids()
         bottom = p.getAABB(self.world.object(object_id).body, physicsClientId=self.client)[0][2]
+        top = max((p.getAABB(self.world.object(i).body, physicsClientId=self.client)[1][2]
+                   for i in self._on_table() if i != object_id), default=0.0)
         for grasp in candidates[:MAX_CANDIDATES]:
             hang = max(grasp.position[2] - float(bottom), 0.0)
-            reaches, points, why = self._reaches(grasp, solids, hang)
+            reaches, points, why = self._reaches(grasp, solids, hang,
+                                                 self._carry_height(grasp, hang, top))
             if why in points:  # out of reach
                 self._rejected.append(f"{grasp.source}: {why} pose out of reach")
                 if not unreachable:
@@ -554,8 +568,9 @@ class ArmRun:
                 return grasp, reaches
             self._rejected.append(f"{grasp.source}: {why}")
         if rehearsed is None and reachable is not None:
-            reaches, _, why = self._reaches(reachable, None,
-                                            max(reachable.position[2] - float(bottom), 0.0))
+            hang = max(reachable.position[2] - float(bottom), 0.0)
+            reaches, _, why = self._reaches(reachable, None, hang,
+                                            self._carry_height(reachable, hang, top))
             if not why:
                 rehearsed = reachable, reaches
         return rehearsed or unreachable or "no candidate grasp can be reached"
@@ -593,11 +608,12 @@ class ArmRun:
         before = self._poses()
         hand, _ = self.panda.grasp_pose()
         self._phase = "approach"
-        if hand[2] < c.carry_z - 0.01:  # straight up first, out of the bin (fingers as they are)
-            yield from self._line(hand, np.r_[hand[:2], c.carry_z], self._hand_yaw(),
+        travel_z = reaches["carry"].target[2]
+        if hand[2] < travel_z - 0.01:  # straight up first, out of the bin (fingers as they are)
+            yield from self._line(hand, np.r_[hand[:2], travel_z], self._hand_yaw(),
                                   min(self.panda.opening(), grasp.opening), c.speed_m_s)
         yield from self._joint_move(reaches["carry"].q, grasp.opening)
-        yield from self._grasp_and_lift(grasp, yaw, obj.body)
+        yield from self._grasp_and_lift(grasp, reaches, obj.body)
         lifted_pose = self._poses()
         rise = {i: lifted_pose[i][0][2] - before[i][0][2] for i in before}
         lifted = rise[object_id] > LIFTED_M and (self._held is not None
