@@ -257,17 +257,20 @@ def _cmd_bench_sequence(args: argparse.Namespace) -> int:
     from annotator.atomic import write_json_atomic
     from sim.sequence_bench import bench_sequence, table
 
-    orders = None
-    if args.order == "predicted":
-        from .predicted_order import predicted_orders
+    from sim.arm import ArmConfig
 
-        orders = predicted_orders(args.data, limit=args.limit)
-    if args.grasps == "predicted":
-        print("stacklens bench-sequence: --grasps predicted needs a grasp model in "
-              "models.Pipeline; none is bundled yet (use analytic or labels)", file=sys.stderr)
-        return 2
+    orders = grasp_sets = None
+    if "predicted" in (args.order, args.grasps):  # one pass of the bundled models for both
+        from .predicted_order import predicted_plans
+
+        orders, grasp_sets = predicted_plans(args.data, limit=args.limit,
+                                             grasps=args.grasps == "predicted",
+                                             max_opening=2 * ArmConfig().stroke_m)
+        orders = orders if args.order == "predicted" else None
+        grasp_sets = grasp_sets or None
     result = bench_sequence(args.data, args.order, args.grasps, workers=args.workers,
-                            seed=args.seed, orders=orders, limit=args.limit)
+                            seed=args.seed, orders=orders, limit=args.limit,
+                            grasp_sets=grasp_sets)
     print(table(result))
     if args.json:
         write_json_atomic(args.json, result)

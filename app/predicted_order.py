@@ -56,6 +56,68 @@ def predicted_order(prediction: Prediction, labels: Labels) -> PredictedOrder:
     return PredictedOrder(order + missed, missed)
 
 
+def predicted_grasps(prediction: Prediction, labels: Labels, scene, max_opening: float
+                     ) -> dict:
+    """Labelled object id → the grasp network's best grasp on it as a top-down 3D grasp for
+    the arm (``sim.grasp_poses.GraspPose``, source "predicted"): its rectangle lifted with the
+    scene's depth and camera, like a labelled rectangle. Objects the detector or the grasp
+    network missed are left out (the arm then plans an analytic grasp on them)."""
+    from dataclasses import replace
+
+    from sim.grasp_poses import lift_rectangle
+
+    mapping = detection_to_label(prediction, labels)
+    depth = scene.depth_m()
+    out = {}
+    for det_id, grasps in (prediction.grasps or {}).items():
+        label_id = mapping.get(det_id)
+        if label_id is None or label_id in out:
+            continue
+        for g in grasps:
+            pose = lift_rectangle(g.rect, depth, scene.camera, max_opening)
+            if pose is not None:
+                out[label_id] = replace(pose, source="predicted")
+                break
+    return out
+
+
+def predicted_plans(data, limit: int | None = None, grasps: bool = False,
+                    max_opening: float = 0.3, progress: bool = True
+                    ) -> tuple[dict[str, list[int]], dict[str, dict]]:
+    """(scene key → predicted order, scene key → predicted grasps) for a folder, with the
+    bundled models and, with ``grasps``, the bundled grasp network
+    (``models.Pipeline(grasps="grconvnet")``)."""
+    from models.pipeline import Pipeline
+
+    pipeline = Pipeline(grasps="grconvnet") if grasps else Pipeline()
+    orders: dict[str, list[int]] = {}
+    grasp_sets: dict[str, dict] = {}
+
+    def each(key, scene, labels, prediction):
+        orders[key] = predicted_order(prediction, labels).order
+        if grasps:
+            grasp_sets[key] = predicted_grasps(prediction, labels, scene, max_opening)
+
+    _predict_folder(data, limit, pipeline, progress, each)
+    return orders, grasp_sets
+
+
+def _predict_folder(data, limit, pipeline, progress, each) -> None:
+    import sys
+
+    import torch
+    from tqdm import tqdm
+
+    from annotator import Store
+
+    torch.set_num_threads(1)
+    store = Store(data)
+    keys = store.keys()[:limit] if limit else store.keys()
+    for key in tqdm(keys, desc="predict", unit="scene", disable=not progress, file=sys.stderr):
+        scene, labels = store.load(key)
+        each(key, scene, labels, pipeline.predict(scene))
+
+
 def predicted_orders(data, limit: int | None = None, pipeline=None, progress: bool = True
                      ) -> dict[str, list[int]]:
     """Scene key → the predicted order (labelled ids) of every scene of a folder, with the

@@ -142,7 +142,7 @@ def _local_grasp(points: np.ndarray, centre: np.ndarray, yaw: float, max_opening
     the closing direction there, height from the local top (a tilted or stepped object's top is
     not its highest point)."""
     closing = np.array([math.cos(yaw), math.sin(yaw)])
-    strip = _strip(points, centre, closing, max_opening / 2)
+    strip = _strip(points, centre, closing, math.inf)  # all of the object between the pads
     if len(strip) < 3:
         return None
     width = 2 * float(np.max(np.abs((strip[:, :2] - centre) @ closing)))

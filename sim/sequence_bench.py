@@ -13,7 +13,7 @@ import time
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +22,7 @@ from tqdm import tqdm
 from annotator import Store
 
 from .arm import ArmConfig
+from .grasp_poses import GraspPose
 from .scene_world import PreviewUnavailable
 from .sequence import make_plan, start_run
 
@@ -39,6 +40,7 @@ class SceneRecord:
     sim_seconds: float
     wall_seconds: float
     error: str = ""  # the scene could not be simulated (it then counts as not safe)
+    grasp_sources: dict[str, int] = field(default_factory=dict)  # executed picks by source
 
 
 _CLIENT: int | None = None
@@ -53,27 +55,37 @@ def _client() -> int:
     return _CLIENT
 
 
-def run_one(root: str, key: str, order: str | Sequence[int], grasps: str, seed: int
-            ) -> SceneRecord:
-    """Clear one scene headless (in this process's client)."""
+def run_one(root: str, key: str, order: str | Sequence[int], grasps: str, seed: int,
+            fixed_grasps: Mapping[int, GraspPose] | None = None) -> SceneRecord:
+    """Clear one scene headless (in this process's client). ``fixed_grasps``: the predicted
+    grasps of the scene (labelled object id → grasp) for ``grasps="predicted"``."""
     t0 = time.perf_counter()
     scene, labels = Store(root).load(key)
     n = len(labels.objects)
     try:
-        plan = make_plan(scene, labels, order, grasps, seed)
+        plan = make_plan(scene, labels, order, grasps, seed,
+                         predicted_grasps=fixed_grasps if grasps == "predicted" else None)
         summary = start_run(_client(), scene, labels, plan, ArmConfig()).run()
     except PreviewUnavailable as exc:
         return SceneRecord(key, n, [], False, 0, 0, 0, 0.0, 0.0, time.perf_counter() - t0,
                            str(exc))
+    sources: dict[str, int] = defaultdict(int)
+    for o in summary.outcomes:
+        if o.grasp is not None and o.status not in ("unreachable", "no grasp"):
+            sources[o.grasp.source.split()[0]] += 1
     return SceneRecord(key, n, plan.order, summary.safe, summary.grasp_attempts,
                        summary.grasp_successes, summary.objects_removed,
                        summary.mean_disturbance_m, summary.sim_seconds,
-                       time.perf_counter() - t0)
+                       time.perf_counter() - t0, grasp_sources=dict(sorted(sources.items())))
 
 
 def _metrics(records: Sequence[SceneRecord]) -> dict:
     attempts = sum(r.grasp_attempts for r in records)
     objects = sum(r.n_objects for r in records)
+    sources: dict[str, int] = defaultdict(int)
+    for r in records:
+        for k, v in r.grasp_sources.items():
+            sources[k] += v
     return {
         "safe_rate": float(np.mean([r.safe for r in records])) if records else 0.0,
         "grasp_success": sum(r.grasp_successes for r in records) / attempts if attempts else 0.0,
@@ -81,6 +93,7 @@ def _metrics(records: Sequence[SceneRecord]) -> dict:
         "mean_disturbance_m": float(np.mean([r.mean_disturbance_m for r in records]))
         if records else 0.0,
         "n": len(records),
+        "grasp_sources": dict(sorted(sources.items())),  # executed picks by grasp source
     }
 
 
@@ -95,17 +108,22 @@ def summarise(records: Sequence[SceneRecord]) -> dict:
 
 def bench_sequence(data: Path, order: str, grasps: str = "analytic", workers: int = 1,
                    seed: int = 0, orders: Mapping[str, Sequence[int]] | None = None,
-                   limit: int | None = None, progress: bool = True) -> dict:
+                   limit: int | None = None, progress: bool = True,
+                   grasp_sets: Mapping[str, Mapping[int, GraspPose]] | None = None) -> dict:
     """Run the arm on every scene of ``data``. ``order`` names the order; for ``predicted``
-    the caller passes ``orders`` (scene key → object ids), computed by a model."""
+    the caller passes ``orders`` (scene key → object ids), computed by a model; for
+    ``grasps="predicted"`` it passes ``grasp_sets`` (scene key → object id → grasp)."""
     if workers < 1:
         raise ValueError(f"workers must be ≥ 1, got {workers}")
     store = Store(data)
     keys = store.keys()[:limit] if limit else store.keys()
     if order == "predicted" and orders is None:
         raise ValueError("order 'predicted' needs the model's orders (scene key → object ids)")
-    jobs = [(str(store.root), k, list(orders[k]) if orders is not None else order, grasps, seed)
-            for k in keys]
+    if grasps == "predicted" and grasp_sets is None:
+        raise ValueError("grasps 'predicted' need the model's grasps (scene key → object id → "
+                         "grasp)")
+    jobs = [(str(store.root), k, list(orders[k]) if orders is not None else order, grasps, seed,
+             dict(grasp_sets.get(k, {})) if grasp_sets is not None else None) for k in keys]
     t0 = time.perf_counter()
     bar = tqdm(total=len(jobs), desc=f"bench-sequence {order}", unit="scene",
                disable=not progress)

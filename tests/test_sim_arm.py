@@ -135,7 +135,7 @@ def test_benchmark_json_on_a_tiny_folder(tmp_path):
     result = bench_sequence(tmp_path, "labels", "analytic", progress=False)
     json.dumps(result)  # plain JSON
     assert set(result["overall"]) == {"safe_rate", "grasp_success", "objects_removed",
-                                      "mean_disturbance_m", "n"}
+                                      "mean_disturbance_m", "n", "grasp_sources"}
     assert result["overall"]["n"] == 2 and set(result["by_objects"]) == {"2"}
     assert [s["key"] for s in result["scenes"]] == ["val-s1-00000", "val-s1-00003"]
     assert "| all | 2 |" in table(result)
@@ -147,3 +147,70 @@ def test_benchmark_json_on_a_tiny_folder(tmp_path):
 def test_predicted_order_needs_orders(tmp_path):
     with pytest.raises(ValueError, match="predicted"):
         bench_sequence(tmp_path, "predicted")
+
+
+# -- grasp reliability (rehearsed candidates, holding, the bin, the floor) -----------------------
+def test_grasp_candidates_start_across_the_narrow_side_and_follow_the_local_top():
+    from sim.grasp_poses import top_grasp_candidates
+
+    rng = np.random.default_rng(2)
+    pts = rng.uniform([-0.10, -0.03, 0.0], [0.10, 0.03, 0.05], size=(800, 3))
+    first, *rest = top_grasp_candidates(pts, max_opening=0.3)
+    assert abs(math.remainder(first.yaw - math.pi / 2, math.pi)) < 0.05
+    assert len(rest) > 10 and len({(g.position, g.yaw, g.opening) for g in rest}) == len(rest)
+    # a plank tilted along its length: a grasp shifted to its low end goes lower
+    tilted = pts.copy()
+    tilted[:, 2] += 0.3 * (tilted[:, 0] + 0.10)
+    low_end = [g for g in top_grasp_candidates(tilted, 0.3) if g.position[0] < -0.03]
+    assert low_end and min(g.position[2] for g in low_end) < first.position[2] + 0.02
+    wide = rng.uniform([-0.2, -0.2, 0.0], [0.2, 0.2, 0.02], size=(800, 3))
+    assert {g.source for g in top_grasp_candidates(wide, 0.3)} == {"analytic rim"}
+
+
+def test_hand_yaw_reads_back_the_commanded_closing_direction(client):
+    scene_world = two_box_stack(client)
+    run = _run(scene_world, [2, 1])
+    for yaw in (0.3, 1.2, -1.0):
+        r = run.panda.best_reach(np.array([0.0, 0.0, 0.2]), yaw)
+        run.panda.reset(r.q, 0.1)
+        assert abs(math.remainder(run._hand_yaw() - r.yaw, 2 * math.pi)) < 0.05
+
+
+def test_a_grasp_that_fails_its_rehearsal_is_replaced(client):
+    """A passed-in grasp far beside the box misses in the rehearsal: the arm executes the next
+    candidate (the analytic one) instead, and says why the first was rejected."""
+    from sim.grasp_poses import GraspPose
+
+    scene_world = two_box_stack(client)
+    cfg = ArmConfig()
+    beside = GraspPose((0.0, 0.15, 0.02), 0.0, 0.08, "predicted")
+    run = ArmRun(scene_world, [2, 1], {2: beside}, cfg,
+                 plan=lambda w, i: analytic_plan(w, i, 2 * cfg.stroke_m))
+    summary = run.run()
+    first = summary.outcomes[0]
+    assert first.safe and first.grasp.source == "analytic"
+    assert first.rejected and first.rejected[0].startswith("predicted")
+    assert summary.safe
+
+
+def test_a_good_passed_in_grasp_is_executed(client):
+    from sim.grasp_poses import GraspPose
+
+    scene_world = two_box_stack(client)
+    top = GraspPose((0.0, 0.0, 0.06 + 0.03), math.pi / 2, 0.08, "predicted")
+    cfg = ArmConfig()
+    summary = ArmRun(scene_world, [2, 1], {2: top}, cfg,
+                     plan=lambda w, i: analytic_plan(w, i, 2 * cfg.stroke_m)).run()
+    assert summary.outcomes[0].grasp.source == "predicted" and summary.outcomes[0].safe
+
+
+def test_objects_land_in_the_bin_and_fallen_ones_stop_on_the_floor(client):
+    scene_world = two_box_stack(client)
+    run = _run(scene_world, [2, 1])
+    summary = run.run()
+    assert all(o.in_bin for o in summary.outcomes)
+    box = scene_world.object(1).body
+    p.resetBasePositionAndOrientation(box, [0.0, 0.6, 0.1], [0, 0, 0, 1], physicsClientId=client)
+    world.step(client, 480)  # beside the table and the bin: it falls to the floor and stays
+    z = p.getBasePositionAndOrientation(box, physicsClientId=client)[0][2]
+    assert run.config.floor_z < z < run.config.floor_z + 0.06
