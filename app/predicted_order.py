@@ -144,20 +144,40 @@ def predicted_orders(data, limit: int | None = None, pipeline=None, progress: bo
 
 _PIPELINE = None
 _PIPELINE_LOCK = threading.Lock()
+_LAST: tuple | None = None  # (scene folder, Prediction): order and grasps come from one pass
+
+
+def _shared_prediction(scene) -> Prediction:
+    """The bundled models' prediction for ``scene`` (with the bundled grasp network), loading
+    them once per process on first use; all tabs share them."""
+    global _PIPELINE, _LAST
+    with _PIPELINE_LOCK:
+        key = str(getattr(scene, "root", scene.id))
+        if _LAST is not None and _LAST[0] == key:
+            return _LAST[1]
+        if _PIPELINE is None:
+            from models.pipeline import Pipeline
+
+            _PIPELINE = Pipeline(grasps="grconvnet")
+        prediction = _PIPELINE.predict(scene)
+        _LAST = (key, prediction)
+        return prediction
 
 
 def shared_order_predictor():
-    """A function (scene, labels) → predicted order in labelled ids, loading the bundled models
-    (``models.Pipeline()``) once per process on first use; all tabs share them."""
+    """A function (scene, labels) → predicted order in labelled ids (the bundled models)."""
 
     def predict(scene, labels) -> list[int]:
-        global _PIPELINE
-        with _PIPELINE_LOCK:
-            if _PIPELINE is None:
-                from models.pipeline import Pipeline
+        return predicted_order(_shared_prediction(scene), labels).order
 
-                _PIPELINE = Pipeline()
-            prediction = _PIPELINE.predict(scene)
-        return predicted_order(prediction, labels).order
+    return predict
+
+
+def shared_grasp_predictor():
+    """A function (scene, labels, max opening) → labelled object id → predicted top-down grasp
+    (the bundled grasp network, see ``predicted_grasps``)."""
+
+    def predict(scene, labels, max_opening: float) -> dict:
+        return predicted_grasps(_shared_prediction(scene), labels, scene, max_opening)
 
     return predict

@@ -30,7 +30,8 @@ log = logging.getLogger(__name__)
 
 ORDER_LABELS = {"Labelled relations": "labels", "Model prediction": "predicted",
                 "Random": "random", "Reverse": "reverse"}
-GRASP_LABELS = {"Analytic (top grasp on points)": "analytic", "Labelled rectangles": "labels"}
+GRASP_LABELS = {"Analytic (top grasp on points)": "analytic", "Labelled rectangles": "labels",
+                "Grasp network (GR-ConvNet)": "predicted"}
 PLAY, PAUSE, STEP, RESET = "▶ Play", "Pause", "Step", "↺ Reset"  # glyphs every font has
 MAX_DRAW_FPS = 30.0
 
@@ -70,7 +71,8 @@ class RobotController:
     def __init__(self, client: viser.ClientHandle, store: Store, panel: RobotPanel,
                  show_scene_layers: Callable[[bool], None] | None = None,
                  predict_order: Callable[[Scene, Labels], list[int]] | None = None,
-                 config: ArmConfig = ArmConfig()) -> None:
+                 config: ArmConfig = ArmConfig(),
+                 predict_grasps: Callable[[Scene, Labels, float], dict] | None = None) -> None:
         self.client = client
         self.store = store
         self.panel = panel
@@ -78,6 +80,7 @@ class RobotController:
         self.config = config
         self._show_scene_layers = show_scene_layers or (lambda visible: None)
         self._predict_order = predict_order
+        self._predict_grasps = predict_grasps
         self.key: str | None = None
         self.state = "idle"
         self.message = ""
@@ -124,7 +127,7 @@ class RobotController:
                 scene, labels = self.store.load(self.key)
                 order = self._order(scene, labels)
                 plan = make_plan(scene, labels, order, self.options.grasps, seed=0,
-                                 config=self.config)
+                                 predicted_grasps=self._grasps(scene, labels), config=self.config)
                 if self._pb is None:
                     self._pb = p.connect(p.DIRECT)
                 self.run = start_run(self._pb, scene, labels, plan, self.config)
@@ -273,6 +276,13 @@ class RobotController:
         if self._predict_order is None:
             raise PreviewUnavailable("no relation model is available for a predicted order")
         return self._predict_order(scene, labels)
+
+    def _grasps(self, scene: Scene, labels: Labels) -> dict | None:
+        if self.options.grasps != "predicted":
+            return None
+        if self._predict_grasps is None:
+            raise PreviewUnavailable("no grasp network is available for predicted grasps")
+        return self._predict_grasps(scene, labels, 2 * self.config.stroke_m)
 
     def _order_name(self) -> str:
         return next(k for k, v in ORDER_LABELS.items() if v == self.options.order)

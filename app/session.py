@@ -24,7 +24,7 @@ from .layers_panel import COLOR_MODE_LABELS, LayersPanel
 from .evaluate_panel import EvaluatePanel, EvaluateTab
 from .model_assist import AssistPanel, ModelAssist
 from .model_panel import DIFF, ModelPanel, ModelServices, ModelTab
-from .predicted_order import shared_order_predictor
+from .predicted_order import shared_grasp_predictor, shared_order_predictor
 from .scene_cache import SceneCache
 from .scene_layers import LayerState, SceneLayers
 from .scene_view import Framing, FrustumView, same_viewpoint
@@ -87,7 +87,8 @@ class ClientSession:
             self.annotate = AnnotatePanel(client, self.editors, cache, self.layers, self.images,
                                           on_view=self._labels_changed)
         self.robot = RobotController(client, store, robot_panel, self._show_scene_for_robot,
-                                     shared_order_predictor())
+                                     shared_order_predictor(),
+                                     predict_grasps=shared_grasp_predictor())
         self._wire()
 
     # -- commands (also the programmatic API used by tests and the benchmark) ----------------

@@ -130,3 +130,24 @@ def test_finished_run_downloads_as_viser_and_gif(tab):
     assert len(recording) > 10_000  # the Panda's meshes and the poses of every frame
     gif = robot.gif()
     assert gif[:6] == b"GIF89a"
+
+
+def test_predicted_grasps_from_the_grasp_network(tab):
+    """Grasps "Grasp network": the bundled GR-ConvNet's rectangles become the arm's first
+    choice per object (each rehearsed; one that fails falls back to an analytic grasp)."""
+    from app.robot_panel import GRASP_LABELS
+
+    _, session = tab
+    session.show("a-generated")
+    robot = session.robot
+    _fast(robot)
+    robot.options.grasps = GRASP_LABELS["Grasp network (GR-ConvNet)"]
+    try:
+        assert robot.reset(), robot.panel.status.content
+        assert any(g.source == "predicted" for g in robot.run.grasps.values())
+        robot.play()
+        assert robot.wait() == "done"
+        assert len(robot.outcomes) == 2
+        assert all(o.grasp is not None for o in robot.outcomes)
+    finally:
+        robot.options.grasps = "analytic"
