@@ -1,10 +1,13 @@
 """The arm executor: a Panda clears a scene's objects in a given order, step by step.
 
-For each object: plan a top-down grasp and check by IK that the arm reaches it; go up, over,
-and straight down with the gripper open; close; lift; carry to the bin beside the table;
-release. Then judge the pick: was the target lifted alone, did it land in the bin, and how far
-did every other object on the table move (more than 2 cm or 10° is a disturbance; toppled;
-fallen off the table).
+For each object: take the candidate top-down grasps (a passed-in one first, then the planner's)
+and choose the first the arm reaches without the open hand cutting into anything and whose
+*rehearsal* — descend, close, lift and carry, simulated from a saved state that is restored
+afterwards — holds the target alone; go up, over, and straight down with the gripper open;
+close (a target both fingers touch is held by a friction-capped constraint); lift above the
+pile; carry to the bin beside the table; lower it in and release. Then judge the pick: was
+the target lifted alone, did it land in the bin, and how far did every other object on the
+table move (more than 2 cm or 10° is a disturbance; toppled; fallen off the table).
 
 ``ArmRun.frames()`` is a generator of ``ArmFrame`` (joint angles by URDF name, object poses,
 the phase, and on the last frame of a pick its ``PickOutcome``), so a viewer can mirror the
