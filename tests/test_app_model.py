@@ -87,7 +87,8 @@ def _notification(probe: ViserProbe, start: int):
 
 def test_catalog_lists_bundled_and_extra_models(app: StackLensApp):
     catalog = app.models.catalog
-    assert [e.name for e in catalog.detectors][:2] == ["GT boxes", "detector (bundled)"]
+    assert [e.name for e in catalog.detectors][:3] == [
+        "GT boxes", "depth segments + classifier (bundled)", "detector (bundled)"]
     assert {"GSAGED (bundled)", "GVMRN (bundled)", "VMRN (bundled)", "geometric"} <= \
         {e.name for e in catalog.relations}
     assert "three-classes.pt" in [e.name for e in catalog.detectors]
