@@ -28,9 +28,18 @@ def train(args: argparse.Namespace, command: str) -> int:
                              seed=args.seed, widths=tuple(args.widths),
                              data=",".join(str(d) for d in data), command=command,
                              limit_minutes=args.limit_minutes, batch_size=args.batch_size,
-                             max_steps=args.max_steps, init=args.init)
+                             max_steps=args.max_steps, init=args.init,
+                             pos_weight=args.pos_weight)
     print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} min, "
           f"final loss {report.final_loss:.4f}")
+    if args.val and KINDS[args.what] == "areas":
+        from models.shape_train import calibrate_areas_checkpoint
+
+        val = args.val if isinstance(args.val, list) else [args.val]
+        row = calibrate_areas_checkpoint(args.out, _examples(val, None),
+                                         ",".join(str(d) for d in val))
+        print(f"contact threshold {row['threshold']} chosen on {', '.join(map(str, val))}: "
+              f"IoU {row['iou']}, precision {row['precision']}, recall {row['recall']}")
     return 0
 
 
@@ -56,7 +65,8 @@ def evaluate(args: argparse.Namespace) -> int:
         if args.completed:
             chain = load_shape_net(args.completion or bundled("completion"), "completion")[0]
         metrics = evaluate_areas(net, examples, chain)
-        print(f"grasp areas on {metrics['n']} objects ({metrics.get('input')} input): IoU "
+        print(f"grasp areas on {metrics['n']} objects ({metrics.get('input')} input, threshold "
+              f"{metrics.get('threshold')}): IoU "
               f"{metrics['iou']}, precision {metrics['precision']}, recall {metrics['recall']}, "
               f"{metrics['ms_per_object']} ms/object")
     metrics["data"] = [str(d) for d in data]
@@ -80,6 +90,11 @@ def add_train_options(p: argparse.ArgumentParser) -> None:
                    help="shape/areas: start from this checkpoint's weights (and its widths)")
     p.add_argument("--max-steps", type=int, default=None,
                    help="shape/areas: stop after this many optimiser steps in all")
+    p.add_argument("--pos-weight", type=float, default=None,
+                   help="shape/areas: BCE weight of positives (default 2 shape, 3 areas)")
+    p.add_argument("--val", type=Path, nargs="+", default=None,
+                   help="areas: validation folder(s) on which the contact threshold is chosen "
+                        "after training (stored in the checkpoint; default 0.5)")
 
 
 def add_eval_options(p: argparse.ArgumentParser) -> None:

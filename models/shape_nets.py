@@ -54,7 +54,9 @@ class BNSC(nn.Module):
 @dataclass(frozen=True)
 class ShapeNetConfig:
     """``kind``: "completion" (BNSC U-Net) or "areas" (OGAG). ``widths``: channels at the
-    full and the half resolution. ``in_channels``: 1 (occupancy)."""
+    full and the half resolution. ``in_channels``: 1 (occupancy). ``threshold``: probability
+    above which a voxel counts as occupied / in contact (0.5, the reference metric's; the areas
+    net's is chosen on a validation set after training, see models.shape_train)."""
 
     kind: str = "completion"
     widths: tuple[int, int] = (16, 32)
@@ -62,6 +64,7 @@ class ShapeNetConfig:
     kernel: int = 4
     in_channels: int = 1
     grid_size: int = 40
+    threshold: float = 0.5
 
     def to_dict(self) -> dict:
         d = asdict(self)

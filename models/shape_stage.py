@@ -35,6 +35,7 @@ class ObjectShape:
     warnings: list[str] = field(default_factory=list)
     error: str | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
+    area_threshold: float = THRESHOLD  # the areas net's, chosen on a validation set
 
     @property
     def completed(self) -> np.ndarray | None:
@@ -42,7 +43,7 @@ class ObjectShape:
 
     @property
     def area(self) -> np.ndarray | None:
-        return None if self.area_prob is None else self.area_prob > THRESHOLD
+        return None if self.area_prob is None else self.area_prob > self.area_threshold
 
     def to_dict(self) -> dict:
         """JSON-ready: voxels as lists of [i, j, k] indices in ``grid``."""
@@ -75,6 +76,12 @@ def load_shape_net(path: Path | str, kind: str) -> tuple[torch.nn.Module, ShapeN
     net = build_shape_net(config)
     load_state_strict(net, ckpt, path)
     return net.eval(), config, ckpt.metadata
+
+
+def area_threshold(net: torch.nn.Module) -> float:
+    """The contact threshold an areas net was calibrated with (0.5 when it was not)."""
+    config = getattr(net, "config", None)
+    return float(getattr(config, "threshold", THRESHOLD))
 
 
 @torch.no_grad()
@@ -123,6 +130,7 @@ class ShapeStage:
             prob = predict_logits(self.areas, completed[None])[0]
             prob[~surface_voxels(completed)] = 0.0  # contacts live on the surface
             shape.area_prob = prob
+            shape.area_threshold = area_threshold(self.areas)
             area = shape.area
             if area.any():
                 shape.grasp_point = grid.voxel_centers(area).mean(axis=0)

@@ -18,13 +18,15 @@ from annotator.atomic import write_bytes_atomic
 from annotator.voxel_grid import surface_voxels
 
 from .shape_nets import ShapeNetConfig, build_shape_net, positive_weighted_bce
-from .shape_stage import THRESHOLD, predict_logits
+from .shape_stage import THRESHOLD, area_threshold, predict_logits
 from .train import TrainReport, _save_final, seed_everything
 
 # Completion: occupied voxels are ~5 % of the grid. Areas: the loss counts surface voxels only
 # (ContactDB's ignore index for the rest), of which ~12 % are contacts here; ContactDB's [1, 10]
 # made every surface voxel a contact, 3 roughly balances the two classes.
 POS_WEIGHT = {"completion": 2.0, "areas": 3.0}
+# Contact thresholds tried on the validation set (the areas net's base rate is well below 0.5).
+THRESHOLD_CANDIDATES = tuple(round(0.05 * k, 2) for k in range(1, 20))
 
 
 @dataclass
@@ -90,9 +92,10 @@ def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int =
                     widths: tuple[int, int] = (8, 16), data: Path | str = "",
                     command: str = "", limit_minutes: float | None = None,
                     augment: bool = True, max_steps: int | None = None,
-                    init: Path | None = None) -> TrainReport:
+                    init: Path | None = None, pos_weight: float | None = None) -> TrainReport:
     """Adam + cosine decay, positive-weighted BCE; mirror flips of the grid's x axis
-    (left–right in the image, which keeps the viewing ray) as augmentation."""
+    (left–right in the image, which keeps the viewing ray) as augmentation. ``pos_weight``:
+    the BCE weight of positives (default POS_WEIGHT[kind])."""
     gen = seed_everything(seed)
     config = ShapeNetConfig(kind=kind, widths=tuple(widths))
     net = build_shape_net(config)
@@ -112,6 +115,7 @@ def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int =
         steps = min(steps, max_steps)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps * epochs)
     history: list[float] = []
+    history_steps: list[float] = []
     t0 = time.perf_counter()
     done = 0
     for epoch in range(epochs):
@@ -129,12 +133,13 @@ def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int =
             if kind == "areas":  # contacts live on the surface: ignore every other voxel
                 mask = torch.from_numpy(np.stack([surface_voxels(g) for g in x[:, 0].numpy() > 0.5]
                                                  ).astype(np.float32))[:, None]
-            loss = positive_weighted_bce(net(x), y, POS_WEIGHT[kind], mask)
+            loss = positive_weighted_bce(net(x), y, pos_weight or POS_WEIGHT[kind], mask)
             opt.zero_grad()
             loss.backward()
             opt.step()
             sched.step()
             running.append(float(loss.detach()))
+            history_steps.append(running[-1])
             bar.set_postfix(loss=f"{np.mean(running[-20:]):.4f}")
             if limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes:
                 break  # out of time: save what was learned so far
@@ -142,7 +147,9 @@ def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int =
         done = epoch + 1
         _save_final(out, "shape", config.to_dict(), net, Path(str(data)), command, seed, history,
                     time.perf_counter() - t0, done, {"n_examples": int(len(x_all)),
-                                                      "widths": list(widths)})
+                                                      "widths": list(config.widths),
+                                                      "pos_weight": pos_weight or POS_WEIGHT[kind],
+                                                      "steps": len(history_steps)})
         if limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes:
             print(f"stopping after epoch {done}: time limit of {limit_minutes} min reached",
                   file=sys.stderr)
@@ -182,31 +189,81 @@ def evaluate_completion(net: torch.nn.Module, examples: ShapeExamples) -> dict:
             "ms_per_object": round(ms, 2)}
 
 
-def area_scores(prob: np.ndarray, shape: np.ndarray, truth: np.ndarray) -> tuple[int, int, int]:
-    """(tp, fp, fn) of contact prediction on the surface voxels of ``shape``."""
-    surface = surface_voxels(shape)
-    pred = (prob > THRESHOLD) & surface
-    gt = truth & surface
+def area_scores(prob: np.ndarray, shape: np.ndarray, truth: np.ndarray,
+                threshold: float = THRESHOLD) -> tuple[int, int, int]:
+    """(tp, fp, fn) of the contacts predicted on the surface voxels of ``shape`` (the net's
+    input) against the true contact region ``truth`` (on the true shape's surface)."""
+    pred = (prob > threshold) & surface_voxels(shape)
+    gt = truth
     return int((pred & gt).sum()), int((pred & ~gt).sum()), int((~pred & gt).sum())
 
 
-def evaluate_areas(net: torch.nn.Module, examples: ShapeExamples,
-                   completion: torch.nn.Module | None = None) -> dict:
-    """IoU, precision, recall of the contact region on the true shape's surface voxels, summed
-    over objects with grasp contacts; the net's input is the true complete shape, or, with
-    ``completion``, the completed partial view (the pipeline's chain)."""
+def _area_probabilities(net: torch.nn.Module, examples: ShapeExamples,
+                        completion: torch.nn.Module | None) -> tuple[np.ndarray, np.ndarray,
+                                                                     np.ndarray, float]:
+    """(input shapes, contact probabilities, true contacts, ms per object) of the objects with
+    grasp contacts; the input is the true shape or, with ``completion``, the completed view."""
     rows = np.flatnonzero(examples.has_contacts)
-    if not len(rows):
-        return {"iou": None, "precision": None, "recall": None, "n": 0, "ms_per_object": None}
     shapes = examples.full[rows]
     if completion is not None:
         shapes = _batched(completion.eval(), examples.partial[rows])[0] > THRESHOLD
     prob, ms = _batched(net.eval(), shapes)
+    return shapes, prob, examples.contacts[rows], ms
+
+
+def _summed_scores(shapes: np.ndarray, prob: np.ndarray, truth: np.ndarray,
+                   threshold: float) -> dict:
     tp = fp = fn = 0
-    for p, s, t in zip(prob, shapes, examples.contacts[rows]):
-        a, b, c = area_scores(p, s, t)
+    for p, s, t in zip(prob, shapes, truth):
+        a, b, c = area_scores(p, s, t, threshold)
         tp, fp, fn = tp + a, fp + b, fn + c
     return {"iou": round(tp / max(1, tp + fp + fn), 4), "precision": round(tp / max(1, tp + fp), 4),
-            "recall": round(tp / max(1, tp + fn), 4), "n": int(len(rows)),
+            "recall": round(tp / max(1, tp + fn), 4)}
+
+
+def evaluate_areas(net: torch.nn.Module, examples: ShapeExamples,
+                   completion: torch.nn.Module | None = None,
+                   threshold: float | None = None) -> dict:
+    """IoU, precision, recall of the contact region on the true shape's surface voxels, summed
+    over objects with grasp contacts; the net's input is the true complete shape, or, with
+    ``completion``, the completed partial view (the pipeline's chain). ``threshold``: default
+    the one the net was calibrated with (see :func:`choose_area_threshold`)."""
+    if not examples.has_contacts.any():
+        return {"iou": None, "precision": None, "recall": None, "n": 0, "ms_per_object": None}
+    threshold = area_threshold(net) if threshold is None else threshold
+    shapes, prob, truth, ms = _area_probabilities(net, examples, completion)
+    scores = _summed_scores(shapes, prob, truth, threshold)
+    surfaces = examples.full[examples.has_contacts]
+    surface_share = float(np.mean([t[surface_voxels(s)].mean() for s, t in zip(surfaces, truth)]))
+    return {**scores, "threshold": threshold, "n": int(len(prob)),
             "input": "completed" if completion is not None else "ground-truth shape",
-            "ms_per_object": round(ms, 2)}
+            "contact_share_of_surface": round(surface_share, 4), "ms_per_object": round(ms, 2)}
+
+
+def choose_area_threshold(net: torch.nn.Module, examples: ShapeExamples,
+                          candidates: tuple[float, ...] = THRESHOLD_CANDIDATES
+                          ) -> tuple[float, list[dict]]:
+    """The contact threshold with the highest summed IoU on ``examples`` (a validation set,
+    true-shape input), and the IoU / precision / recall at every candidate."""
+    if not examples.has_contacts.any():
+        raise ValueError("no validation object has grasp contacts: label grasps first")
+    shapes, prob, truth, _ = _area_probabilities(net, examples, None)
+    curve = [{"threshold": t, **_summed_scores(shapes, prob, truth, t)} for t in candidates]
+    best = max(curve, key=lambda row: row["iou"])
+    return float(best["threshold"]), curve
+
+
+def calibrate_areas_checkpoint(path: Path, examples: ShapeExamples, data: str = "") -> dict:
+    """Choose the areas net's threshold on ``examples`` and store it in the checkpoint's config
+    (with the validation curve in its metadata); returns the chosen row of the curve."""
+    from .checkpoint import load_checkpoint, save_checkpoint
+    from .shape_stage import load_shape_net
+
+    net, _, _ = load_shape_net(path, "areas")
+    threshold, curve = choose_area_threshold(net, examples)
+    ckpt = load_checkpoint(Path(path), "shape")
+    ckpt.config["threshold"] = threshold
+    ckpt.metadata["threshold_choice"] = {"data": data, "n": int(examples.has_contacts.sum()),
+                                         "curve": curve}
+    save_checkpoint(Path(path), ckpt)
+    return next(row for row in curve if row["threshold"] == threshold)

@@ -13,7 +13,8 @@ from models.checkpoint import CheckpointError
 from models.pipeline import Pipeline
 from models.shape_nets import BNSC, ShapeNetConfig, build_shape_net, positive_weighted_bce
 from models.shape_stage import ShapeStage, load_shape_net
-from models.shape_train import (ShapeExamples, area_scores, evaluate_areas, evaluate_completion,
+from models.shape_train import (ShapeExamples, area_scores, calibrate_areas_checkpoint,
+                                choose_area_threshold, evaluate_areas, evaluate_completion,
                                 jaccard, train_shape_net)
 
 TINY = (4, 8)
@@ -116,6 +117,40 @@ def test_area_scores_count_surface_voxels_only():
     tp, fp, fn = area_scores(prob, full, contacts)
     assert (tp, fp, fn) == (100, 0, 100)
     assert surface_voxels(full)[contacts].all()
+
+
+class FixedAreas(torch.nn.Module):
+    """Contact probability 0.32 on the examples' contact voxels, 0.08 elsewhere."""
+
+    def __init__(self, contacts: np.ndarray) -> None:
+        super().__init__()
+        self.contacts = [torch.from_numpy(c) for c in contacts]
+        self.config = ShapeNetConfig(kind="areas", widths=TINY)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # the examples' shapes differ: find which one this input is
+        k = next(i for i, c in enumerate(self.contacts) if bool((x[0, 0] > 0.5)[c].all()))
+        p = torch.where(self.contacts[k], 0.32, 0.08)[None, None]
+        return torch.log(p / (1 - p))
+
+
+def test_threshold_is_chosen_where_the_iou_is_highest(examples):
+    net = FixedAreas(examples.contacts)
+    assert evaluate_areas(net, examples)["iou"] == 0.0  # nothing above the default 0.5
+    threshold, curve = choose_area_threshold(net, examples)
+    assert 0.08 < threshold < 0.32
+    assert max(row["iou"] for row in curve) == 1.0
+    assert evaluate_areas(net, examples, threshold=threshold)["iou"] == 1.0
+
+
+def test_calibrated_threshold_is_stored_and_used(examples, tmp_path: Path):
+    out = tmp_path / "areas.pt"
+    train_shape_net(examples, "areas", out, epochs=1, widths=TINY, batch_size=2, pos_weight=5.0)
+    row = calibrate_areas_checkpoint(out, examples, "val-dir")
+    net, config, meta = load_shape_net(out, "areas")
+    assert config.threshold == row["threshold"] and meta["pos_weight"] == 5.0
+    assert meta["threshold_choice"]["data"] == "val-dir" and len(meta["threshold_choice"]["curve"])
+    assert evaluate_areas(net, examples)["threshold"] == config.threshold
 
 
 def test_examples_round_trip(examples, tmp_path: Path):
