@@ -64,7 +64,7 @@ def evaluate(args: argparse.Namespace) -> int:
         chain = None
         if args.completed:
             chain = load_shape_net(args.completion or bundled("completion"), "completion")[0]
-        metrics = evaluate_areas(net, examples, chain)
+        metrics = evaluate_areas(net, examples, chain, args.threshold)
         print(f"grasp areas on {metrics['n']} objects ({metrics.get('input')} input, threshold "
               f"{metrics.get('threshold')}): IoU "
               f"{metrics['iou']}, precision {metrics['precision']}, recall {metrics['recall']}, "
@@ -105,6 +105,9 @@ def add_eval_options(p: argparse.ArgumentParser) -> None:
                    help="areas: feed the completed partial view instead of the true shape")
     p.add_argument("--completion", type=Path, default=None,
                    help="areas --completed: completion checkpoint (default: bundled)")
+    p.add_argument("--threshold", type=float, default=None,
+                   help="areas: contact threshold (default: the checkpoint's; 0 marks every "
+                        "surface voxel, the trivial baseline)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default 1)")
 
 

@@ -6,8 +6,10 @@ checkpoints, over the labelled objects of the bundled sample scenes (masks from 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -43,16 +45,20 @@ def main() -> None:
                     for o in labels.objects]
     stage.run(*objects[0])  # warm-up
     per_step: dict[str, list[float]] = {}
+    cpu0 = time.process_time()  # the process's own CPU time: robust to a shared machine's load
     for _ in range(args.repeats):
         for object_id, points, T in objects:
             shape = stage.run(object_id, points, T)
             for k, v in shape.timings_ms.items():
                 per_step.setdefault(k, []).append(v)
+    cpu_ms = (time.process_time() - cpu0) * 1e3 / (len(objects) * args.repeats)
     print(describe())
-    print(f"{len(objects)} objects × {args.repeats} repeats, areas model: {areas.exists()}")
+    print(f"{len(objects)} objects × {args.repeats} repeats, areas model: {areas.exists()}, "
+          f"load average {os.getloadavg()[0]:.1f}")
     for k, v in per_step.items():
         print(f"  {k:9s} median {statistics.median(v):7.1f} ms   mean {statistics.mean(v):7.1f} ms"
               f"   p90 {np.percentile(v, 90):7.1f} ms")
+    print(f"  process CPU time per object (all steps, mean) {cpu_ms:.1f} ms")
 
 
 if __name__ == "__main__":

@@ -56,6 +56,8 @@ class ObjectShape:
                           ("grasp_area_voxels", self.area)):
             if vox is not None:
                 out[name] = np.argwhere(vox).tolist()
+        if self.area_prob is not None:
+            out["grasp_area_threshold"] = self.area_threshold
         if self.grasp_point is not None:
             out["grasp_point"] = np.round(self.grasp_point, 5).tolist()
         if self.axes is not None:
