@@ -70,6 +70,39 @@ def test_completed_voxels_and_axes_in_chromium(server_url: str, tmp_path: Path):
         shutil.copyfile(shot, target)
 
 
+def test_predicted_grasp_areas_in_chromium(server_url: str, tmp_path: Path):
+    """Switch on the grasp areas (bundled areas net on the completed shapes) and the PCA axes;
+    the highlighted contact voxels are drawn. ``STACKLENS_AREAS_SCREENSHOT=docs/areas.png``
+    keeps the screenshot."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    shot = tmp_path / "areas.png"
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(server_url)
+            page.get_by_text("Manipulation order:").wait_for(timeout=60_000)
+            _dismiss_webgl_notice(page)
+            page.get_by_text("3D shape").first.click()
+            page.get_by_text("Grasp areas").first.click()
+            page.get_by_text("PCA axes").first.click()
+            page.wait_for_function("() => /lateral|ill-defined/.test(document.body.innerText)",
+                                   timeout=240_000)
+            page.get_by_text("Points").first.click()
+            time.sleep(3)
+            page.screenshot(path=str(shot))
+            body = page.locator("body").inner_text()
+            assert "Traceback" not in body and "no grasp area predicted" not in body
+        finally:
+            browser.close()
+    image = np.asarray(Image.open(shot).convert("RGB"))
+    viewport = image[100:700, 400:850].reshape(-1, 3)
+    assert len(np.unique(viewport // 16, axis=0)) > 10
+    target = os.environ.get("STACKLENS_AREAS_SCREENSHOT")
+    if target:
+        shutil.copyfile(shot, target)
+
+
 def test_grasp_rectangles_and_grippers_in_chromium(server_url: str, tmp_path: Path):
     """Switch on the grippers and the grasp-rectangle image; the predicted top grasps appear.
     ``STACKLENS_GRASP_SCREENSHOT=docs/graspview.png`` keeps the screenshot."""
