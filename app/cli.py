@@ -88,7 +88,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         from models.train_classifier import train_classifier
 
         reports = [train_classifier(args.data, args.out, epochs=args.epochs, seed=args.seed,
-                                    command=_command_line(), limit_minutes=args.limit_minutes)]
+                                    command=_command_line(), limit_minutes=args.limit_minutes,
+                                    balance=args.balance, jitter=args.jitter)]
     elif args.what == "segmenter":
         from models.train_segmenter import train_segmenter
 
@@ -461,6 +462,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--no-depth-geometry", action="store_true",
                    help="relation heads: 2D box geometry only, no 3D descriptors from the depth image")
+    p.add_argument("--balance", type=float, default=0.0,
+                   help="classifier: class weights ∝ (1 / frequency) ** BALANCE (0: none)")
+    p.add_argument("--jitter", type=float, default=0.0,
+                   help="classifier: random zoom and shift of the crops, as a share of the crop")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--limit-minutes", type=float, default=None,

@@ -18,13 +18,9 @@ mkdir -p "$work" "$ck/eval"
 [ -d "$work/test_crowded" ] || $sl generate --out "$work/test_crowded" --n 120 --seed 3 --split test --objects 6 12 --workers 2
 
 $sl train detector --data "$work/train" --out "$ck/detector.pt" --input rgbd --epochs 7 --seed 0 --threads 1
-# The object model: depth segments + crop classifier, trained on the first 821 training scenes
-# (what existed when it was trained; about 35 min on 2 cores).
-if [ ! -d "$work/train821" ]; then
-  mkdir -p "$work/train821"
-  for d in $(ls -d "$work"/train/*/ | sort | head -n 821); do ln -s "$(cd "$d" && pwd)" "$work/train821/"; done
-fi
-$sl train classifier --data "$work/train821" --out "$ck/classifier.pt" --epochs 30 --seed 0 --threads 1
+# The object model: depth segments + crop classifier (about 11 min on 2 idle cores).
+$sl train classifier --data "$work/train" --out "$ck/classifier.pt" --epochs 30 --seed 0 --threads 2 \
+  --balance 0.5 --jitter 0.1
 # the three heads on features pooled once (writes $ck/vmrn.pt, gvmrn.pt, gsaged.pt)
 $sl train relations --data "$work/train" --detector "$ck/detector.pt" --out "$ck" \
   --arch all --epochs 12 --seed 0 --threads 2

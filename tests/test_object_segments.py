@@ -218,6 +218,7 @@ def test_train_classifier_command(tmp_path: Path):
         make_box_scene(tmp_path / "scenes", n_objects=3, scene_id=f"v{k}", camera=cam)
     out = tmp_path / "clf.pt"
     assert main(["train", "classifier", "--data", str(tmp_path / "scenes"), "--out", str(out),
-                 "--epochs", "1", "--threads", "1"]) == 0
+                 "--epochs", "1", "--threads", "1", "--balance", "0.5", "--jitter", "0.1"]) == 0
     ckpt = load_checkpoint(out)
     assert ckpt.kind == "classifier" and ckpt.metadata["epochs"] == 1
+    assert ckpt.metadata["balance"] == 0.5 and ckpt.metadata["jitter"] == 0.1
