@@ -73,6 +73,12 @@ def _command_line() -> str:
 def _cmd_train(args: argparse.Namespace) -> int:
     import torch
 
+    if args.what not in ("relations", "shape", "areas", "classifier"):
+        if len(args.data) > 1:
+            print(f"stacklens train {args.what}: --data takes one folder", file=sys.stderr)
+            return 2
+        args.data = args.data[0]
+
     from models.loading import bundled
     from models.train import train_detector, train_relations
 
@@ -110,9 +116,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
         if len(archs) > 1:
             args.out.mkdir(parents=True, exist_ok=True)
         outs = {a: args.out / f"{a}.pt" if len(archs) > 1 else args.out for a in archs}
+        objects = None if args.objects == "detector" else \
+            (bundled("classifier") if args.objects in (None, "bundled") else Path(args.objects))
         reports = train_relations(args.data, detector, outs, epochs=args.epochs, seed=args.seed,
                                   command=_command_line(), limit_minutes=args.limit_minutes,
-                                  depth_geometry=not args.no_depth_geometry)
+                                  depth_geometry=not args.no_depth_geometry,
+                                  objects_path=objects)
     for report in reports:
         if not report.wrote:  # a torchrun rank > 0: rank 0 saved and reports
             continue
@@ -446,7 +455,9 @@ def build_parser() -> argparse.ArgumentParser:
                                      "network or a 3D shape network on generated scenes")
     p.add_argument("what", choices=("classifier", "segmenter", "detector", "relations", "grasps",
                                     "shape", "areas"))
-    p.add_argument("--data", type=Path, required=True, help="folder of training scenes")
+    p.add_argument("--data", type=Path, required=True, nargs="+",
+                   help="folder of training scenes (classifier, relations, shape, areas: one or "
+                        "more, e.g. 2–5 and 6–12 object scenes)")
     p.add_argument("--out", type=Path, required=True, help="checkpoint to write")
     p.add_argument("--arch", choices=("vmrn", "gvmrn", "gsaged", "all", "grconvnet", "ggcnn"),
                    default=None,
@@ -459,6 +470,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--input", choices=("rgb", "rgbd"), default="rgb", help="detector input")
     p.add_argument("--detector", type=Path, default=None,
                    help="detector whose features the relation head pools (default: bundled)")
+    p.add_argument("--objects", default=None, metavar="CKPT|detector",
+                   help="relation heads: the crop classifier whose depth segments (with their "
+                        "masks), matched to the labels, are the online examples (default: the "
+                        "bundled one); 'detector' uses the box detector's detections instead")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--no-depth-geometry", action="store_true",
                    help="relation heads: 2D box geometry only, no 3D descriptors from the depth image")

@@ -155,7 +155,7 @@ class Pipeline:
             timings["features"] = (time.perf_counter() - t0) * 1e3
         t = time.perf_counter()
         if self.classifier is not None:
-            objects = self._classify_segments(rgb, depth, scene, score_threshold)
+            objects = classify_segments(self.classifier, rgb, depth, scene, score_threshold)
         elif self.segmenter is not None:
             objects = self._segment(rgb, depth, scene, score_threshold)
         elif self.detector is not None:
@@ -251,33 +251,6 @@ class Pipeline:
         ids = list(range(1, len(found) + 1))
         return Objects(boxes, scores, cats, ids, ids, image, (all_boxes, all_scores, all_cats))
 
-    def _classify_segments(self, rgb: np.ndarray, depth: np.ndarray, scene: Scene,
-                           score_threshold: float) -> Objects:
-        """Depth segments, each classified from its crop. A segment's score is the probability
-        that it is an object (1 − p("none")); it is kept when that is above ``score_threshold``,
-        with its most likely category. For mAP each segment also counts as a detection of its
-        two most likely categories at their probabilities."""
-        cfg = self.classifier.config
-        segments = segment_objects(rgb, depth, scene.camera, cfg.segments)
-        probs = classify(self.classifier, scene_examples(segments, rgb, depth, scene.camera, cfg))
-        n = len(probs)
-        boxes_all = np.array([bbox_from_mask(segments == v) for v in range(1, n + 1)],
-                             dtype=np.float64).reshape(-1, 4)
-        category_probs = probs[:, 1:]
-        guesses = [(k, int(c)) for k in range(n) for c in np.argsort(category_probs[k])[::-1][:2]]
-        all_detections = (boxes_all[[k for k, _ in guesses]].reshape(-1, 4),
-                          np.array([float(category_probs[k, c]) for k, c in guesses]),
-                          [cfg.categories[c] for _, c in guesses])
-        objectness = 1.0 - probs[:, 0]
-        keep = [k for k in range(n) if objectness[k] > score_threshold]
-        image = np.zeros(segments.shape, np.uint16)
-        for new_id, k in enumerate(keep, 1):
-            image[segments == k + 1] = new_id
-        ids = list(range(1, len(keep) + 1))
-        return Objects(boxes_all[keep].reshape(-1, 4), objectness[keep].astype(np.float64),
-                       [cfg.categories[int(np.argmax(category_probs[k]))] for k in keep], ids, ids,
-                       image, all_detections)
-
     def _relations(self, features: dict[str, Tensor], image_size, scale: float, scene: Scene,
                    depth: np.ndarray | None, objects: Objects) -> np.ndarray:
         """Pair probabilities of the objects' boxes (the scene's pixels; the feature maps are
@@ -298,6 +271,34 @@ class Pipeline:
                 instance_image=objects.instance_image))]
         out = self.relations(features, [b], [tuple(image_size)], tables)[0]
         return pair_probabilities(out, n).numpy().astype(np.float64)
+
+
+def classify_segments(classifier: CropClassifier, rgb: np.ndarray, depth: np.ndarray,
+                      scene: Scene, score_threshold: float = SCORE_THRESHOLD) -> Objects:
+    """Depth segments, each classified from its crop. A segment's score is the probability
+    that it is an object (1 − p("none")); it is kept when that is above ``score_threshold``,
+    with its most likely category. For mAP each segment also counts as a detection of its
+    two most likely categories at their probabilities."""
+    cfg = classifier.config
+    segments = segment_objects(rgb, depth, scene.camera, cfg.segments)
+    probs = classify(classifier, scene_examples(segments, rgb, depth, scene.camera, cfg))
+    n = len(probs)
+    boxes_all = np.array([bbox_from_mask(segments == v) for v in range(1, n + 1)],
+                         dtype=np.float64).reshape(-1, 4)
+    category_probs = probs[:, 1:]
+    guesses = [(k, int(c)) for k in range(n) for c in np.argsort(category_probs[k])[::-1][:2]]
+    all_detections = (boxes_all[[k for k, _ in guesses]].reshape(-1, 4),
+                      np.array([float(category_probs[k, c]) for k, c in guesses]),
+                      [cfg.categories[c] for _, c in guesses])
+    objectness = 1.0 - probs[:, 0]
+    keep = [k for k in range(n) if objectness[k] > score_threshold]
+    image = np.zeros(segments.shape, np.uint16)
+    for new_id, k in enumerate(keep, 1):
+        image[segments == k + 1] = new_id
+    ids = list(range(1, len(keep) + 1))
+    return Objects(boxes_all[keep].reshape(-1, 4), objectness[keep].astype(np.float64),
+                   [cfg.categories[int(np.argmax(category_probs[k]))] for k in keep], ids, ids,
+                   image, all_detections)
 
 
 def _label_objects(labels: Labels) -> Objects:

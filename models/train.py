@@ -26,9 +26,11 @@ from .checkpoint import Checkpoint, save_checkpoint, state_digest
 from .data import SceneSample, load_sample, scan_categories
 from .depth_geometry import depth_geometry_table
 from .detector import DetectorConfig, build_detector
-from .loading import load_detector
+from .crop_classifier import CropClassifier
+from .loading import load_detector, load_object_model
 from .metrics import match_detections
 from .op2l import ObjectPairPooling, PooledPairs
+from .pipeline import classify_segments
 from .relations import RelationConfig, RelationNet
 
 
@@ -85,13 +87,14 @@ class TrainReport:
     state_digest: str = ""  # of the final weights as saved (models.checkpoint.state_digest)
 
 
-def _load_samples(data: Path, categories: list[str], input_kind: str, desc: str
+def _load_samples(data: Path | list[Path], categories: list[str], input_kind: str, desc: str
                   ) -> list[SceneSample]:
-    store = Store(data)
-    keys = store.keys()
+    """Every scene of one folder, or of several in the order given."""
+    stores = [Store(d) for d in (data if isinstance(data, (list, tuple)) else [data])]
+    keys = [(store, k) for store in stores for k in store.keys()]
     return [load_sample(store, k, categories, input_kind)
-            for k in tqdm(keys, desc=f"load {desc}", unit="scene", file=sys.stderr,
-                          disable=not distributed.is_main())]
+            for store, k in tqdm(keys, desc=f"load {desc}", unit="scene", file=sys.stderr,
+                                 disable=not distributed.is_main())]
 
 
 def train_detector(data: Path, out: Path, input_kind: str = "rgb", epochs: int = 10,
@@ -212,12 +215,13 @@ def _finish(out: Path, rank: int, done: int, epochs: int) -> None:
         _state_path(out).unlink(missing_ok=True)
 
 
-def _save_final(out: Path, kind: str, config: dict, model: torch.nn.Module, data: Path,
+def _save_final(out: Path, kind: str, config: dict, model: torch.nn.Module, data: Path | list[Path],
                 command: str, seed: int, history: list[float], seconds: float, epochs: int,
                 extra: dict | None = None) -> None:
     import platform
 
-    meta = {"data": str(data), "command": command, "seed": seed, "epochs": epochs,
+    folders = data if isinstance(data, (list, tuple)) else [data]
+    meta = {"data": ", ".join(str(d) for d in folders), "command": command, "seed": seed, "epochs": epochs,
             "loss_history": [round(h, 5) for h in history], "train_seconds": round(seconds, 1),
             "machine": f"{platform.machine()} {platform.processor() or ''} "
                        f"{torch.get_num_threads()} threads, torch {torch.__version__}".strip(),
@@ -242,11 +246,29 @@ class PairExample:
     online: bool
 
 
+def _segment_detections(classifier, s: SceneSample) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+    """The depth segments the crop classifier keeps, matched to GT at IoU > 0.5 whatever their
+    class (the relation head never sees the class): (boxes, GT index, masks image) of the
+    matched ones; masks values are 1..len(boxes)."""
+    depth = s.depth_m if s.depth_m is not None else s.scene.depth_m()
+    objects = classify_segments(classifier, s.rgb, depth, s.scene)
+    match = match_detections(objects.boxes, np.zeros(len(objects.boxes)), s.boxes.numpy(),
+                             np.zeros(len(s.boxes)))
+    ok = np.flatnonzero(match >= 0)
+    masks = np.zeros_like(objects.instance_image)
+    for new_id, k in enumerate(ok, 1):
+        masks[objects.instance_image == k + 1] = new_id
+    return torch.as_tensor(objects.boxes[ok], dtype=torch.float32), match[ok], masks
+
+
 @torch.no_grad()
 def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorConfig,
-                        relation_config: RelationConfig, online: bool = True) -> list[PairExample]:
+                        relation_config: RelationConfig, online: bool = True,
+                        segments_classifier=None) -> list[PairExample]:
     """Pool every image's pairs once from the frozen detector's feature maps (offline: GT boxes;
-    online: detections above 0.5 matched to GT, labelled by their GT match, as in VMRN)."""
+    online: detections above 0.5 matched to GT, labelled by their GT match, as in VMRN). With
+    ``segments_classifier`` (a models.crop_classifier.CropClassifier) the online examples are
+    its depth segments instead of the detector's boxes, with their masks as the point source."""
     pool = ObjectPairPooling(relation_config.feature_names, relation_config.pooled_size)
     dev = next(detector.parameters()).device
     out: list[PairExample] = []
@@ -256,8 +278,12 @@ def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorCo
         feats = detector.backbone(images.tensors)
         size = tuple(images.image_sizes[0])
         scale = size[0] / s.image.shape[1]
-        box_sets = [(s.boxes, np.arange(len(s.boxes)), False)]
-        if online:
+        box_sets = [(s.boxes, np.arange(len(s.boxes)), False, None)]
+        if online and segments_classifier is not None:
+            boxes, gt_index, masks = _segment_detections(segments_classifier, s)
+            if len(boxes) >= 2:
+                box_sets.append((boxes, gt_index, True, masks))
+        elif online:
             proposals, _ = detector.rpn(images, feats)
             det, _ = detector.roi_heads(feats, proposals, images.image_sizes)
             det = detector.transform.postprocess(det, images.image_sizes, [tuple(s.image.shape[1:])])[0]
@@ -266,12 +292,12 @@ def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorCo
             match = match_detections(boxes.numpy(), labels.numpy(), s.boxes.numpy(), s.labels.numpy())
             ok = match >= 0
             if ok.sum() >= 2:
-                box_sets.append((boxes[torch.from_numpy(ok)], match[ok], True))
+                box_sets.append((boxes[torch.from_numpy(ok)], match[ok], True, None))
         # read once per scene: the GT boxes need it twice, and RGB-D samples already hold it
         depth = None
         if relation_config.depth_geometry:
             depth = s.depth_m if s.depth_m is not None else s.scene.depth_m()
-        for boxes, gt_index, is_online in box_sets:
+        for boxes, gt_index, is_online, masks in box_sets:
             if len(boxes) < 2:
                 continue
             b = boxes * scale
@@ -281,32 +307,52 @@ def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorCo
             if not relation_config.depth_geometry:
                 out.append(PairExample(pooled, b, size, targets.long(), is_online))
                 continue
-            # Detections have no masks: their points are the box pixels. GT boxes are used twice,
-            # with the instance masks (as at evaluation with GT boxes) and with box pixels, so
-            # the head learns from both kinds of evidence.
-            point_sources = [None] if is_online else [s.instances, None]
-            for instances in point_sources:
-                table = depth_geometry_table(s.scene, boxes.numpy(), instances, depth_m=depth)
+            # Box detections have no masks: their points are the box pixels; segments bring
+            # theirs. GT boxes are used twice, with the instance masks (as at evaluation with GT
+            # boxes) and with box pixels, so the head learns from both kinds of evidence.
+            if masks is not None:
+                point_sources = [(list(range(1, len(boxes) + 1)), masks)]
+            elif is_online:
+                point_sources = [(None, None)]
+            else:
+                point_sources = [(s.instances, None), (None, None)]
+            for instances, image in point_sources:
+                table = depth_geometry_table(s.scene, boxes.numpy(), instances, depth_m=depth,
+                                             instance_image=image)
                 out.append(PairExample(pooled.with_pair_table(torch.from_numpy(table)), b, size,
                                        targets.long(), is_online))
     return out
 
 
-def train_relations(data: Path, detector_path: Path, outs: dict[str, Path], epochs: int = 12,
-                    seed: int = 0, lr: float = 1e-3, online_weight: float = 0.5,
+def train_relations(data: Path | list[Path], detector_path: Path, outs: dict[str, Path],
+                    epochs: int = 12, seed: int = 0, lr: float = 1e-3, online_weight: float = 0.5,
                     command: str = "", limit_minutes: float | None = None,
-                    depth_geometry: bool = True) -> list[TrainReport]:
+                    depth_geometry: bool = True, objects_path: Path | None = None
+                    ) -> list[TrainReport]:
     """Train one relation head per ``outs`` entry (arch → checkpoint path) on OP2L features
     pooled once from the frozen detector (the feature extractor they share), with the depth
-    image's pair descriptors unless ``depth_geometry`` is False."""
+    image's pair descriptors unless ``depth_geometry`` is False. ``data``: one folder or
+    several (e.g. 2–5 and 6–12 object scenes). ``objects_path``: a crop-classifier checkpoint
+    whose depth segments (with their masks) are the online examples; None: the detector's
+    boxes."""
     detector, det_config = load_detector(detector_path)
     detector.to(distributed.device())
+    classifier = None
+    if objects_path is not None:
+        classifier, _ = load_object_model(objects_path)
+        if not isinstance(classifier, CropClassifier):
+            raise ValueError(f"{objects_path}: the online examples need a crop classifier "
+                             f"checkpoint (kind 'classifier')")
     samples = _load_samples(data, det_config.categories, det_config.input, "train")
     pooling = RelationConfig(in_channels=det_config.fpn_channels, depth_geometry=depth_geometry)
-    examples = cache_pair_examples(samples, detector, det_config, pooling)
+    examples = cache_pair_examples(samples, detector, det_config, pooling,
+                                   segments_classifier=classifier)
     del samples
+    data_names = [str(d) for d in (data if isinstance(data, (list, tuple)) else [data])]
     meta = {"detector_checkpoint": str(detector_path), "n_examples": len(examples),
-            "n_online_examples": sum(e.online for e in examples)}
+            "n_online_examples": sum(e.online for e in examples),
+            "online_examples": str(objects_path) if objects_path else "detector boxes",
+            "data_folders": data_names}
     return [fit_relation_head(examples, RelationConfig(arch=arch, in_channels=det_config.fpn_channels,
                                                        depth_geometry=depth_geometry),
                               out, data, epochs, seed, lr, online_weight, command, limit_minutes, meta)

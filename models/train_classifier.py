@@ -110,6 +110,13 @@ def build_examples(data: Path, config: ClassifierConfig, true_masks: bool = True
     return out
 
 
+def concatenate(sets: list[ExampleSet]) -> ExampleSet:
+    if len(sets) == 1:
+        return sets[0]
+    return ExampleSet(*(np.concatenate([getattr(e, f) for e in sets])
+                        for f in ("images", "features", "labels", "from_segments")))
+
+
 def _augment(images: torch.Tensor, gen: torch.Generator, jitter: float = 0.1) -> torch.Tensor:
     """Horizontal flips, a brightness change of the colour channels (the renderer's light
     varies from scene to scene) and a random zoom and shift of up to ``jitter`` of the crop
@@ -141,17 +148,19 @@ def class_weights(labels: np.ndarray, n_classes: int, power: float) -> torch.Ten
     return torch.tensor(w, dtype=torch.float32)
 
 
-def train_classifier(data: Path, out: Path, epochs: int = 30, seed: int = 0,
+def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed: int = 0,
                      batch_size: int = 64, lr: float = 2e-3, command: str = "",
                      limit_minutes: float | None = None, categories: list[str] | None = None,
                      balance: float = 0.0, jitter: float = 0.0) -> TrainReport:
     """AdamW with warm-up and cosine decay, label smoothing 0.05, class weights
-    ``class_weights(..., balance)``, augmentation ``_augment(..., jitter)``."""
+    ``class_weights(..., balance)``, augmentation ``_augment(..., jitter)``. ``data``: one
+    folder or several (each keeps its own example cache)."""
     rank, size = distributed.world()
     gen = seed_everything(seed)
-    store = Store(data)
-    config = ClassifierConfig(categories=categories or scan_categories(store))
-    examples = build_examples(data, config)
+    folders = list(data) if isinstance(data, (list, tuple)) else [data]
+    found = sorted({c for d in folders for c in scan_categories(Store(d))})
+    config = ClassifierConfig(categories=categories or found)
+    examples = concatenate([build_examples(d, config) for d in folders])
     dev = distributed.device()
     model = build_crop_classifier(config).to(dev)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)

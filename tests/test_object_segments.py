@@ -222,3 +222,23 @@ def test_train_classifier_command(tmp_path: Path):
     ckpt = load_checkpoint(out)
     assert ckpt.kind == "classifier" and ckpt.metadata["epochs"] == 1
     assert ckpt.metadata["balance"] == 0.5 and ckpt.metadata["jitter"] == 0.1
+
+
+def test_classifier_trains_on_several_folders(tmp_path: Path):
+    """Two folders (e.g. weighted and category-balanced scenes): the examples of both, each
+    folder with its own cache, the categories of both."""
+    from app.cli import main
+
+    make_box_scene(tmp_path / "a", n_objects=2, scene_id="a0")
+    make_box_scene(tmp_path / "b", n_objects=3, scene_id="b0")
+    out = tmp_path / "clf.pt"
+    assert main(["train", "classifier", "--data", str(tmp_path / "a"), str(tmp_path / "b"),
+                 "--out", str(out), "--epochs", "1", "--threads", "1"]) == 0
+    ckpt = load_checkpoint(out)
+    config = ClassifierConfig(**ckpt.config)
+    both = [build_examples(tmp_path / d, config) for d in ("a", "b")]
+    assert ckpt.metadata["examples"] == sum(len(e) for e in both)
+    assert (~both[0].from_segments).sum() == 2 and (~both[1].from_segments).sum() == 3
+    assert list((tmp_path / "a").glob(".crop-examples-*.npz"))
+    assert list((tmp_path / "b").glob(".crop-examples-*.npz"))
+    assert str(tmp_path / "a") in ckpt.metadata["data"] and str(tmp_path / "b") in ckpt.metadata["data"]

@@ -242,3 +242,60 @@ def test_detector_training_is_deterministic_and_resumable(tmp_path):
     a = load_checkpoint(tmp_path / "a.pt").state_dict
     b = load_checkpoint(tmp_path / "b.pt").state_dict
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_online_examples_from_depth_segments_carry_their_masks(tmp_path):
+    """The heads' online examples from the bundled depth segments + classifier: matched to the
+    labels by IoU, labelled by their match, with mask points (the descriptors' source flag)."""
+    import shutil
+
+    from models.loading import bundled, load_object_model
+    from models.train import _segment_detections, cache_pair_examples
+
+    src = Path(__file__).parent.parent / "sample_scenes"
+    keys = sorted(p.name for p in src.iterdir() if (p / "scene.json").exists())[:3]
+    for k in keys:
+        shutil.copytree(src / k, tmp_path / k)
+    detector, config = load_detector(bundled("detector"))
+    classifier, _ = load_object_model(bundled("classifier"))
+    store = Store(tmp_path)
+    samples = [load_sample(store, k, config.categories, config.input) for k in store.keys()]
+    pooling = RelationConfig(in_channels=config.fpn_channels, depth_geometry=True)
+    examples = cache_pair_examples(samples, detector, config, pooling, segments_classifier=classifier)
+    online = [e for e in examples if e.online]
+    assert online, "the segments of the sample scenes match no labelled object"
+    assert len(examples) == 2 * len(samples) + len(online)  # GT twice (masks, box pixels)
+    for e in online:
+        assert (e.pooled.geometry[:, -1] == 1).all()  # mask points, not box pixels
+    s = samples[0]
+    boxes, gt_index, masks = _segment_detections(classifier, s)
+    assert len(boxes) == len(gt_index) and masks.max() <= len(boxes)
+    assert len(set(gt_index.tolist())) == len(gt_index)  # one segment per labelled object
+    from models.metrics import iou
+
+    overlaps = iou(boxes.numpy(), s.boxes.numpy()[gt_index])
+    assert (overlaps.diagonal() > 0.5).all()
+
+
+def test_train_relations_on_two_folders_records_both(tmp_path, capsys):
+    """`stacklens train relations --data A B` trains on both folders (e.g. 2–5 and 6–12 object
+    scenes) and the checkpoint says so, and where its online examples came from."""
+    from app.cli import main
+
+    make_box_scene(tmp_path / "few", 2, "a")
+    make_box_scene(tmp_path / "many", 6, "b")
+    detector = tmp_path / "det.pt"
+    save_checkpoint(detector, Checkpoint("detector", DetectorConfig(categories=CATS).to_dict(),
+                                         build_detector(DetectorConfig(categories=CATS)).state_dict(), {}))
+    out = tmp_path / "head.pt"
+    assert main(["train", "relations", "--data", str(tmp_path / "few"), str(tmp_path / "many"),
+                 "--detector", str(detector), "--objects", "detector", "--out", str(out),
+                 "--arch", "gsaged", "--epochs", "1", "--threads", "1"]) == 0
+    meta = load_checkpoint(out).metadata
+    assert meta["data_folders"] == [str(tmp_path / "few"), str(tmp_path / "many")]
+    assert meta["online_examples"] == "detector boxes"
+    # 2 GT point sources per scene; an untrained detector finds nothing to match
+    assert meta["n_examples"] == 4
+    assert main(["train", "detector", "--data", str(tmp_path / "few"), str(tmp_path / "many"),
+                 "--out", str(tmp_path / "d.pt")]) == 2
+    assert "--data takes one folder" in capsys.readouterr().err
