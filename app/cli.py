@@ -121,7 +121,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         reports = train_relations(args.data, detector, outs, epochs=args.epochs, seed=args.seed,
                                   command=_command_line(), limit_minutes=args.limit_minutes,
                                   depth_geometry=not args.no_depth_geometry,
-                                  objects_path=objects)
+                                  objects_path=objects, near_dm=args.near_dm)
     for report in reports:
         if not report.wrote:  # a torchrun rank > 0: rank 0 saved and reports
             continue
@@ -474,6 +474,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="relation heads: the crop classifier whose depth segments (with their "
                         "masks), matched to the labels, are the online examples (default: the "
                         "bundled one); 'detector' uses the box detector's detections instead")
+    p.add_argument("--near-dm", type=float, default=None, metavar="DM",
+                   help="relation heads: score only pairs whose objects come closer than DM "
+                        "decimetres (1.0 = the descriptor's 10 cm clip); the others are no "
+                        "relation (default: score every pair)")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--no-depth-geometry", action="store_true",
                    help="relation heads: 2D box geometry only, no 3D descriptors from the depth image")

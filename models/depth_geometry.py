@@ -30,6 +30,8 @@ from .geometric import Footprint, footprint, object_points, usable_instance_imag
 DEPTH_GEOMETRY_DIM = 16
 _DM = 10.0  # metres → decimetres
 _FAR_DM = 1.0  # closest distance is clipped at 10 cm
+CLOSEST = 7  # descriptor column of the closest distance s → o (decimetres, at most _FAR_DM)
+FAR_DM = _FAR_DM
 _CELL_M = 0.01
 
 
@@ -172,13 +174,13 @@ def pair_depth_geometry(clouds: list[ObjectCloud], pairs: np.ndarray | None = No
     rows = np.zeros((len(pairs), DEPTH_GEOMETRY_DIM - 1))
     rows[:, 0:3], rows[:, 3:6] = z[s_idx], z[o_idx]
     # pairs with an object without points keep the far descriptor
-    rows[:, 7], rows[:, 14] = _FAR_DM, _FAR_DM
+    rows[:, CLOSEST], rows[:, 14] = _FAR_DM, _FAR_DM
     has = np.array([c.tree is not None for c in clouds])
     full = np.flatnonzero(has[s_idx] & has[o_idx])
     if len(full):
         s, o = s_idx[full], o_idx[full]
         rows[full, 6] = z[s, 0] - z[o, 2]
-        rows[full, 7], rows[full, 13], rows[full, 14] = _closest(clouds, s, o)
+        rows[full, CLOSEST], rows[full, 13], rows[full, 14] = _closest(clouds, s, o)
         covered, top = _footprint_grid(clouds)
         overlap = covered.sum(axis=0) >= 2  # only cells under two objects can be shared
         covered_s, covered_o = covered[s].sum(axis=1), covered[o].sum(axis=1)

@@ -61,6 +61,11 @@ class PooledPairs:
     def pair_unions(self) -> Tensor:
         return self.unions[self.union_index]
 
+    def subset(self, keep: Tensor) -> "PooledPairs":
+        """Only the pairs where ``keep`` (P,) is True (the pooled maps stay as they are)."""
+        return replace(self, union_index=self.union_index[keep], pairs=self.pairs[keep],
+                       geometry=self.geometry[keep])
+
     def with_pair_table(self, table: Tensor) -> "PooledPairs":
         """Append per-pair descriptors from an (n, n, D) table (e.g. depth geometry)."""
         extra = table[self.pairs[:, 0], self.pairs[:, 1]].to(self.geometry)

@@ -327,14 +327,14 @@ def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorCo
 def train_relations(data: Path | list[Path], detector_path: Path, outs: dict[str, Path],
                     epochs: int = 12, seed: int = 0, lr: float = 1e-3, online_weight: float = 0.5,
                     command: str = "", limit_minutes: float | None = None,
-                    depth_geometry: bool = True, objects_path: Path | None = None
-                    ) -> list[TrainReport]:
+                    depth_geometry: bool = True, objects_path: Path | None = None,
+                    near_dm: float | None = None) -> list[TrainReport]:
     """Train one relation head per ``outs`` entry (arch → checkpoint path) on OP2L features
     pooled once from the frozen detector (the feature extractor they share), with the depth
     image's pair descriptors unless ``depth_geometry`` is False. ``data``: one folder or
     several (e.g. 2–5 and 6–12 object scenes). ``objects_path``: a crop-classifier checkpoint
     whose depth segments (with their masks) are the online examples; None: the detector's
-    boxes."""
+    boxes. ``near_dm``: RelationConfig.near_dm of the heads (None: every pair scored)."""
     detector, det_config = load_detector(detector_path)
     detector.to(distributed.device())
     classifier = None
@@ -354,7 +354,8 @@ def train_relations(data: Path | list[Path], detector_path: Path, outs: dict[str
             "online_examples": str(objects_path) if objects_path else "detector boxes",
             "data_folders": data_names}
     return [fit_relation_head(examples, RelationConfig(arch=arch, in_channels=det_config.fpn_channels,
-                                                       depth_geometry=depth_geometry),
+                                                       depth_geometry=depth_geometry,
+                                                       near_dm=near_dm if depth_geometry else None),
                               out, data, epochs, seed, lr, online_weight, command, limit_minutes, meta)
             for arch, out in outs.items()]
 
@@ -383,9 +384,10 @@ def fit_relation_head(examples: list[PairExample], config: RelationConfig, out: 
             loss = 0.0
             for i in order[start:start + batch]:
                 ex = examples[i]
-                targets = ex.targets.to(dev)
-                res = net.forward_pooled(_pooled_to(ex.pooled, dev), ex.boxes.to(dev),
-                                         ex.image_size)
+                # with near_dm the far pairs are left out, as at inference
+                pooled, keep = net.select_pooled(_pooled_to(ex.pooled, dev), len(ex.boxes))
+                targets = ex.targets.to(dev)[keep]
+                res = net.forward_pooled(pooled, ex.boxes.to(dev), ex.image_size)
                 if not res.scored.any():
                     continue
                 ce = F.cross_entropy(res.logits[res.scored], targets[res.scored])

@@ -299,3 +299,33 @@ def test_train_relations_on_two_folders_records_both(tmp_path, capsys):
     assert main(["train", "detector", "--data", str(tmp_path / "few"), str(tmp_path / "many"),
                  "--out", str(tmp_path / "d.pt")]) == 2
     assert "--data takes one folder" in capsys.readouterr().err
+
+
+def test_near_filter_leaves_far_pairs_unscored_in_training_and_inference():
+    """With near_dm, pairs whose objects are ≥ near_dm apart (either direction) are never
+    pooled or scored: no relation, ``scored`` False; training sees only the near ones."""
+    from models.depth_geometry import CLOSEST, DEPTH_GEOMETRY_DIM
+
+    torch.manual_seed(0)
+    boxes = torch.tensor([[10., 10, 60, 60], [40., 40, 100, 100], [200., 150, 260, 220]])
+    n = len(boxes)
+    table = torch.zeros(n, n, DEPTH_GEOMETRY_DIM)
+    table[..., CLOSEST] = 1.0  # far apart …
+    table[0, 1, CLOSEST] = 0.05  # … except 0 and 1 (0.5 cm), one direction is enough
+    config = RelationConfig(arch="gsaged", dim=32, depth_geometry=True, near_dm=1.0)
+    net = RelationNet(config).eval()
+    with torch.no_grad():
+        out = net(fake_features(), [boxes], [(240, 320)], [table])[0]
+    scored = {tuple(p) for p in out.pairs[out.scored].tolist()}
+    assert scored == {(0, 1), (1, 0)}
+    assert (out.logits[~out.scored].argmax(1) == 2).all()
+    # the cached training path selects the same pairs
+    pooled = ObjectPairPooling(["0", "1", "2"], 7)(fake_features(), [boxes], [(240, 320)])[0]
+    pooled = pooled.with_pair_table(table)
+    sub, keep = net.select_pooled(pooled, n)
+    assert {tuple(p) for p in sub.pairs.tolist()} == {(0, 1), (1, 0)} and keep.sum() == 2
+    assert torch.equal(sub.pair_unions(), pooled.pair_unions()[keep])
+    # without near_dm every pair is scored (the bundled heads before it)
+    plain = RelationNet(RelationConfig(arch="gsaged", dim=32, depth_geometry=True)).eval()
+    with torch.no_grad():
+        assert plain(fake_features(), [boxes], [(240, 320)], [table])[0].scored.all()

@@ -6,8 +6,8 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import Tensor, nn
 
-from ..depth_geometry import DEPTH_GEOMETRY_DIM
-from ..op2l import GEOMETRY_DIM, ObjectPairPooling, ordered_pairs
+from ..depth_geometry import CLOSEST, DEPTH_GEOMETRY_DIM
+from ..op2l import GEOMETRY_DIM, ObjectPairPooling, PooledPairs, ordered_pairs
 from .filtering import keep_pairs
 from .features import PairFeatures
 from .gsaged import GSAGEDHead
@@ -31,6 +31,11 @@ class RelationConfig:
     dropout: float = 0.0  # on the fused pair vectors, training only
     filter_delta: float = 0.05  # GVMRN relation filtering
     samples: list[int] = field(default_factory=lambda: [8, 4])  # GSAGED neighbours per layer
+    # Pairs whose closest points are this far apart or more (decimetres, either direction; the
+    # descriptor is clipped at 1.0 = 10 cm) are no relation without being pooled or scored:
+    # nothing rests on an object it does not touch, and at 20 objects ~70 % of the pairs are
+    # that far apart. None: every pair is scored (checkpoints made before it existed).
+    near_dm: float | None = None
 
     @property
     def geometry_dim(self) -> int:
@@ -73,6 +78,24 @@ class RelationNet(nn.Module):
             pairs = pairs[keep_pairs(boxes, pairs, image_size, self.config.filter_delta)]
         return pairs
 
+    def near(self, pairs: Tensor, closest: Tensor, n: int) -> Tensor:
+        """(P,) True for the pairs to score: all, or with ``near_dm`` those whose objects come
+        closer than it (the smaller of the two directions; a missing converse counts as far)."""
+        if self.config.near_dm is None or not self.config.depth_geometry:
+            return torch.ones(len(pairs), dtype=torch.bool, device=pairs.device)
+        m = torch.full((n, n), float("inf"), device=closest.device)
+        m[pairs[:, 0], pairs[:, 1]] = closest.float()
+        both = torch.minimum(m, m.T)[pairs[:, 0], pairs[:, 1]]
+        return both < self.config.near_dm
+
+    def select_pooled(self, pooled: PooledPairs, n: int) -> tuple[PooledPairs, Tensor]:
+        """The pooled pairs ``near`` keeps (pair geometry must hold the depth descriptors), and
+        the mask over the input pairs."""
+        if self.config.near_dm is None or not self.config.depth_geometry:
+            return pooled, torch.ones(len(pooled.pairs), dtype=torch.bool, device=pooled.pairs.device)
+        keep = self.near(pooled.pairs, pooled.geometry[:, GEOMETRY_DIM + CLOSEST], n)
+        return (pooled if bool(keep.all()) else pooled.subset(keep)), keep
+
     def forward(self, features: dict[str, Tensor], boxes: list[Tensor],
                 image_sizes: list[tuple[int, int]], depth_tables: list[Tensor] | None = None
                 ) -> list[PairOutput]:
@@ -81,11 +104,15 @@ class RelationNet(nn.Module):
         ``depth_tables``: each image's (n, n, D) depth descriptors, required when the config
         has ``depth_geometry``."""
         candidates = [self.candidate_pairs(b, s) for b, s in zip(boxes, image_sizes)]
-        pooled = self.op2l(features, boxes, image_sizes, candidates)
         if self.config.depth_geometry:
             if depth_tables is None:
                 raise ValueError("this relation head uses depth geometry: pass depth_tables "
                                  "(models.depth_geometry.depth_geometry_table per image)")
+            # far pairs are dropped before pooling: that is where the time goes
+            candidates = [c[self.near(c, t[c[:, 0], c[:, 1], CLOSEST].to(c.device), len(b))]
+                          for c, t, b in zip(candidates, depth_tables, boxes)]
+        pooled = self.op2l(features, boxes, image_sizes, candidates)
+        if self.config.depth_geometry:
             pooled = [p.with_pair_table(t) for p, t in zip(pooled, depth_tables)]
         return [self.expand(self.forward_pooled(p, b, s), len(b))
                 for p, b, s in zip(pooled, boxes, image_sizes)]
