@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Rebuilds the bundled checkpoints in models/checkpoints/ and their evaluation JSON from nothing:
 # generate the data, train the detector, the crop classifier and the three relation heads,
-# evaluate on held-out test-split objects. Takes about 3 hours on a 2-core CPU. Usage: bash scripts/train_bundled.sh [WORK]
+# evaluate on held-out test-split objects. Takes about 3.5 hours on a 2-core CPU. Usage: bash scripts/train_bundled.sh [WORK]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-data}
@@ -9,8 +9,11 @@ ck=models/checkpoints
 sl=.venv/bin/stacklens
 mkdir -p "$work" "$ck/eval"
 
-# Data: train split (2–5 objects), held-out test split (2–5 and 6–12 objects).
+# Data: train split (2–5 objects; and category-balanced; and 6–12 objects), held-out test split
+# (2–5 and 6–12 objects).
 [ -d "$work/train" ] || $sl generate --out "$work/train" --n 1500 --seed 1 --split train --workers 2
+[ -d "$work/train_balanced" ] || $sl generate --out "$work/train_balanced" --n 1500 --seed 7 --split train --balanced --workers 2
+[ -d "$work/train_crowded" ] || $sl generate --out "$work/train_crowded" --n 300 --seed 6 --split train --objects 6 12 --workers 2
 # val split (unseen objects, not the test ones): used to choose the heads' settings
 [ -d "$work/val" ] || $sl generate --out "$work/val" --n 150 --seed 4 --split val --workers 2
 [ -d "$work/val_crowded" ] || $sl generate --out "$work/val_crowded" --n 60 --seed 5 --split val --objects 6 12 --workers 2
@@ -18,12 +21,15 @@ mkdir -p "$work" "$ck/eval"
 [ -d "$work/test_crowded" ] || $sl generate --out "$work/test_crowded" --n 120 --seed 3 --split test --objects 6 12 --workers 2
 
 $sl train detector --data "$work/train" --out "$ck/detector.pt" --input rgbd --epochs 7 --seed 0 --threads 1
-# The object model: depth segments + crop classifier (about 11 min on 2 idle cores).
-$sl train classifier --data "$work/train" --out "$ck/classifier.pt" --epochs 30 --seed 0 --threads 2 \
-  --balance 0.5 --jitter 0.1
-# the three heads on features pooled once (writes $ck/vmrn.pt, gvmrn.pt, gsaged.pt)
-$sl train relations --data "$work/train" --detector "$ck/detector.pt" --out "$ck" \
-  --arch all --epochs 12 --seed 0 --threads 2
+# The object model: depth segments + crop classifier, on the weighted and the balanced scenes
+# (41 min with one thread beside another job).
+$sl train classifier --data "$work/train" "$work/train_balanced" --out "$ck/classifier.pt" \
+  --epochs 30 --seed 0 --threads 1 --balance 0.5 --jitter 0.1
+# the three heads on features pooled once (writes $ck/vmrn.pt, gvmrn.pt, gsaged.pt), on 2–5 and
+# 6–12 object scenes; only pairs closer than 10 cm are scored; online examples are the box
+# detector's matched detections (box pixels: better on val than the segments with their masks)
+$sl train relations --data "$work/train" "$work/train_crowded" --detector "$ck/detector.pt" \
+  --objects detector --near-dm 1.0 --out "$ck" --arch all --epochs 12 --seed 0 --threads 1
 
 # "detected" = the bundled object model (classifier.pt); "detector" = the box detector
 for arch in vmrn gvmrn gsaged; do

@@ -290,7 +290,8 @@ def test_train_relations_on_two_folders_records_both(tmp_path, capsys):
     out = tmp_path / "head.pt"
     assert main(["train", "relations", "--data", str(tmp_path / "few"), str(tmp_path / "many"),
                  "--detector", str(detector), "--objects", "detector", "--out", str(out),
-                 "--arch", "gsaged", "--epochs", "1", "--threads", "1"]) == 0
+                 "--arch", "gsaged", "--epochs", "1", "--threads", "1", "--near-dm", "1.0"]) == 0
+    assert load_checkpoint(out).config["near_dm"] == 1.0
     meta = load_checkpoint(out).metadata
     assert meta["data_folders"] == [str(tmp_path / "few"), str(tmp_path / "many")]
     assert meta["online_examples"] == "detector boxes"
