@@ -1,6 +1,8 @@
 """The fast relation stage computes what the original one did: depth descriptors against a
 copy of the original per-pair implementation, and the bundled heads' pair probabilities
-against outputs frozen from the original code (tests/data/relfast_reference.npz)."""
+against frozen outputs (tests/data/relfast_reference.npz). Those were first frozen from the
+original code with the heads of then; when the bundled heads are replaced they are rewritten by
+tests/data/make_relfast_reference.py (fifth session: heads with the near-pair filter)."""
 from pathlib import Path
 
 import numpy as np
