@@ -80,7 +80,8 @@ class RelationNet(nn.Module):
 
     def near(self, pairs: Tensor, closest: Tensor, n: int) -> Tensor:
         """(P,) True for the pairs to score: all, or with ``near_dm`` those whose objects come
-        closer than it (the smaller of the two directions; a missing converse counts as far)."""
+        closer than it (the smaller of the two directions; a pair whose converse is not among
+        ``pairs`` is judged by its own distance)."""
         if self.config.near_dm is None or not self.config.depth_geometry:
             return torch.ones(len(pairs), dtype=torch.bool, device=pairs.device)
         m = torch.full((n, n), float("inf"), device=closest.device)
