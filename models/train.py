@@ -22,7 +22,7 @@ from tqdm import tqdm
 from annotator import Store
 
 from . import distributed
-from .checkpoint import Checkpoint, save_checkpoint, state_digest
+from .checkpoint import Checkpoint, CheckpointError, save_checkpoint, state_digest
 from .data import SceneSample, load_sample, scan_categories
 from .depth_geometry import depth_geometry_table
 from .detector import DetectorConfig, build_detector
@@ -341,8 +341,8 @@ def train_relations(data: Path | list[Path], detector_path: Path, outs: dict[str
     if objects_path is not None:
         classifier, _ = load_object_model(objects_path)
         if not isinstance(classifier, CropClassifier):
-            raise ValueError(f"{objects_path}: the online examples need a crop classifier "
-                             f"checkpoint (kind 'classifier')")
+            raise CheckpointError(f"{objects_path}: kind: the online examples need a crop "
+                                  f"classifier checkpoint ('classifier'), or --objects detector")
     samples = _load_samples(data, det_config.categories, det_config.input, "train")
     pooling = RelationConfig(in_channels=det_config.fpn_channels, depth_geometry=depth_geometry)
     examples = cache_pair_examples(samples, detector, det_config, pooling,

@@ -297,6 +297,10 @@ def test_train_relations_on_two_folders_records_both(tmp_path, capsys):
     assert meta["online_examples"] == "detector boxes"
     # 2 GT point sources per scene; an untrained detector finds nothing to match
     assert meta["n_examples"] == 4
+    # --objects must be a crop classifier: a clear message, not a traceback
+    assert main(["train", "relations", "--data", str(tmp_path / "few"), "--detector", str(detector),
+                 "--objects", str(detector), "--out", str(tmp_path / "bad.pt"), "--epochs", "1"]) == 1
+    assert "need a crop classifier" in capsys.readouterr().err
     assert main(["train", "detector", "--data", str(tmp_path / "few"), str(tmp_path / "many"),
                  "--out", str(tmp_path / "d.pt")]) == 2
     assert "--data takes one folder" in capsys.readouterr().err
