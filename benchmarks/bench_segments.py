@@ -2,7 +2,9 @@
 
 Prints, for a folder of labelled scenes with instance masks: the share of objects that have a
 segment at IoU ≥ 0.5 (any class: the segments have none), segments per object, and the time
-per image of ``models.depth_segments.segment_objects``.
+per image of ``models.depth_segments.segment_objects``; then why the others are missed: *merged*
+(≥ 70 % of the object's pixels in one larger segment, i.e. joined with a neighbour) or *split*
+(no segment holds 70 %), and by category.
 
     .venv/bin/python benchmarks/bench_segments.py [--scenes DIR] [--limit N]
 """
@@ -10,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+from collections import Counter
 import sys
 import time
 from pathlib import Path
@@ -39,6 +42,14 @@ def best_ious(segments: np.ndarray, instances: np.ndarray, ids: list[int]) -> li
     return out
 
 
+def miss_kind(segments: np.ndarray, mask: np.ndarray) -> str:
+    """Why an object has no segment at IoU ≥ 0.5: "merged" when one segment holds ≥ 70 % of its
+    pixels (that segment is then much larger), else "split" (or not segmented at all)."""
+    ids, counts = np.unique(segments[mask], return_counts=True)
+    held = counts[ids > 0]
+    return "merged" if len(held) and held.max() >= 0.7 * mask.sum() else "split"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenes", type=Path, default=sample_scenes.path())
@@ -48,6 +59,8 @@ def main() -> None:
     store = Store(args.scenes)
     keys = store.keys()[:args.limit]
     ious, times, n_segments = [], [], 0
+    misses: Counter = Counter()
+    missed_by_category: Counter = Counter()
     for key in keys:
         scene, labels = store.load(key)
         instances = scene.instances()
@@ -56,15 +69,22 @@ def main() -> None:
         segments = segment_objects(rgb, depth, scene.camera)
         times.append((time.perf_counter() - t) * 1e3)
         n_segments += int(segments.max())
-        ids = [o.instance for o in labels.objects
-               if o.instance is not None and (instances == o.instance).any()]
-        ious += best_ious(segments, instances, ids)
+        objects = [o for o in labels.objects
+                   if o.instance is not None and (instances == o.instance).any()]
+        scene_ious = best_ious(segments, instances, [o.instance for o in objects])
+        ious += scene_ious
+        for o, v in zip(objects, scene_ious):
+            if v < 0.5:
+                misses[miss_kind(segments, instances == o.instance)] += 1
+                missed_by_category[o.category] += 1
     found = np.mean(np.array(ious) >= 0.5)
     print(f"{len(keys)} scenes, {len(ious)} objects from {args.scenes}")
     print(f"objects found at IoU >= 0.5: {found:.3f}; segments per object "
           f"{n_segments / max(1, len(ious)):.2f}; median IoU {np.median(ious):.3f}")
     print(f"segment_objects: median {statistics.median(times):.1f} ms/image, "
           f"max {max(times):.1f} ms")
+    print(f"missed {sum(misses.values())}: merged {misses['merged']}, split {misses['split']}; "
+          "by category: " + ", ".join(f"{c} {k}" for c, k in missed_by_category.most_common()))
 
 
 if __name__ == "__main__":

@@ -242,3 +242,17 @@ def test_classifier_trains_on_several_folders(tmp_path: Path):
     assert list((tmp_path / "a").glob(".crop-examples-*.npz"))
     assert list((tmp_path / "b").glob(".crop-examples-*.npz"))
     assert str(tmp_path / "a") in ckpt.metadata["data"] and str(tmp_path / "b") in ckpt.metadata["data"]
+
+
+def test_bench_segments_names_why_an_object_is_missed():
+    from benchmarks.bench_segments import miss_kind
+
+    mask = np.zeros((10, 10), bool)
+    mask[2:6, 2:6] = True
+    merged = np.zeros((10, 10), np.int32)
+    merged[1:9, 1:9] = 1  # one segment holds the object and a neighbour
+    split = np.zeros((10, 10), np.int32)
+    split[2:6, 2:4], split[2:6, 4:6] = 1, 2  # halves in two segments
+    assert miss_kind(merged, mask) == "merged"
+    assert miss_kind(split, mask) == "split"
+    assert miss_kind(np.zeros((10, 10), np.int32), mask) == "split"  # not segmented at all
