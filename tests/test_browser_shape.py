@@ -38,9 +38,10 @@ def server_url(tmp_path: Path):
         yield url
 
 
-def test_completed_voxels_and_axes_in_chromium(server_url: str, tmp_path: Path):
+def _shape_layers_screenshot(server_url: str, shot: Path, layer: str) -> str:
+    """Open the "3D shape" folder, switch on ``layer`` and the PCA axes, wait for the per-object
+    notes, hide the point cloud and take a screenshot; the page's text."""
     sync_api = pytest.importorskip("playwright.sync_api")
-    shot = tmp_path / "shape.png"
     with sync_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
@@ -49,7 +50,7 @@ def test_completed_voxels_and_axes_in_chromium(server_url: str, tmp_path: Path):
             page.get_by_text("Manipulation order:").wait_for(timeout=60_000)
             _dismiss_webgl_notice(page)
             page.get_by_text("3D shape").first.click()
-            page.get_by_text("Completed voxels").first.click()
+            page.get_by_text(layer).first.click()
             page.get_by_text("PCA axes").first.click()
             # the notes arrive when the worker has computed the scene's 3D views
             page.wait_for_function("() => /lateral|ill-defined/.test(document.body.innerText)",
@@ -57,50 +58,36 @@ def test_completed_voxels_and_axes_in_chromium(server_url: str, tmp_path: Path):
             page.get_by_text("Points").first.click()  # hide the cloud: the voxels stand out
             time.sleep(3)
             page.screenshot(path=str(shot))
-            body = page.locator("body").inner_text()
-            assert "Traceback" not in body
-            assert "wrist" in body or "ill-defined" in body
+            return page.locator("body").inner_text()
         finally:
             browser.close()
+
+
+def _check_voxels_drawn(shot: Path, keep_as: str) -> None:
     image = np.asarray(Image.open(shot).convert("RGB"))
     viewport = image[100:700, 400:850].reshape(-1, 3)
     assert len(np.unique(viewport // 16, axis=0)) > 10
-    target = os.environ.get("STACKLENS_SHAPE_SCREENSHOT")
+    target = os.environ.get(keep_as)
     if target:
         shutil.copyfile(shot, target)
+
+
+def test_completed_voxels_and_axes_in_chromium(server_url: str, tmp_path: Path):
+    shot = tmp_path / "shape.png"
+    body = _shape_layers_screenshot(server_url, shot, "Completed voxels")
+    assert "Traceback" not in body
+    assert "wrist" in body or "ill-defined" in body
+    _check_voxels_drawn(shot, "STACKLENS_SHAPE_SCREENSHOT")
 
 
 def test_predicted_grasp_areas_in_chromium(server_url: str, tmp_path: Path):
     """Switch on the grasp areas (bundled areas net on the completed shapes) and the PCA axes;
     the highlighted contact voxels are drawn. ``STACKLENS_AREAS_SCREENSHOT=docs/areas.png``
     keeps the screenshot."""
-    sync_api = pytest.importorskip("playwright.sync_api")
     shot = tmp_path / "areas.png"
-    with sync_api.sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        try:
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
-            page.goto(server_url)
-            page.get_by_text("Manipulation order:").wait_for(timeout=60_000)
-            _dismiss_webgl_notice(page)
-            page.get_by_text("3D shape").first.click()
-            page.get_by_text("Grasp areas").first.click()
-            page.get_by_text("PCA axes").first.click()
-            page.wait_for_function("() => /lateral|ill-defined/.test(document.body.innerText)",
-                                   timeout=240_000)
-            page.get_by_text("Points").first.click()
-            time.sleep(3)
-            page.screenshot(path=str(shot))
-            body = page.locator("body").inner_text()
-            assert "Traceback" not in body and "no grasp area predicted" not in body
-        finally:
-            browser.close()
-    image = np.asarray(Image.open(shot).convert("RGB"))
-    viewport = image[100:700, 400:850].reshape(-1, 3)
-    assert len(np.unique(viewport // 16, axis=0)) > 10
-    target = os.environ.get("STACKLENS_AREAS_SCREENSHOT")
-    if target:
-        shutil.copyfile(shot, target)
+    body = _shape_layers_screenshot(server_url, shot, "Grasp areas")
+    assert "Traceback" not in body and "no grasp area predicted" not in body
+    _check_voxels_drawn(shot, "STACKLENS_AREAS_SCREENSHOT")
 
 
 def test_grasp_rectangles_and_grippers_in_chromium(server_url: str, tmp_path: Path):
