@@ -108,6 +108,18 @@ def test_descriptor_table_of_a_scene_matches_the_original():
     assert np.abs(new - reference_pair_depth_geometry(clouds)).max() <= 1e-4
 
 
+def synthetic20_inputs():
+    """Feature maps at the detector's 320×240 input, 20 boxes and a depth table, all fixed
+    (seed 1): the synthetic case of the frozen reference."""
+    from benchmarks.bench_relations import scene_boxes
+
+    g = torch.Generator().manual_seed(1)
+    feats = {k: torch.randn(1, 128, h, w, generator=g)
+             for k, (h, w) in {"0": (30, 40), "1": (15, 20), "2": (8, 10)}.items()}
+    table = torch.randn(20, 20, 16, generator=g)
+    return feats, scene_boxes(20), table
+
+
 @pytest.fixture(scope="module")
 def reference():
     return np.load(REFERENCE)
@@ -115,7 +127,6 @@ def reference():
 
 @pytest.mark.parametrize("arch", ["vmrn", "gvmrn", "gsaged"])
 def test_bundled_heads_pair_probabilities_unchanged(arch, reference):
-    from benchmarks.bench_relations import scene_boxes
     from models.pipeline import Pipeline
     from models.relations import pair_probabilities
 
@@ -127,11 +138,8 @@ def test_bundled_heads_pair_probabilities_unchanged(arch, reference):
         probs = pipe.predict(scene, labels).pair_probs
         assert np.abs(probs - reference[f"{arch}/{name}"]).max() <= 1e-4, name
     # 20 boxes on random feature maps through the bundled head
-    g = torch.Generator().manual_seed(1)
-    feats = {k: torch.randn(1, 128, h, w, generator=g)
-             for k, (h, w) in {"0": (30, 40), "1": (15, 20), "2": (8, 10)}.items()}
-    table = torch.randn(20, 20, 16, generator=g)
+    feats, boxes, table = synthetic20_inputs()
     with torch.no_grad():
-        out = pipe.relations(feats, [scene_boxes(20)], [(240, 320)], [table])[0]
+        out = pipe.relations(feats, [boxes], [(240, 320)], [table])[0]
     probs = pair_probabilities(out, 20).numpy()
     assert np.abs(probs - reference[f"{arch}/synthetic20"]).max() <= 1e-4

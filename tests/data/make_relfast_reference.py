@@ -12,11 +12,12 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
 
 from annotator import Store  # noqa: E402
-from benchmarks.bench_relations import scene_boxes  # noqa: E402
 from models.pipeline import Pipeline  # noqa: E402
 from models.relations import pair_probabilities  # noqa: E402
+from test_relfast import synthetic20_inputs  # noqa: E402  (the test's own synthetic case)
 
 
 def main() -> None:
@@ -30,12 +31,9 @@ def main() -> None:
         for name in names:
             scene, labels = store.load(name)
             out[f"{arch}/{name}"] = pipe.predict(scene, labels).pair_probs
-        g = torch.Generator().manual_seed(1)
-        feats = {k: torch.randn(1, 128, h, w, generator=g)
-                 for k, (h, w) in {"0": (30, 40), "1": (15, 20), "2": (8, 10)}.items()}
-        table = torch.randn(20, 20, 16, generator=g)
+        feats, boxes, table = synthetic20_inputs()
         with torch.no_grad():
-            res = pipe.relations(feats, [scene_boxes(20)], [(240, 320)], [table])[0]
+            res = pipe.relations(feats, [boxes], [(240, 320)], [table])[0]
         out[f"{arch}/synthetic20"] = pair_probabilities(res, 20).numpy()
     np.savez_compressed(Path(__file__).parent / "relfast_reference.npz", **out)
     print(f"wrote {len(out)} arrays")
