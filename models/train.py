@@ -87,10 +87,15 @@ class TrainReport:
     state_digest: str = ""  # of the final weights as saved (models.checkpoint.state_digest)
 
 
+def as_folders(data: Path | list[Path]) -> list[Path]:
+    """A training command's data: one folder or several."""
+    return list(data) if isinstance(data, (list, tuple)) else [data]
+
+
 def _load_samples(data: Path | list[Path], categories: list[str], input_kind: str, desc: str
                   ) -> list[SceneSample]:
     """Every scene of one folder, or of several in the order given."""
-    stores = [Store(d) for d in (data if isinstance(data, (list, tuple)) else [data])]
+    stores = [Store(d) for d in as_folders(data)]
     keys = [(store, k) for store in stores for k in store.keys()]
     return [load_sample(store, k, categories, input_kind)
             for store, k in tqdm(keys, desc=f"load {desc}", unit="scene", file=sys.stderr,
@@ -220,8 +225,7 @@ def _save_final(out: Path, kind: str, config: dict, model: torch.nn.Module, data
                 extra: dict | None = None) -> None:
     import platform
 
-    folders = data if isinstance(data, (list, tuple)) else [data]
-    meta = {"data": ", ".join(str(d) for d in folders), "command": command, "seed": seed, "epochs": epochs,
+    meta = {"data": ", ".join(str(d) for d in as_folders(data)), "command": command, "seed": seed, "epochs": epochs,
             "loss_history": [round(h, 5) for h in history], "train_seconds": round(seconds, 1),
             "machine": f"{platform.machine()} {platform.processor() or ''} "
                        f"{torch.get_num_threads()} threads, torch {torch.__version__}".strip(),
@@ -255,9 +259,9 @@ def _segment_detections(classifier, s: SceneSample) -> tuple[torch.Tensor, np.nd
     match = match_detections(objects.boxes, np.zeros(len(objects.boxes)), s.boxes.numpy(),
                              np.zeros(len(s.boxes)))
     ok = np.flatnonzero(match >= 0)
-    masks = np.zeros_like(objects.instance_image)
-    for new_id, k in enumerate(ok, 1):
-        masks[objects.instance_image == k + 1] = new_id
+    new_id = np.zeros(len(objects.boxes) + 1, objects.instance_image.dtype)  # 0 stays 0
+    new_id[ok + 1] = np.arange(1, len(ok) + 1)
+    masks = new_id[objects.instance_image]
     return torch.as_tensor(objects.boxes[ok], dtype=torch.float32), match[ok], masks
 
 
@@ -348,11 +352,10 @@ def train_relations(data: Path | list[Path], detector_path: Path, outs: dict[str
     examples = cache_pair_examples(samples, detector, det_config, pooling,
                                    segments_classifier=classifier)
     del samples
-    data_names = [str(d) for d in (data if isinstance(data, (list, tuple)) else [data])]
     meta = {"detector_checkpoint": str(detector_path), "n_examples": len(examples),
             "n_online_examples": sum(e.online for e in examples),
             "online_examples": str(objects_path) if objects_path else "detector boxes",
-            "data_folders": data_names}
+            "data_folders": [str(d) for d in as_folders(data)]}
     return [fit_relation_head(examples, RelationConfig(arch=arch, in_channels=det_config.fpn_channels,
                                                        depth_geometry=depth_geometry,
                                                        near_dm=near_dm if depth_geometry else None),

@@ -30,7 +30,7 @@ from .crop_classifier import (ClassifierConfig, CropExample, as_tensors, build_c
 from .data import scan_categories
 from .depth_segments import segment_objects
 from .train import (TrainReport, _finish, _resume, _save_final, _save_state, _time_is_up,
-                    seed_everything)
+                    as_folders, seed_everything)
 
 MATCH_IOU = 0.5
 
@@ -157,7 +157,7 @@ def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed:
     folder or several (each keeps its own example cache)."""
     rank, size = distributed.world()
     gen = seed_everything(seed)
-    folders = list(data) if isinstance(data, (list, tuple)) else [data]
+    folders = as_folders(data)
     found = sorted({c for d in folders for c in scan_categories(Store(d))})
     config = ClassifierConfig(categories=categories or found)
     examples = concatenate([build_examples(d, config) for d in folders])

@@ -78,11 +78,15 @@ class RelationNet(nn.Module):
             pairs = pairs[keep_pairs(boxes, pairs, image_size, self.config.filter_delta)]
         return pairs
 
+    @property
+    def filters_far_pairs(self) -> bool:
+        return self.config.near_dm is not None and self.config.depth_geometry
+
     def near(self, pairs: Tensor, closest: Tensor, n: int) -> Tensor:
         """(P,) True for the pairs to score: all, or with ``near_dm`` those whose objects come
         closer than it (the smaller of the two directions; a pair whose converse is not among
         ``pairs`` is judged by its own distance)."""
-        if self.config.near_dm is None or not self.config.depth_geometry:
+        if not self.filters_far_pairs:
             return torch.ones(len(pairs), dtype=torch.bool, device=pairs.device)
         m = torch.full((n, n), float("inf"), device=closest.device)
         m[pairs[:, 0], pairs[:, 1]] = closest.float()
@@ -92,7 +96,7 @@ class RelationNet(nn.Module):
     def select_pooled(self, pooled: PooledPairs, n: int) -> tuple[PooledPairs, Tensor]:
         """The pooled pairs ``near`` keeps (pair geometry must hold the depth descriptors), and
         the mask over the input pairs."""
-        if self.config.near_dm is None or not self.config.depth_geometry:
+        if not self.filters_far_pairs:  # the geometry may not hold depth descriptors
             return pooled, torch.ones(len(pooled.pairs), dtype=torch.bool, device=pooled.pairs.device)
         keep = self.near(pooled.pairs, pooled.geometry[:, GEOMETRY_DIM + CLOSEST], n)
         return (pooled if bool(keep.all()) else pooled.subset(keep)), keep
@@ -105,11 +109,10 @@ class RelationNet(nn.Module):
         ``depth_tables``: each image's (n, n, D) depth descriptors, required when the config
         has ``depth_geometry``."""
         candidates = [self.candidate_pairs(b, s) for b, s in zip(boxes, image_sizes)]
-        if self.config.depth_geometry:
-            if depth_tables is None:
-                raise ValueError("this relation head uses depth geometry: pass depth_tables "
-                                 "(models.depth_geometry.depth_geometry_table per image)")
-            # far pairs are dropped before pooling: that is where the time goes
+        if self.config.depth_geometry and depth_tables is None:
+            raise ValueError("this relation head uses depth geometry: pass depth_tables "
+                             "(models.depth_geometry.depth_geometry_table per image)")
+        if self.filters_far_pairs:  # dropped before pooling: that is where the time goes
             candidates = [c[self.near(c, t[c[:, 0], c[:, 1], CLOSEST].to(c.device), len(b))]
                           for c, t, b in zip(candidates, depth_tables, boxes)]
         pooled = self.op2l(features, boxes, image_sizes, candidates)
