@@ -118,30 +118,6 @@ def _predict_folder(data, limit, pipeline, progress, each) -> None:
         each(key, scene, labels, pipeline.predict(scene))
 
 
-def predicted_orders(data, limit: int | None = None, pipeline=None, progress: bool = True
-                     ) -> dict[str, list[int]]:
-    """Scene key → the predicted order (labelled ids) of every scene of a folder, with the
-    bundled models by default (``models.Pipeline()``)."""
-    import sys
-
-    import torch
-    from tqdm import tqdm
-
-    from annotator import Store
-    from models.pipeline import Pipeline
-
-    torch.set_num_threads(1)
-    pipeline = pipeline or Pipeline()
-    store = Store(data)
-    keys = store.keys()[:limit] if limit else store.keys()
-    out = {}
-    for key in tqdm(keys, desc="predict orders", unit="scene", disable=not progress,
-                    file=sys.stderr):
-        scene, labels = store.load(key)
-        out[key] = predicted_order(pipeline.predict(scene), labels).order
-    return out
-
-
 _PIPELINE = None
 _PIPELINE_LOCK = threading.Lock()
 _LAST: tuple | None = None  # (scene folder, Prediction): order and grasps come from one pass
