@@ -274,8 +274,20 @@ def _cmd_bench_sequence(args: argparse.Namespace) -> int:
 
     from sim.arm import ArmConfig
 
-    orders = grasp_sets = None
-    if "predicted" in (args.order, args.grasps):  # one pass of the bundled models for both
+    orders = grasp_sets = replanner = None
+    if args.replan:
+        from functools import partial
+
+        from .replanned_order import bench_replanner
+
+        if args.order != "predicted":
+            print("stacklens bench-sequence: --replan re-plans the model's order after each "
+                  f"pick, so it needs --order predicted (got --order {args.order})",
+                  file=sys.stderr)
+            return 2
+        replanner = partial(bench_replanner, grasps=args.grasps == "predicted",
+                            max_opening=2 * ArmConfig().stroke_m)
+    elif "predicted" in (args.order, args.grasps):  # one pass of the bundled models for both
         from .predicted_order import predicted_plans
 
         orders, grasp_sets = predicted_plans(args.data, limit=args.limit,
@@ -285,7 +297,7 @@ def _cmd_bench_sequence(args: argparse.Namespace) -> int:
         grasp_sets = grasp_sets or None
     result = bench_sequence(args.data, args.order, args.grasps, workers=args.workers,
                             seed=args.seed, orders=orders, limit=args.limit,
-                            grasp_sets=grasp_sets)
+                            grasp_sets=grasp_sets, replanner=replanner)
     print(table(result))
     if args.json:
         write_json_atomic(args.json, result)
@@ -525,6 +537,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "bundled models (models.Pipeline())")
     p.add_argument("--grasps", choices=("analytic", "labels", "predicted"), default="analytic",
                    help="analytic top grasps on the object points, or the labelled rectangles")
+    p.add_argument("--replan", action="store_true",
+                   help="with --order predicted: look again before each pick (the simulated "
+                        "camera renders what is left, the models predict on it) — a closed "
+                        "loop, as a real robot runs it; without it the order comes from the "
+                        "first view alone")
     p.add_argument("--workers", type=int, default=1, help="parallel processes")
     p.add_argument("--seed", type=int, default=0, help="seed of the random order")
     p.add_argument("--limit", type=int, default=None, help="only the first N scenes")

@@ -9,7 +9,8 @@ the end (the model never saw them, so it cannot have scheduled them earlier).
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -28,14 +29,13 @@ class PredictedOrder:
     missed: list[int]  # labelled objects no detection matched (at the end of ``order``)
 
 
-def detection_to_label(prediction: Prediction, labels: Labels) -> dict[int, int]:
-    """Prediction object id → labelled object id."""
+def match_boxes(prediction: Prediction, boxes: Sequence, ids: Sequence[int]) -> dict[int, int]:
+    """Prediction object id → the id of the box (of ``boxes``, named by ``ids``) it matches."""
     from models.metrics import iou
 
-    if not labels.objects or not len(prediction.boxes):
+    if not len(ids) or not len(prediction.boxes):
         return {}
-    gt = np.array([o.bbox for o in labels.objects], dtype=np.float64)
-    overlaps = iou(prediction.boxes, gt)
+    overlaps = iou(prediction.boxes, np.asarray(boxes, dtype=np.float64))
     taken: set[int] = set()
     out: dict[int, int] = {}
     for d in np.argsort(-np.asarray(prediction.scores), kind="stable"):
@@ -44,9 +44,14 @@ def detection_to_label(prediction: Prediction, labels: Labels) -> dict[int, int]
                 break
             if g not in taken:
                 taken.add(int(g))
-                out[prediction.object_ids[d]] = labels.objects[g].id
+                out[prediction.object_ids[d]] = ids[g]
                 break
     return out
+
+
+def detection_to_label(prediction: Prediction, labels: Labels) -> dict[int, int]:
+    """Prediction object id → labelled object id."""
+    return match_boxes(prediction, [o.bbox for o in labels.objects], labels.object_ids)
 
 
 def predicted_order(prediction: Prediction, labels: Labels) -> PredictedOrder:
@@ -62,11 +67,17 @@ def predicted_grasps(prediction: Prediction, labels: Labels, scene, max_opening:
     the arm (``sim.grasp_poses.GraspPose``, source "predicted"): its rectangle lifted with the
     scene's depth and camera, like a labelled rectangle. Objects the detector or the grasp
     network missed are left out (the arm then plans an analytic grasp on them)."""
+    return lifted_grasps(prediction, detection_to_label(prediction, labels), scene, max_opening)
+
+
+def lifted_grasps(prediction: Prediction, mapping: dict[int, int], scene, max_opening: float
+                  ) -> dict:
+    """Object id (``mapping``'s values) → the best of its predicted grasps that lifts to 3D
+    with ``scene``'s depth and camera."""
     from dataclasses import replace
 
     from sim.grasp_poses import lift_rectangle
 
-    mapping = detection_to_label(prediction, labels)
     depth = scene.depth_m()
     out = {}
     for det_id, grasps in (prediction.grasps or {}).items():
@@ -126,18 +137,31 @@ _LAST: tuple | None = None  # (scene folder, Prediction): order and grasps come 
 def _shared_prediction(scene) -> Prediction:
     """The bundled models' prediction for ``scene`` (with the bundled grasp network), loading
     them once per process on first use; all tabs share them."""
-    global _PIPELINE, _LAST
+    global _LAST
     with _PIPELINE_LOCK:
         key = str(getattr(scene, "root", scene.id))
         if _LAST is not None and _LAST[0] == key:
             return _LAST[1]
-        if _PIPELINE is None:
-            from models.pipeline import Pipeline
-
-            _PIPELINE = Pipeline(grasps="grconvnet")
-        prediction = _PIPELINE.predict(scene)
+        prediction = _loaded_pipeline().predict(scene)
         _LAST = (key, prediction)
         return prediction
+
+
+def shared_predict(view) -> Prediction:
+    """The bundled models' prediction for ``view`` (a scene or a rendered snapshot), never
+    cached: a re-planning arm shows them a new view before each pick."""
+    with _PIPELINE_LOCK:
+        return _loaded_pipeline().predict(view)
+
+
+def _loaded_pipeline():
+    """The shared pipeline (call with ``_PIPELINE_LOCK`` held)."""
+    global _PIPELINE
+    if _PIPELINE is None:
+        from models.pipeline import Pipeline
+
+        _PIPELINE = Pipeline(grasps="grconvnet")
+    return _PIPELINE
 
 
 def shared_order_predictor():

@@ -29,6 +29,7 @@ from .robot_view import RobotView
 log = logging.getLogger(__name__)
 
 ORDER_LABELS = {"Labelled relations": "labels", "Model prediction": "predicted",
+                "Model, re-planned after each pick": "replanned",
                 "Random": "random", "Reverse": "reverse"}
 GRASP_LABELS = {"Analytic (top grasp on points)": "analytic", "Labelled rectangles": "labels",
                 "Grasp network (GR-ConvNet)": "predicted"}
@@ -59,9 +60,14 @@ class Options:
     speed: float = 1.0
 
 
-def outcome_line(k: int, outcome: PickOutcome) -> str:
+def outcome_line(k: int, outcome: PickOutcome, looked=None) -> str:
+    """One pick's line; ``looked``: the re-planning step that chose it (``ReplanStep``)."""
     mark = "safe" if outcome.safe else "disturbed" if outcome.removed else "FAILED"
-    return f"{k + 1}. **{mark}** · {outcome.describe()}"
+    line = f"{k + 1}. **{mark}** · {outcome.describe()}"
+    if looked is not None:
+        line += (f" · looked again: {looked.detections} found, {looked.on_table} on the table"
+                 + (" (none of them untried: took the next by id)" if looked.unseen else ""))
+    return line
 
 
 class RobotController:
@@ -72,7 +78,8 @@ class RobotController:
                  show_scene_layers: Callable[[bool], None] | None = None,
                  predict_order: Callable[[Scene, Labels], list[int]] | None = None,
                  config: ArmConfig = ArmConfig(),
-                 predict_grasps: Callable[[Scene, Labels, float], dict] | None = None) -> None:
+                 predict_grasps: Callable[[Scene, Labels, float], dict] | None = None,
+                 replanner: Callable[..., object] | None = None) -> None:
         self.client = client
         self.store = store
         self.panel = panel
@@ -81,6 +88,9 @@ class RobotController:
         self._show_scene_layers = show_scene_layers or (lambda visible: None)
         self._predict_order = predict_order
         self._predict_grasps = predict_grasps
+        # (scene, labels, grasps?, max opening) → a closed-loop chooser with ``close()``
+        self._replanner = replanner
+        self._chooser = None
         self.key: str | None = None
         self.state = "idle"
         self.message = ""
@@ -146,7 +156,8 @@ class RobotController:
             with self.client.atomic():
                 self.view.show(first)
             self._frame_camera()
-            names = ", ".join(f"#{i}" for i in self.run.order)
+            names = ", ".join(f"#{i}" for i in self.run.order) if self.run.choose is None \
+                else "the model looks again before each pick"
             self._set_state("ready", f"Order ({self._order_name()}): {names}")
             self._update_texts()
             return True
@@ -173,8 +184,9 @@ class RobotController:
             frame = self.recording[max(0, min(index, len(self.recording) - 1))]
             with self.client.atomic():
                 self.view.show(frame)
-            self.panel.status.content = (f"t = {frame.t:.1f} s · pick {min(frame.pick + 1, len(self.run.order))}"
-                                         f"/{len(self.run.order)} · {frame.phase}")
+            n = self.run.summary.n_objects
+            self.panel.status.content = (f"t = {frame.t:.1f} s · pick {min(frame.pick + 1, n)}"
+                                         f"/{n} · {frame.phase}")
 
     def wait(self, timeout: float = 60.0) -> str:
         """Wait for the simulation thread to stop (tests, benchmarks); returns the state."""
@@ -270,7 +282,13 @@ class RobotController:
                                          auto_close_seconds=8.0)
 
     # -- helpers -------------------------------------------------------------------------------
-    def _order(self, scene: Scene, labels: Labels) -> str | list[int]:
+    def _order(self, scene: Scene, labels: Labels):
+        if self.options.order == "replanned":
+            if self._replanner is None:
+                raise PreviewUnavailable("no relation model is available for a re-planned order")
+            self._chooser = self._replanner(scene, labels, self.options.grasps == "predicted",
+                                            2 * self.config.stroke_m)
+            return self._chooser
         if self.options.order != "predicted":
             return self.options.order
         if self._predict_order is None:
@@ -280,6 +298,8 @@ class RobotController:
     def _grasps(self, scene: Scene, labels: Labels) -> dict | None:
         if self.options.grasps != "predicted":
             return None
+        if self.options.order == "replanned":
+            return {}  # each pick's grasp comes from the view the model chose it from
         if self._predict_grasps is None:
             raise PreviewUnavailable("no grasp network is available for predicted grasps")
         return self._predict_grasps(scene, labels, 2 * self.config.stroke_m)
@@ -299,6 +319,9 @@ class RobotController:
             self.view.remove()
             self.view = None
         self.run, self._frames = None, None
+        if self._chooser is not None:
+            self._chooser.close()
+            self._chooser = None
         self.recording, self.outcomes = [], []
         self.panel.timeline.disabled = True
         self.panel.save_viser.disabled = True
@@ -326,8 +349,10 @@ class RobotController:
         self.panel.status.content = message
 
     def _update_texts(self) -> None:
-        self.panel.steps.content = "\n".join(outcome_line(k, o)
-                                             for k, o in enumerate(self.outcomes))
+        looked = list(getattr(self._chooser, "steps", []))
+        self.panel.steps.content = "\n".join(
+            outcome_line(k, o, looked[k] if k < len(looked) else None)
+            for k, o in enumerate(self.outcomes))
         if self.run is not None:
             self.panel.summary.content = self.run.summary.markdown()
 

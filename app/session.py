@@ -25,6 +25,7 @@ from .evaluate_panel import EvaluatePanel, EvaluateTab
 from .model_assist import AssistPanel, ModelAssist
 from .model_panel import DIFF, ModelPanel, ModelServices, ModelTab
 from .predicted_order import shared_grasp_predictor, shared_order_predictor
+from .replanned_order import shared_replanner
 from .scene_cache import SceneCache
 from .scene_layers import LayerState, SceneLayers
 from .scene_view import Framing, FrustumView, same_viewpoint
@@ -88,7 +89,8 @@ class ClientSession:
                                           on_view=self._labels_changed)
         self.robot = RobotController(client, store, robot_panel, self._show_scene_for_robot,
                                      shared_order_predictor(),
-                                     predict_grasps=shared_grasp_predictor())
+                                     predict_grasps=shared_grasp_predictor(),
+                                     replanner=shared_replanner)
         self._wire()
 
     # -- commands (also the programmatic API used by tests and the benchmark) ----------------

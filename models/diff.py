@@ -211,10 +211,13 @@ def diff_prediction(labels: Labels, pred: Prediction, boxes: str = "detected") -
 
 def _order_steps(labels: Labels, pred: Prediction, match: np.ndarray) -> list[OrderStep]:
     """The predicted order step by step: the labelled order uses the pipeline's tie-break on
-    the label boxes, so with a perfect prediction the two are the same."""
+    the label boxes (and the heights of their matched detections), so with a perfect
+    prediction the two are the same."""
     gt_ids = labels.object_ids
     gt_boxes = np.array([o.bbox for o in labels.objects], dtype=np.float64).reshape(-1, 4)
-    truth = RelationGraph.from_labels(labels, _height_tie_break(gt_ids, gt_boxes))
+    tops = {gt_ids[int(g)]: pred.tops[d] for d, g in zip(pred.object_ids, match)
+            if g >= 0 and d in pred.tops}
+    truth = RelationGraph.from_labels(labels, _height_tie_break(gt_ids, gt_boxes, tops))
     labelled_order = truth.manipulation_order()
     index = {i: k for k, i in enumerate(pred.object_ids)}
     removed: set[int] = set()

@@ -26,7 +26,7 @@ from .loading import (DEFAULT_RELATIONS, bundled, bundled_object_model, load_det
                       load_object_model, load_relations, training_detector)
 from .relation_tree import combine_converse, probabilities_to_graph
 from .relations import pair_probabilities
-from .segmenter import Segmenter, segment
+from .segmenter import Segmenter, height_above_table, segment
 
 SCORE_THRESHOLD = 0.5  # detections kept for relations and evaluation (reference configuration)
 
@@ -49,6 +49,9 @@ class Prediction:
     instance_image: np.ndarray | None = None
     grasps: dict | None = None  # object id → [models.grasp_predict.PredictedGrasp], best first
     shapes: list = field(default_factory=list)  # per object: models.shape_stage.ObjectShape
+    # object id → how high it reaches above the table (m), from its mask and depth: the
+    # order's tie-break (the highest free object first)
+    tops: dict[int, float] = field(default_factory=dict)
 
     def sequence_to(self, target: int) -> list[int]:
         return self.graph.sequence_to(target)
@@ -178,7 +181,12 @@ class Pipeline:
         probs = combine_converse(raw)
         timings["relations"] = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
-        tie = _height_tie_break(object_ids, boxes)
+        tops = None
+        if depth is not None:
+            masks = objects.instance_image if objects.instance_image is not None \
+                else usable_instance_image(scene, objects.instance_ids)
+            tops = object_tops(depth, scene.camera, masks, objects.instance_ids, object_ids)
+        tie = _height_tie_break(object_ids, boxes, tops)
         tree = probabilities_to_graph(object_ids, probs, tie)
         order = tree.graph.manipulation_order()
         timings["graph"] = (time.perf_counter() - t) * 1e3
@@ -195,7 +203,7 @@ class Pipeline:
         return Prediction(boxes, objects.scores, objects.categories, object_ids, probs,
                           tree.pair_labels, tree.graph, order, timings, tree.dropped,
                           objects.all_detections, objects.instance_image, grasps=grasps,
-                          shapes=shapes)
+                          shapes=shapes, tops=tops or {})
 
     def _shapes(self, scene: Scene, depth: np.ndarray | None, objects: Objects,
                 timings: dict[str, float]) -> list:
@@ -319,8 +327,30 @@ def _shape_stage(shape: Path | str | None, areas: Path | str | None):
                                        path(areas, "areas") if areas is not None else None)
 
 
-def _height_tie_break(object_ids: list[int], boxes: np.ndarray):
-    """Among objects free to grasp at once, take the one highest in the image first (smaller
-    y1: usually on top of the pile as seen from an oblique camera), then by id."""
+def _height_tie_break(object_ids: list[int], boxes: np.ndarray,
+                      tops: dict[int, float] | None = None):
+    """Among objects free to grasp at once, take the one reaching highest above the table
+    first (``tops``: object id → metres; what lies on a pile reaches higher than what it rests
+    on), then the one highest in the image (smaller y1: usually on top of the pile as seen from
+    an oblique camera), then by id."""
     y = {i: float(b[1]) for i, b in zip(object_ids, boxes)}
-    return lambda i: (y.get(i, 0.0), i)
+    top = tops or {}
+    return lambda i: (-round(top.get(i, 0.0), 3), y.get(i, 0.0), i)
+
+
+def object_tops(depth: np.ndarray, camera, masks: np.ndarray | None,
+                instance_ids: list[int | None] | None, object_ids: list[int],
+                share: float = 95.0) -> dict[int, float]:
+    """Object id → how high above the table it reaches (the ``share`` percentile of its mask's
+    heights, so a stray pixel does not count); objects without a mask are left out."""
+    if masks is None or instance_ids is None:
+        return {}
+    height = height_above_table(np.asarray(depth, dtype=np.float32), camera)
+    out = {}
+    for i, inst in zip(object_ids, instance_ids):
+        if inst is None:
+            continue
+        z = height[(masks == inst) & (depth > 0)]
+        if len(z):
+            out[i] = float(np.percentile(z, share))
+    return out

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -205,14 +205,18 @@ class ArmRun:
 
     def __init__(self, scene_world: SceneWorld, order: Sequence[int],
                  grasps: Mapping[int, GraspPose | None], config: ArmConfig = ArmConfig(),
-                 plan=None) -> None:
+                 plan=None, choose: Callable[["ArmRun"], int | None] | None = None) -> None:
         self.world = scene_world
         self.client = scene_world.client
-        self.order = [i for i in order]
+        # ``choose`` (closed loop): asked for the next object before every pick, with the world
+        # as it is then; ``order`` then fills in with the objects it chose
+        self.choose = choose
+        self.order = [] if choose is not None else [i for i in order]
         self.grasps = dict(grasps)
         self.plan = plan
         self.config = config
-        self.summary = RunSummary(n_objects=len(self.order))
+        self.summary = RunSummary(n_objects=len(scene_world.objects) if choose is not None
+                                  else len(self.order))
         centre = self._objects_centre()
         self.centre = centre
         self.base = (centre[0] + config.base_offset[0], centre[1] + config.base_offset[1], 0.0)
@@ -388,7 +392,8 @@ class ArmRun:
             out += [planned] if isinstance(planned, GraspPose) else list(planned or [])
         return out
 
-    def _on_table(self) -> list[int]:
+    def on_table(self) -> list[int]:
+        """Objects neither in the bin nor fallen off the table."""
         return [o.id for o in self.world.objects
                 if o.id not in self.removed and o.id not in self.lost]
 
@@ -486,7 +491,7 @@ class ArmRun:
         nothing else moved by more than half the disturbance limits; else the reason."""
         obj = self.world.object(object_id)
         body = self.world.body_of()
-        others = [i for i in self._on_table() if i != object_id]
+        others = [i for i in self.on_table() if i != object_id]
         state = p.saveState(physicsClientId=self.client)
         t, phase = self._t, self._phase
         try:
@@ -522,7 +527,7 @@ class ArmRun:
             self.panda.command(self.panda.arm_q(), self.panda.opening())
 
     def _solids(self) -> list[int]:
-        return [self.world.table, *(self.world.object(i).body for i in self._on_table())]
+        return [self.world.table, *(self.world.object(i).body for i in self.on_table())]
 
     def _carry_height(self, grasp: GraspPose, hang_m: float, top_z: float) -> float:
         """The grasp target's height while travelling: ``carry_z``, or higher so that the
@@ -542,7 +547,7 @@ class ArmRun:
         solids = self._solids()
         bottom = p.getAABB(self.world.object(object_id).body, physicsClientId=self.client)[0][2]
         top = max((p.getAABB(self.world.object(i).body, physicsClientId=self.client)[1][2]
-                   for i in self._on_table() if i != object_id), default=0.0)
+                   for i in self.on_table() if i != object_id), default=0.0)
         for grasp in candidates[:MAX_CANDIDATES]:
             hang = max(grasp.position[2] - float(bottom), 0.0)
             reaches, points, why = self._reaches(grasp, solids, hang,
@@ -606,7 +611,7 @@ class ArmRun:
         grasp, reaches = chosen
         yaw = reaches["grasp"].yaw
 
-        others = [i for i in self._on_table() if i != object_id]
+        others = [i for i in self.on_table() if i != object_id]
         body = self.world.body_of()
         before = self._poses()
         hand, _ = self.panda.grasp_pose()
@@ -702,13 +707,28 @@ class ArmRun:
         """Run the whole order, yielding frames; the summary fills in as picks finish."""
         t0 = time.perf_counter()
         yield self.frame()
-        for k, object_id in enumerate(self.order):
+        k = 0
+        while (object_id := self._next_object(k)) is not None:
             self._pick, self._object = k, object_id
             yield from self._pick_object(object_id)
             self.summary.sim_seconds = self._t * TIME_STEP
             self.summary.wall_seconds = time.perf_counter() - t0
+            k += 1
         self._pick, self._object, self._phase = len(self.order), None, "done"
         yield self.frame(done=True)
+
+    def _next_object(self, k: int) -> int | None:
+        """The ``k``-th object to pick: from the fixed order, or asked of ``choose`` (at most
+        one pick per object; None ends the run)."""
+        if self.choose is None:
+            return self.order[k] if k < len(self.order) else None
+        if k >= self.summary.n_objects:
+            return None
+        self._phase = "looking"
+        object_id = self.choose(self)
+        if object_id is not None:
+            self.order.append(object_id)
+        return object_id
 
     def run(self) -> RunSummary:
         """Run to the end without keeping frames."""

@@ -53,6 +53,7 @@ class SceneObject:
     body: int
     mesh: trimesh.Trimesh  # in the body frame (for drawing)
     color: tuple[float, float, float, float]
+    instance: int | None = None  # the generator's instance id (rebuilt scenes)
 
 
 @dataclass
@@ -141,7 +142,7 @@ def _rebuilt(client: int, scene: Scene, labels: Labels, observed: dict[int, np.n
         _, spec, pose = object_spec(entry)
         body = world.spawn_object(client, spec, pose)
         objects.append(SceneObject(obj.id, obj.category, body, asset_mesh(spec.asset, spec.scale),
-                                   tuple(spec.color_rgba)))
+                                   tuple(spec.color_rgba), obj.instance))
     return SceneWorld(client, table, objects, "rebuilt", observed)
 
 

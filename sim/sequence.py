@@ -5,7 +5,7 @@ or 3D poses passed in), then one ``ArmRun`` over the scene's world.
 from __future__ import annotations
 
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,12 +76,22 @@ class Plan:
     order: list[int]
     grasps: dict[int, GraspPose]  # objects not here get an analytic grasp when picked
     grasp_source: str
+    # closed loop: asked for the next object before each pick (``ArmRun``'s ``choose``);
+    # ``order`` is then ignored
+    choose: Callable[[ArmRun], int | None] | None = None
 
 
-def make_plan(scene: Scene, labels: Labels, order: str | Sequence[int], grasp_source: str,
+def make_plan(scene: Scene, labels: Labels, order: str | Sequence[int] | Callable,
+              grasp_source: str,
               seed: int = 0, predicted_grasps: Mapping[int, GraspPose] | None = None,
               config: ArmConfig = ArmConfig()) -> Plan:
-    ids = order_for(order, labels, seed, scene.id) if isinstance(order, str) else list(order)
+    """``order``: a name of ``ORDERS`` but "predicted", the object ids, or a function that
+    chooses each next object when the arm is ready for it (a closed loop, see ``ArmRun``)."""
+    choose = order if callable(order) else None
+    if choose is not None:
+        ids: list[int] = []
+    else:
+        ids = order_for(order, labels, seed, scene.id) if isinstance(order, str) else list(order)
     if grasp_source == "analytic":
         grasps: dict[int, GraspPose] = {}
     elif grasp_source == "labels":
@@ -93,7 +103,7 @@ def make_plan(scene: Scene, labels: Labels, order: str | Sequence[int], grasp_so
     else:
         raise ValueError(f"grasp source must be one of {', '.join(GRASP_SOURCES)}, "
                          f"got {grasp_source!r}")
-    return Plan(ids, grasps, grasp_source)
+    return Plan(ids, grasps, grasp_source, choose)
 
 
 def start_run(client: int, scene: Scene, labels: Labels, plan: Plan,
@@ -102,4 +112,4 @@ def start_run(client: int, scene: Scene, labels: Labels, plan: Plan,
     scene_world = build_world(client, scene, labels)
     opening = 2 * config.stroke_m
     return ArmRun(scene_world, plan.order, plan.grasps, config,
-                  plan=lambda w, i: analytic_plan(w, i, opening))
+                  plan=lambda w, i: analytic_plan(w, i, opening), choose=plan.choose)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import multiprocessing
 import time
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -41,6 +41,7 @@ class SceneRecord:
     wall_seconds: float
     error: str = ""  # the scene could not be simulated (it then counts as not safe)
     grasp_sources: dict[str, int] = field(default_factory=dict)  # executed picks by source
+    replans: list[dict] = field(default_factory=list)  # closed loop: what was seen per pick
 
 
 _CLIENT: int | None = None
@@ -56,27 +57,36 @@ def _client() -> int:
 
 
 def run_one(root: str, key: str, order: str | Sequence[int], grasps: str, seed: int,
-            fixed_grasps: Mapping[int, GraspPose] | None = None) -> SceneRecord:
+            fixed_grasps: Mapping[int, GraspPose] | None = None,
+            replanner: Callable | None = None) -> SceneRecord:
     """Clear one scene headless (in this process's client). ``fixed_grasps``: the predicted
-    grasps of the scene (labelled object id → grasp) for ``grasps="predicted"``."""
+    grasps of the scene (labelled object id → grasp) for ``grasps="predicted"``.
+    ``replanner``: (scene, labels) → a closed-loop chooser with ``steps`` and ``close()``
+    (such as ``app.replanned_order.bench_replanner``), used instead of ``order``."""
     t0 = time.perf_counter()
     scene, labels = Store(root).load(key)
     n = len(labels.objects)
+    chooser = replanner(scene, labels) if replanner is not None else None
     try:
-        plan = make_plan(scene, labels, order, grasps, seed,
+        plan = make_plan(scene, labels, chooser or order, grasps, seed,
                          predicted_grasps=fixed_grasps if grasps == "predicted" else None)
-        summary = start_run(_client(), scene, labels, plan, ArmConfig()).run()
+        run = start_run(_client(), scene, labels, plan, ArmConfig())
+        summary = run.run()
     except PreviewUnavailable as exc:
         return SceneRecord(key, n, [], False, 0, 0, 0, 0.0, 0.0, time.perf_counter() - t0,
                            str(exc))
+    finally:
+        if chooser is not None:
+            chooser.close()
     sources: dict[str, int] = defaultdict(int)
     for o in summary.outcomes:
         if o.grasp is not None and o.status not in ("unreachable", "no grasp"):
             sources[o.grasp.source.split()[0]] += 1
-    return SceneRecord(key, n, plan.order, summary.safe, summary.grasp_attempts,
+    return SceneRecord(key, n, list(run.order), summary.safe, summary.grasp_attempts,
                        summary.grasp_successes, summary.objects_removed,
                        summary.mean_disturbance_m, summary.sim_seconds,
-                       time.perf_counter() - t0, grasp_sources=dict(sorted(sources.items())))
+                       time.perf_counter() - t0, grasp_sources=dict(sorted(sources.items())),
+                       replans=[s.to_dict() for s in getattr(chooser, "steps", [])])
 
 
 def _metrics(records: Sequence[SceneRecord]) -> dict:
@@ -109,21 +119,26 @@ def summarise(records: Sequence[SceneRecord]) -> dict:
 def bench_sequence(data: Path, order: str, grasps: str = "analytic", workers: int = 1,
                    seed: int = 0, orders: Mapping[str, Sequence[int]] | None = None,
                    limit: int | None = None, progress: bool = True,
-                   grasp_sets: Mapping[str, Mapping[int, GraspPose]] | None = None) -> dict:
+                   grasp_sets: Mapping[str, Mapping[int, GraspPose]] | None = None,
+                   replanner: Callable | None = None) -> dict:
     """Run the arm on every scene of ``data``. ``order`` names the order; for ``predicted``
-    the caller passes ``orders`` (scene key → object ids), computed by a model; for
-    ``grasps="predicted"`` it passes ``grasp_sets`` (scene key → object id → grasp)."""
+    the caller passes ``orders`` (scene key → object ids), computed by a model, or a
+    picklable ``replanner`` (see ``run_one``) that chooses each pick from a new view; for
+    ``grasps="predicted"`` it passes ``grasp_sets`` (scene key → object id → grasp) unless
+    the replanner supplies them."""
     if workers < 1:
         raise ValueError(f"workers must be ≥ 1, got {workers}")
     store = Store(data)
     keys = store.keys()[:limit] if limit else store.keys()
-    if order == "predicted" and orders is None:
-        raise ValueError("order 'predicted' needs the model's orders (scene key → object ids)")
-    if grasps == "predicted" and grasp_sets is None:
+    if order == "predicted" and orders is None and replanner is None:
+        raise ValueError("order 'predicted' needs the model's orders (scene key → object ids) "
+                         "or a replanner")
+    if grasps == "predicted" and grasp_sets is None and replanner is None:
         raise ValueError("grasps 'predicted' need the model's grasps (scene key → object id → "
                          "grasp)")
     jobs = [(str(store.root), k, list(orders[k]) if orders is not None else order, grasps, seed,
-             dict(grasp_sets.get(k, {})) if grasp_sets is not None else None) for k in keys]
+             dict(grasp_sets.get(k, {})) if grasp_sets is not None else
+             ({} if grasps == "predicted" else None), replanner) for k in keys]
     t0 = time.perf_counter()
     bar = tqdm(total=len(jobs), desc=f"bench-sequence {order}", unit="scene",
                disable=not progress)
@@ -144,6 +159,7 @@ def bench_sequence(data: Path, order: str, grasps: str = "analytic", workers: in
     finally:
         bar.close()
     return {"data": str(store.root), "order": order, "grasps": grasps, "seed": seed,
+            "replanned": replanner is not None,
             "workers": workers, "seconds": round(time.perf_counter() - t0, 2),
             **summarise(records), "scenes": [asdict(r) for r in records]}
 
@@ -151,7 +167,8 @@ def bench_sequence(data: Path, order: str, grasps: str = "analytic", workers: in
 def table(result: dict) -> str:
     """A markdown table of one benchmark result."""
     rows = [("all", result["overall"])] + list(result["by_objects"].items())
-    lines = [f"order {result['order']}, grasps {result['grasps']}",
+    again = ", re-planned after each pick" if result.get("replanned") else ""
+    lines = [f"order {result['order']}{again}, grasps {result['grasps']}",
              "| objects | n | safe | grasp success | removed | mean disturbance |",
              "| --- | ---: | ---: | ---: | ---: | ---: |"]
     for name, m in rows:

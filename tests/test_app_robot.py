@@ -151,3 +151,29 @@ def test_predicted_grasps_from_the_grasp_network(tab):
         assert all(o.grasp is not None for o in robot.outcomes)
     finally:
         robot.options.grasps = "analytic"
+
+
+def test_replanned_order_looks_again_before_each_pick(tab):
+    """Order "Model, re-planned after each pick": before every pick the bundled models see
+    what is left on the table, and each pick's line says what they found."""
+    from app.robot_panel import ORDER_LABELS
+
+    _, session = tab
+    session.show("a-generated")
+    robot = session.robot
+    _fast(robot)
+    robot.options.order = ORDER_LABELS["Model, re-planned after each pick"]
+    try:
+        assert robot.reset(), robot.panel.status.content
+        assert robot.run.order == [] and "looks again" in robot.panel.status.content
+        robot.play()
+        assert robot.wait() == "done"
+        steps = robot._chooser.steps
+        assert [s.chosen for s in steps] == robot.run.order and len(robot.outcomes) == 2
+        assert [s.on_table for s in steps] == [2, 1]
+        assert robot.panel.steps.content.count("looked again") == 2
+        robot.set_scene("b-boxes")  # depth points only: the camera cannot look again
+        assert not robot.reset() and "generated scene" in robot.panel.status.content
+    finally:
+        robot.options.order = "labels"
+        session.show("a-generated")

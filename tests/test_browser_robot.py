@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import shutil
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -33,9 +34,10 @@ def scenes(tmp_path: Path) -> Path:
     return root
 
 
-def test_robot_tab_plays_in_chromium(server_url: str, tmp_path: Path):  # noqa: F811
+@contextmanager
+def _robot_tab(server_url: str):
+    """Chromium on the served sample scene, with the Robot tab open."""
     sync_api = pytest.importorskip("playwright.sync_api")
-    shot = tmp_path / "robot.png"
     with sync_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
@@ -48,16 +50,22 @@ def test_robot_tab_plays_in_chromium(server_url: str, tmp_path: Path):  # noqa: 
                 pass
             # DOM clicks: software WebGL keeps the page too busy for Playwright's actionability wait
             page.get_by_role("tab", name="Robot").click(force=True)
-            page.get_by_role("button", name="▶ Play").click(force=True)
-            # the first pick's outcome line ("1. safe · bottle #3: removed; …")
-            page.get_by_text("bottle #3: removed").wait_for(timeout=120_000)
-            page.get_by_text("removed 1/5").wait_for(timeout=10_000)  # the running summary
-            time.sleep(1.5)
-            page.screenshot(path=str(shot))
-            body = page.locator("body").inner_text()
-            assert "Traceback" not in body
+            yield page
         finally:
             browser.close()
+
+
+def test_robot_tab_plays_in_chromium(server_url: str, tmp_path: Path):  # noqa: F811
+    shot = tmp_path / "robot.png"
+    with _robot_tab(server_url) as page:
+        page.get_by_role("button", name="▶ Play").click(force=True)
+        # the first pick's outcome line ("1. safe · bottle #3: removed; …")
+        page.get_by_text("bottle #3: removed").wait_for(timeout=120_000)
+        page.get_by_text("removed 1/5").wait_for(timeout=10_000)  # the running summary
+        time.sleep(1.5)
+        page.screenshot(path=str(shot))
+        body = page.locator("body").inner_text()
+        assert "Traceback" not in body
     image = np.asarray(Image.open(shot).convert("RGB"))
     viewport = image[100:700, 400:850].reshape(-1, 3)
     assert len(np.unique(viewport // 16, axis=0)) > 20  # a drawn scene, not a blank canvas
@@ -65,3 +73,19 @@ def test_robot_tab_plays_in_chromium(server_url: str, tmp_path: Path):  # noqa: 
     if target:
         Path(target).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(shot, target)
+
+
+def test_robot_tab_replans_in_chromium(server_url: str, tmp_path: Path):  # noqa: F811
+    """Order "Model, re-planned after each pick", then Play: the first pick's line says what
+    the bundled models found when they looked at the table."""
+    with _robot_tab(server_url) as page:
+        page.get_by_role("combobox", name="Order").click(timeout=90_000)
+        page.get_by_role("option", name="Model, re-planned after each pick").click(
+            timeout=90_000)
+        page.get_by_role("button", name="▶ Play").click(force=True)
+        line = page.get_by_text("looked again:").first
+        line.wait_for(timeout=180_000)
+        assert "on the table" in line.inner_text()
+        time.sleep(1.0)
+        page.screenshot(path=str(tmp_path / "robot-replan.png"))
+        assert "Traceback" not in page.locator("body").inner_text()

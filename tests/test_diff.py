@@ -1,5 +1,6 @@
 """The prediction-vs-labels diff on hand-made label / prediction pairs."""
 import numpy as np
+import pytest
 
 from annotator import LabeledObject, Labels, Relation, RelationGraph
 from models.diff import diff_prediction
@@ -107,3 +108,35 @@ def test_gt_boxes_match_by_id_and_reversed_order_is_flagged():
     # predicted order 3, 1, 2: picking 1 while 2 still rests on it is not allowed
     assert [(s.predicted, s.labelled, s.allowed) for s in d.order_steps] == \
         [(3, 3, True), (1, 2, False), (2, 1, True)]
+
+
+def test_the_order_takes_the_highest_free_object_first(tmp_path):
+    """Tie-break of the predicted order: among objects free at once, the one reaching highest
+    above the table (from its mask and depth) goes first, then the one higher in the image."""
+    from annotator import Store
+    from models.pipeline import object_tops
+    from scene_factory import make_box_scene
+
+    make_box_scene(tmp_path, n_objects=3, scene_id="s")
+    scene, labels = Store(tmp_path).load("s")
+    instances = scene.instances()
+    ids = labels.object_ids
+    tops = object_tops(scene.depth_m(), scene.camera, instances,
+                       [o.instance for o in labels.objects], ids)
+    his = {o.instance: b.hi[2] for o in labels.objects for b in _factory_boxes(3)
+           if b.instance == o.instance}
+    for o in labels.objects:  # the top faces' heights, within the depth's millimetres
+        assert tops[o.id] == pytest.approx(his[o.instance], abs=0.004)
+    boxes = np.array([o.bbox for o in labels.objects], dtype=float)
+    free = RelationGraph(ids, [], _height_tie_break(ids, boxes, tops))  # no relations: all free
+    assert free.manipulation_order() == sorted(ids, key=lambda i: -tops[i])
+    by_image = RelationGraph(ids, [], _height_tie_break(ids, boxes))
+    assert by_image.manipulation_order() == sorted(ids, key=lambda i: (boxes[ids.index(i), 1], i))
+    # objects without a mask are left out, not guessed
+    assert object_tops(scene.depth_m(), scene.camera, None, None, ids) == {}
+
+
+def _factory_boxes(n: int):
+    from scene_factory import stacked_boxes
+
+    return stacked_boxes(n)[0]
