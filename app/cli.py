@@ -73,7 +73,7 @@ def _command_line() -> str:
 def _cmd_train(args: argparse.Namespace) -> int:
     import torch
 
-    if args.what not in ("relations", "shape", "areas", "classifier"):
+    if args.what not in ("relations", "shape", "areas", "classifier", "merge"):
         if len(args.data) > 1:
             print(f"stacklens train {args.what}: --data takes one folder", file=sys.stderr)
             return 2
@@ -95,7 +95,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
         reports = [train_classifier(args.data, args.out, epochs=args.epochs, seed=args.seed,
                                     command=_command_line(), limit_minutes=args.limit_minutes,
-                                    balance=args.balance, jitter=args.jitter)]
+                                    balance=args.balance, jitter=args.jitter,
+                                    merge=None if args.merge in (None, "none") else
+                                    Path(args.merge))]
+    elif args.what == "merge":
+        from models.train_merge import train_merge
+
+        reports = [train_merge(args.data, args.out, epochs=args.epochs, seed=args.seed,
+                               command=_command_line())]
     elif args.what == "segmenter":
         from models.train_segmenter import train_segmenter
 
@@ -204,8 +211,10 @@ def _pipeline(args: argparse.Namespace):
         from .shape_cli import shape_checkpoints
 
         shape, areas = shape_checkpoints(args)
+    merge = getattr(args, "merge", None) or "bundled"
     return Pipeline(detector=detector, relations=relations,
-                    grasps=None if grasps in (None, "none") else grasps, shape=shape, areas=areas)
+                    grasps=None if grasps in (None, "none") else grasps, shape=shape, areas=areas,
+                    merge=merge)
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -316,6 +325,9 @@ def _model_options(p: argparse.ArgumentParser) -> None:
                        help="use the geometric RGB-D baseline instead of a learned head")
     p.add_argument("--boxes", choices=("gt", "detected"), default="detected",
                    help="boxes fed to the relation stage (default: detected)")
+    p.add_argument("--merge", default=None, metavar="CKPT|none",
+                   help="the depth segments' learned merge step (default: the bundled one); "
+                        "'none' uses the rule merge")
 
 
 # -- import / export / agreement (dataset formats; annotator.formats, models.agreement) ----------
@@ -462,13 +474,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="draw object categories uniformly instead of by catalog weight")
     p.set_defaults(func=_cmd_generate)
 
-    p = sub.add_parser("train", help="train the crop classifier of the depth segments, the "
-                                     "segmenter, the box detector, a relation head, a grasp "
+    p = sub.add_parser("train", help="train the crop classifier of the depth segments, their "
+                                     "learned merge step, the segmenter, the box detector, a relation head, a grasp "
                                      "network or a 3D shape network on generated scenes")
-    p.add_argument("what", choices=("classifier", "segmenter", "detector", "relations", "grasps",
-                                    "shape", "areas"))
+    p.add_argument("what", choices=("classifier", "merge", "segmenter", "detector", "relations",
+                                    "grasps", "shape", "areas"))
     p.add_argument("--data", type=Path, required=True, nargs="+",
-                   help="folder of training scenes (classifier, relations, shape, areas: one or "
+                   help="folder of training scenes (classifier, merge, relations, shape, areas: one or "
                         "more, e.g. 2–5 and 6–12 object scenes)")
     p.add_argument("--out", type=Path, required=True, help="checkpoint to write")
     p.add_argument("--arch", choices=("vmrn", "gvmrn", "gsaged", "all", "grconvnet", "ggcnn"),
@@ -497,6 +509,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="classifier: class weights ∝ (1 / frequency) ** BALANCE (0: none)")
     p.add_argument("--jitter", type=float, default=0.0,
                    help="classifier: random zoom and shift of the crops, as a share of the crop")
+    p.add_argument("--merge", default=None, metavar="CKPT|none",
+                   help="classifier: the learned merge step whose segments are the examples "
+                        "(default: the rule merge)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--limit-minutes", type=float, default=None,

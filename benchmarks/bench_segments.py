@@ -6,7 +6,10 @@ per image of ``models.depth_segments.segment_objects``; then why the others are 
 (≥ 70 % of the object's pixels in one larger segment, i.e. joined with a neighbour) or *split*
 (no segment holds 70 %), and by category.
 
-    .venv/bin/python benchmarks/bench_segments.py [--scenes DIR] [--limit N]
+    .venv/bin/python benchmarks/bench_segments.py [--scenes DIR] [--limit N] [--merge CKPT|none]
+
+``--merge``: the learned merge step (default: the bundled ``models/checkpoints/merge.pt``);
+``none`` measures the rule merge.
 """
 from __future__ import annotations
 
@@ -54,8 +57,16 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenes", type=Path, default=sample_scenes.path())
     ap.add_argument("--limit", type=int, default=None)
+    ap.add_argument("--merge", default="bundled")
     args = ap.parse_args()
     print(describe())
+    merge_net = None
+    if args.merge != "none":
+        from models.loading import bundled
+        from models.segment_merge import load_merge_net
+
+        merge_net = load_merge_net(bundled("merge") if args.merge == "bundled" else Path(args.merge))
+    print("merge:", "rule" if merge_net is None else args.merge)
     store = Store(args.scenes)
     keys = store.keys()[:args.limit]
     ious, times, n_segments = [], [], 0
@@ -66,7 +77,7 @@ def main() -> None:
         instances = scene.instances()
         rgb, depth = scene.rgb(), scene.depth_m()
         t = time.perf_counter()
-        segments = segment_objects(rgb, depth, scene.camera)
+        segments = segment_objects(rgb, depth, scene.camera, None, merge_net)
         times.append((time.perf_counter() - t) * 1e3)
         n_segments += int(segments.max())
         objects = [o for o in labels.objects

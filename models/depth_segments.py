@@ -46,17 +46,48 @@ class SegmentConfig:
         return asdict(self)
 
 
+@dataclass
+class Pieces:
+    """The cut-and-grown pieces before merging, on the objects' window of the image."""
+
+    window: tuple[slice, slice]
+    labels: np.ndarray  # (h, w) int32, 0 = table / no reading
+    depth: np.ndarray  # (h, w) metres
+    rgb: np.ndarray
+    height: np.ndarray  # (h, w) metres above the table
+
+    @property
+    def origin(self) -> tuple[int, int]:
+        """The window's top-left pixel (x, y) in the image."""
+        return self.window[1].start, self.window[0].start
+
+
 def segment_objects(rgb: np.ndarray, depth_m: np.ndarray, camera: Camera,
-                    config: SegmentConfig | None = None) -> np.ndarray:
-    """(H, W) int32 segment image: 0 = table / no reading, 1..n = segments, largest first."""
+                    config: SegmentConfig | None = None, merge_net=None) -> np.ndarray:
+    """(H, W) int32 segment image: 0 = table / no reading, 1..n = segments, largest first.
+    ``merge_net`` (``models.segment_merge.MergeNet``) decides the merges instead of the rule."""
     cfg = config or SegmentConfig()
+    out = np.zeros(np.shape(depth_m), np.int32)
+    p = cut_pieces(rgb, depth_m, camera, cfg)
+    if p is None:
+        return out
+    if merge_net is None:
+        labels = _merge_same_surface(p.labels, p.depth, p.rgb, cfg)
+    else:
+        labels = _merge_learned(p, camera, merge_net, cfg)
+    out[p.window] = _relabel_by_size(labels, cfg.min_area_px)
+    return out
+
+
+def cut_pieces(rgb: np.ndarray, depth_m: np.ndarray, camera: Camera,
+               cfg: SegmentConfig) -> Pieces | None:
+    """Steps 1 and 2 (cut, grow); None when nothing stands above the table."""
     depth = np.nan_to_num(np.asarray(depth_m, dtype=np.float64), nan=0.0, posinf=0.0)
     height = height_above_table(depth.astype(np.float32), camera)
     foreground = (depth > 0) & (height > cfg.min_height_m)
-    out = np.zeros(depth.shape, np.int32)
     box = bbox_from_mask(foreground)
     if box is None:
-        return out
+        return None
     # work on the objects' part of the image only (often a fifth of it): same result, faster
     x1, y1, x2, y2 = box
     y1, x1 = max(0, y1 - 1), max(0, x1 - 1)
@@ -65,9 +96,22 @@ def segment_objects(rgb: np.ndarray, depth_m: np.ndarray, camera: Camera,
     d, c = depth[window], rgb[window]
     cut = discontinuities(d, c, cfg.depth_step, cfg.color_step)
     labels = _grown_components(foreground[window], cut, cfg.min_seed_px)
-    labels = _merge_same_surface(labels, d, c, cfg)
-    out[window] = _relabel_by_size(labels, cfg.min_area_px)
-    return out
+    return Pieces(window, labels, d, c, height[window])
+
+
+def piece_pair_features(p: Pieces, camera: Camera, cfg: SegmentConfig):
+    """The learned merge's (pairs, features) for the pieces (``models.segment_merge``)."""
+    from .segment_merge import pair_features
+
+    return pair_features(p.labels, p.depth, p.rgb, p.height, camera.K,
+                         np.asarray(camera.T_world_camera)[:3, :3], p.origin,
+                         cfg.min_border_px, cfg.depth_step)
+
+
+def _merge_learned(p: Pieces, camera: Camera, merge_net, cfg: SegmentConfig) -> np.ndarray:
+    pairs, features = piece_pair_features(p, camera, cfg)
+    join = merge_net.probabilities(features) > merge_net.config.threshold
+    return join_pairs(p.labels, pairs, join)
 
 
 def _grown_components(foreground: np.ndarray, cut: np.ndarray, min_seed_px: int) -> np.ndarray:
@@ -112,13 +156,22 @@ def _merge_same_surface(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray,
     inverse = inverse.ravel()
     border = np.bincount(inverse)
     continuous = np.bincount(inverse, weights=pairs[:, 2])
+    same = [(int(a), int(b)) for (a, b), n, k in zip(keys, border, continuous)
+            if n >= cfg.min_border_px and k / n >= cfg.continuity
+            and np.abs(mean[a] - mean[b]).sum() < cfg.chroma_step]
+    return join_pairs(labels, same, [True] * len(same))
+
+
+def join_pairs(labels: np.ndarray, pairs, join) -> np.ndarray:
+    """Relabel ``labels`` so that every joined pair (and what it chains to) is one piece."""
+    ids = np.unique(labels)
+    ids = ids[ids != 0]
+    if not len(ids):
+        return labels
     graph = nx.Graph()
     graph.add_nodes_from(ids.tolist())
-    for (a, b), n, k in zip(keys, border, continuous):
-        if (n >= cfg.min_border_px and k / n >= cfg.continuity
-                and np.abs(mean[a] - mean[b]).sum() < cfg.chroma_step):
-            graph.add_edge(int(a), int(b))
-    lut = np.zeros(ids.max() + 1, np.int32)
+    graph.add_edges_from(pair for pair, j in zip(pairs, join) if j)
+    lut = np.zeros(int(ids.max()) + 1, np.int32)
     for k, component in enumerate(nx.connected_components(graph), 1):
         lut[list(component)] = k
     return lut[labels]

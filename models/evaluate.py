@@ -150,12 +150,16 @@ def _checkpoint_path(name: Path | str | None) -> Path | None:
     return Path(name)
 
 
-def models_key(detector: Path | str | None = "bundled", relations: Path | str = "gsaged") -> str:
-    """A cache key for the models ``Pipeline(detector, relations)`` loads: their paths with the
-    checkpoint files' size and modification time, so a retrained checkpoint is a new key."""
+def models_key(detector: Path | str | None = "bundled", relations: Path | str = "gsaged",
+               merge: Path | str | None = "bundled") -> str:
+    """A cache key for the models ``Pipeline(detector, relations, merge=…)`` loads: their
+    paths with the checkpoint files' size and modification time, so a retrained checkpoint is
+    a new key."""
     parts = []
-    for name in (detector, relations):
-        path = _checkpoint_path(name)
+    merge_path = bundled("merge") if merge == "bundled" else (None if merge in (None, "none")
+                                                              else Path(merge))
+    for name, path in ((detector, _checkpoint_path(detector)),
+                       (relations, _checkpoint_path(relations)), (merge, merge_path)):
         if path is None or not path.exists():
             parts.append(str(name))
         else:

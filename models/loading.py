@@ -14,7 +14,7 @@ from .segmenter import Segmenter, SegmenterConfig, build_segmenter
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 BUNDLED = {"detector": "detector.pt", "segmenter": "segmenter.pt", "classifier": "classifier.pt", "vmrn": "vmrn.pt",
            "gvmrn": "gvmrn.pt", "gsaged": "gsaged.pt", "completion": "completion.pt",
-           "areas": "areas.pt"}
+           "areas": "areas.pt", "merge": "merge.pt"}
 DEFAULT_RELATIONS = "gsaged"
 
 

@@ -96,8 +96,11 @@ class Pipeline:
     def __init__(self, detector: Path | str | None = "bundled",
                  relations: Path | str = DEFAULT_RELATIONS, threads: int | None = None,
                  grasps: Path | str | None = None, shape: Path | str | None = None,
-                 areas: Path | str | None = None) -> None:
-        """``grasps``: a grasp network checkpoint or bundled "grconvnet" / "ggcnn" for the
+                 areas: Path | str | None = None, merge: Path | str | None = "bundled"
+                 ) -> None:
+        """``merge``: the learned merge step of the depth segments ("bundled" when there is
+        one, a checkpoint, or None for the rule merge); used with a crop classifier.
+        ``grasps``: a grasp network checkpoint or bundled "grconvnet" / "ggcnn" for the
         optional grasp stage (2D rectangles and 3D gripper poses per object); None skips it.
         ``shape``/``areas``: completion and grasp-area checkpoints ("bundled" or a path) for
         the optional 3D stage; None skips it (areas alone is not possible)."""
@@ -115,6 +118,7 @@ class Pipeline:
             self.detector, self.detector_config = load_object_model(path)
         self.segmenter = self.detector if isinstance(self.detector, Segmenter) else None
         self.classifier = self.detector if isinstance(self.detector, CropClassifier) else None
+        self.merge_net = _merge_net(merge) if self.classifier is not None else None
         self.geometric = relations == "geometric"
         self.relations = self.relation_config = None
         # the box detector's backbone feeds its own heads and the learned relation heads
@@ -158,7 +162,8 @@ class Pipeline:
             timings["features"] = (time.perf_counter() - t0) * 1e3
         t = time.perf_counter()
         if self.classifier is not None:
-            objects = classify_segments(self.classifier, rgb, depth, scene, score_threshold)
+            objects = classify_segments(self.classifier, rgb, depth, scene, score_threshold,
+                                        self.merge_net)
         elif self.segmenter is not None:
             objects = self._segment(rgb, depth, scene, score_threshold)
         elif self.detector is not None:
@@ -282,13 +287,15 @@ class Pipeline:
 
 
 def classify_segments(classifier: CropClassifier, rgb: np.ndarray, depth: np.ndarray,
-                      scene: Scene, score_threshold: float = SCORE_THRESHOLD) -> Objects:
+                      scene: Scene, score_threshold: float = SCORE_THRESHOLD,
+                      merge_net=None) -> Objects:
     """Depth segments, each classified from its crop. A segment's score is the probability
     that it is an object (1 − p("none")); it is kept when that is above ``score_threshold``,
     with its most likely category. For mAP each segment also counts as a detection of its
-    two most likely categories at their probabilities."""
+    two most likely categories at their probabilities. ``merge_net``: the learned merge step
+    (``models.segment_merge``; None: the rule)."""
     cfg = classifier.config
-    segments = segment_objects(rgb, depth, scene.camera, cfg.segments)
+    segments = segment_objects(rgb, depth, scene.camera, cfg.segments, merge_net)
     probs = classify(classifier, scene_examples(segments, rgb, depth, scene.camera, cfg))
     n = len(probs)
     boxes_all = np.array([bbox_from_mask(segments == v) for v in range(1, n + 1)],
@@ -325,6 +332,18 @@ def _shape_stage(shape: Path | str | None, areas: Path | str | None):
 
     return ShapeStage.from_checkpoints(path(shape, "completion"),
                                        path(areas, "areas") if areas is not None else None)
+
+
+def _merge_net(merge: Path | str | None):
+    """The learned merge step named by ``Pipeline(merge=…)`` (None: the rule merge)."""
+    if merge in (None, "none", "rule"):
+        return None
+    from .segment_merge import load_merge_net
+
+    path = bundled("merge") if merge == "bundled" else Path(merge)
+    if merge == "bundled" and not path.exists():
+        return None  # no bundled merge network: the rule merge, as before there was one
+    return load_merge_net(path)
 
 
 def _height_tie_break(object_ids: list[int], boxes: np.ndarray,

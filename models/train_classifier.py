@@ -67,15 +67,18 @@ def segment_labels(segments: np.ndarray, instances: np.ndarray | None,
     return out
 
 
-def _cache_path(data: Path, config: ClassifierConfig) -> Path:
-    key = json.dumps([config.crop_px, config.margin, config.categories, config.segments.to_dict()],
-                     sort_keys=True).encode()
+def _cache_path(data: Path, config: ClassifierConfig, merge_digest: str = "") -> Path:
+    parts = [config.crop_px, config.margin, config.categories, config.segments.to_dict()]
+    parts += [merge_digest] if merge_digest else []  # the rule merge keeps its old caches
+    key = json.dumps(parts, sort_keys=True).encode()
     return Path(data) / f".crop-examples-{hashlib.sha1(key).hexdigest()[:10]}.npz"
 
 
-def build_examples(data: Path, config: ClassifierConfig, true_masks: bool = True) -> ExampleSet:
-    """Examples of every scene in ``data`` (cached)."""
-    cache = _cache_path(data, config)
+def build_examples(data: Path, config: ClassifierConfig, true_masks: bool = True,
+                   merge_net=None) -> ExampleSet:
+    """Examples of every scene in ``data`` (cached), from the segments that ``merge_net``
+    (``models.segment_merge``; None: the rule) merges."""
+    cache = _cache_path(data, config, merge_net_digest(merge_net))
     if cache.exists():
         z = np.load(cache)
         return ExampleSet(z["images"], z["features"], z["labels"], z["from_segments"])
@@ -89,7 +92,7 @@ def build_examples(data: Path, config: ClassifierConfig, true_masks: bool = True
         rgb, depth, instances = scene.rgb(), scene.depth_m(), scene.instances()
         classes = {o.instance: index.get(o.category, 0) for o in lab.objects
                    if o.instance is not None}
-        segments = segment_objects(rgb, depth, scene.camera, config.segments)
+        segments = segment_objects(rgb, depth, scene.camera, config.segments, merge_net)
         examples += scene_examples(segments, rgb, depth, scene.camera, config)
         labels += segment_labels(segments, instances, classes).tolist()
         from_segments += [True] * int(segments.max())
@@ -108,6 +111,11 @@ def build_examples(data: Path, config: ClassifierConfig, true_masks: bool = True
                         from_segments=out.from_segments)
     tmp.replace(cache)
     return out
+
+
+def merge_net_digest(merge_net) -> str:
+    """The learned merge's weights digest ("" for the rule merge)."""
+    return "" if merge_net is None else state_digest(merge_net.state_dict())
 
 
 def concatenate(sets: list[ExampleSet]) -> ExampleSet:
@@ -151,16 +159,23 @@ def class_weights(labels: np.ndarray, n_classes: int, power: float) -> torch.Ten
 def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed: int = 0,
                      batch_size: int = 64, lr: float = 2e-3, command: str = "",
                      limit_minutes: float | None = None, categories: list[str] | None = None,
-                     balance: float = 0.0, jitter: float = 0.0) -> TrainReport:
+                     balance: float = 0.0, jitter: float = 0.0,
+                     merge: Path | None = None) -> TrainReport:
     """AdamW with warm-up and cosine decay, label smoothing 0.05, class weights
     ``class_weights(..., balance)``, augmentation ``_augment(..., jitter)``. ``data``: one
-    folder or several (each keeps its own example cache)."""
+    folder or several (each keeps its own example cache). ``merge``: a learned merge
+    checkpoint whose segments the examples are (None: the rule merge's)."""
     rank, size = distributed.world()
     gen = seed_everything(seed)
     folders = as_folders(data)
     found = sorted({c for d in folders for c in scan_categories(Store(d))})
     config = ClassifierConfig(categories=categories or found)
-    examples = concatenate([build_examples(d, config) for d in folders])
+    merge_net = None
+    if merge is not None:
+        from .segment_merge import load_merge_net
+
+        merge_net = load_merge_net(merge)
+    examples = concatenate([build_examples(d, config, merge_net=merge_net) for d in folders])
     dev = distributed.device()
     model = build_crop_classifier(config).to(dev)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
@@ -204,7 +219,8 @@ def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed:
             _save_final(out, "classifier", config.to_dict(), model, data, command, seed,
                         history, time.perf_counter() - t0, epoch + 1,
                         extra={"examples": len(examples), "balance": balance,
-                               "jitter": jitter})
+                               "jitter": jitter, "merge": str(merge) if merge else "rule",
+                               "merge_digest": merge_net_digest(merge_net)})
         if _time_is_up(t0, limit_minutes):
             if rank == 0:
                 print(f"stopping after epoch {epoch + 1}: time limit of {limit_minutes} min "

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Rebuilds the bundled checkpoints in models/checkpoints/ and their evaluation JSON from nothing:
-# generate the data, train the detector, the crop classifier and the three relation heads,
-# evaluate on held-out test-split objects. Takes about 3.5 hours on a 2-core CPU. Usage: bash scripts/train_bundled.sh [WORK]
+# generate the data, train the detector, the segments' merge step, the crop classifier and the
+# three relation heads, evaluate on held-out test-split objects. Takes about 3.5 hours on a
+# 2-core CPU. Usage: bash scripts/train_bundled.sh [WORK]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-data}
@@ -21,6 +22,8 @@ mkdir -p "$work" "$ck/eval"
 [ -d "$work/test_crowded" ] || $sl generate --out "$work/test_crowded" --n 120 --seed 3 --split test --objects 6 12 --workers 2
 
 $sl train detector --data "$work/train" --out "$ck/detector.pt" --input rgbd --epochs 7 --seed 0 --threads 1
+# The depth segments' learned merge step (1 min): which touching pieces are one object
+$sl train merge --data "$work/train" --out "$ck/merge.pt" --epochs 60 --seed 0 --threads 1
 # The object model: depth segments + crop classifier, on the weighted and the balanced scenes
 # (41 min with one thread beside another job).
 $sl train classifier --data "$work/train" "$work/train_balanced" --out "$ck/classifier.pt" \

@@ -1,7 +1,8 @@
 """End to end: ``stacklens serve`` on a sample scene, headless Chromium clicks Robot, then Play,
 and sees the first pick's outcome appear.
 
-Set ``STACKLENS_ROBOT_SCREENSHOT=docs/robot.png`` to also write the README screenshot.
+Set ``STACKLENS_ROBOT_SCREENSHOT=docs/robot.png`` (and ``STACKLENS_ROBOT_REPLAN_SCREENSHOT=…``
+for the re-planned order) to also write the README screenshots.
 """
 from __future__ import annotations
 
@@ -89,3 +90,7 @@ def test_robot_tab_replans_in_chromium(server_url: str, tmp_path: Path):  # noqa
         time.sleep(1.0)
         page.screenshot(path=str(tmp_path / "robot-replan.png"))
         assert "Traceback" not in page.locator("body").inner_text()
+    target = os.environ.get("STACKLENS_ROBOT_REPLAN_SCREENSHOT")
+    if target:
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(tmp_path / "robot-replan.png", target)

@@ -1,0 +1,127 @@
+"""The learned merge step of the depth segments (models.segment_merge, models.train_merge)."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from annotator import Store, load_scene
+from models.checkpoint import CheckpointError
+from models.depth_segments import SegmentConfig, cut_pieces, join_pairs, segment_objects
+from models.loading import bundled
+from models.segment_merge import (N_FEATURES, MergeConfig, MergeNet, load_merge_net,
+                                  same_object_targets, save_merge_net)
+from models.train_merge import fit_merge_net, merge_examples, train_merge
+from scene_factory import make_box_scene
+from test_object_segments import _best_ious, _flat_camera
+
+SAMPLES = Path(__file__).resolve().parents[1] / "sample_scenes"
+
+
+def test_join_pairs_joins_chains_and_keeps_the_rest():
+    labels = np.array([[1, 2, 3, 0, 4]], np.int32)
+    out = join_pairs(labels, [(1, 2), (2, 3), (3, 4)], [True, True, False])
+    assert out[0, 0] == out[0, 1] == out[0, 2] != out[0, 4] and out[0, 3] == 0
+
+
+def test_targets_say_which_pieces_lie_on_one_instance():
+    labels = np.array([[1, 1, 2, 2, 3, 3]], np.int32)
+    instances = np.array([[5, 5, 5, 5, 7, 7]], np.uint16)
+    assert list(same_object_targets(labels, instances, [(1, 2), (2, 3)])) == [1.0, 0.0]
+
+
+def test_features_of_a_shaded_slab_and_of_two_slabs():
+    """One slab whose halves differ in brightness only: one pair, depth-continuous."""
+    cam = _flat_camera()
+    depth = np.ones((30, 40))
+    depth[5:25, 5:35] = 0.9
+    rgb = np.zeros((30, 40, 3), np.uint8)
+    rgb[5:25, 5:20] = (200, 60, 50)
+    rgb[5:25, 20:35] = (100, 30, 25)
+    cfg = SegmentConfig()
+    from models.depth_segments import piece_pair_features
+
+    pieces = cut_pieces(rgb, depth, cam, cfg)
+    pairs, features = piece_pair_features(pieces, cam, cfg)
+    assert len(pairs) == 1 and features.shape == (1, N_FEATURES)
+    assert np.isfinite(features).all()
+    assert features[0, 3] == pytest.approx(1.0)  # the whole border is continuous in depth
+    assert features[0, 0] < 0.1  # (nearly) the same chromaticity
+    # nothing above the table: no pieces at all
+    assert cut_pieces(rgb, np.ones((30, 40)), cam, cfg) is None
+
+
+def test_the_merge_net_overfits_a_tiny_set(tmp_path: Path):
+    for key in ("val-s1-00000", "test-s2-00001", "test-s3-00000"):
+        shutil.copytree(SAMPLES / key, tmp_path / key)
+    features, targets = merge_examples(tmp_path, progress=False)
+    assert len(features) == len(targets) > 5 and set(np.unique(targets)) <= {0.0, 1.0}
+    net, history = fit_merge_net(features, targets, epochs=300, seed=0)
+    assert history[-1] < history[0] / 3
+    accuracy = ((net.probabilities(features) > 0.5) == (targets > 0.5)).mean()
+    assert accuracy > 0.95
+
+
+def test_checkpoint_round_trip_and_a_wrong_file(tmp_path: Path):
+    net = MergeNet(MergeConfig(threshold=0.9, hidden=8))
+    save_merge_net(net, tmp_path / "m.pt", {"command": "test"})
+    back = load_merge_net(tmp_path / "m.pt")
+    assert back.config.threshold == 0.9 and back.meta["command"] == "test"
+    x = np.random.default_rng(0).normal(size=(4, N_FEATURES)).astype(np.float32)
+    assert np.allclose(back.probabilities(x), net.eval().probabilities(x))
+    torch.save({"kind": "detector"}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="other.pt.*segment-merge"):
+        load_merge_net(tmp_path / "other.pt")
+
+
+def test_train_merge_command(tmp_path: Path):
+    import subprocess
+    import sys
+
+    shutil.copytree(SAMPLES / "val-s1-00000", tmp_path / "data" / "val-s1-00000")
+    cli = Path(sys.executable).with_name("stacklens")
+    out = subprocess.run([str(cli), "train", "merge", "--data", str(tmp_path / "data"), "--out",
+                          str(tmp_path / "m.pt"), "--epochs", "3"], capture_output=True,
+                         text=True)
+    assert out.returncode == 0, out.stderr
+    assert load_merge_net(tmp_path / "m.pt").meta["pairs"] > 0
+
+
+def test_bundled_merge_finds_the_sample_objects_and_keeps_the_tower():
+    net = load_merge_net(bundled("merge"))
+    store = Store(SAMPLES)
+    found = {"rule": [], "learned": []}
+    for key in store.keys():
+        scene, labels = store.load(key)
+        inst = scene.instances()
+        ids = [o.instance for o in labels.objects if (inst == o.instance).any()]
+        for name, merge in (("rule", None), ("learned", net)):
+            segments = segment_objects(scene.rgb(), scene.depth_m(), scene.camera, None, merge)
+            found[name] += [v >= 0.5 for v in _best_ious(segments, inst, ids)]
+    assert np.mean(found["learned"]) >= np.mean(found["rule"]) and np.mean(found["learned"]) > 0.9
+
+
+def test_bundled_merge_keeps_the_analytic_tower_apart(tmp_path: Path):
+    scene = load_scene(make_box_scene(tmp_path, n_objects=4))
+    inst = scene.instances()
+    segments = segment_objects(scene.rgb(), scene.depth_m(), scene.camera, None,
+                               load_merge_net(bundled("merge")))
+    ids = [i for i in range(1, 5) if (inst == i).any()]
+    assert min(_best_ious(segments, inst, ids)) > 0.9
+
+
+def test_classifier_examples_from_learned_segments_have_their_own_cache(tmp_path: Path):
+    from models.crop_classifier import ClassifierConfig
+    from models.train_classifier import build_examples
+
+    shutil.copytree(SAMPLES / "test-s2-00001", tmp_path / "test-s2-00001")
+    config = ClassifierConfig(categories=["book", "box", "plate", "toy"])
+    rule = build_examples(tmp_path, config)
+    learned = build_examples(tmp_path, config, merge_net=load_merge_net(bundled("merge")))
+    assert len(list(tmp_path.glob(".crop-examples-*.npz"))) == 2
+    assert len(learned.labels) > 0 and len(rule.labels) > 0
+    again = build_examples(tmp_path, config, merge_net=load_merge_net(bundled("merge")))
+    assert np.array_equal(again.labels, learned.labels)  # read back from its cache
