@@ -334,6 +334,11 @@ def _shape_stage(shape: Path | str | None, areas: Path | str | None):
                                        path(areas, "areas") if areas is not None else None)
 
 
+def bundled_merge_net():
+    """The bundled learned merge step, or None (the rule merge) when there is none."""
+    return _merge_net("bundled")
+
+
 def _merge_net(merge: Path | str | None):
     """The learned merge step named by ``Pipeline(merge=…)`` (None: the rule merge)."""
     if merge in (None, "none", "rule"):

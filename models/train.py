@@ -30,7 +30,7 @@ from .crop_classifier import CropClassifier
 from .loading import load_detector, load_object_model
 from .metrics import match_detections
 from .op2l import ObjectPairPooling, PooledPairs
-from .pipeline import classify_segments
+from .pipeline import bundled_merge_net, classify_segments
 from .relations import RelationConfig, RelationNet
 
 
@@ -250,12 +250,14 @@ class PairExample:
     online: bool
 
 
-def _segment_detections(classifier, s: SceneSample) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
-    """The depth segments the crop classifier keeps, matched to GT at IoU > 0.5 whatever their
-    class (the relation head never sees the class): (boxes, GT index, masks image) of the
-    matched ones; masks values are 1..len(boxes)."""
+def _segment_detections(classifier, s: SceneSample, merge_net=None
+                        ) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+    """The depth segments the crop classifier keeps (merged by ``merge_net``, as the pipeline
+    merges them), matched to GT at IoU > 0.5 whatever their class (the relation head never
+    sees the class): (boxes, GT index, masks image) of the matched ones; masks values are
+    1..len(boxes)."""
     depth = s.depth_m if s.depth_m is not None else s.scene.depth_m()
-    objects = classify_segments(classifier, s.rgb, depth, s.scene)
+    objects = classify_segments(classifier, s.rgb, depth, s.scene, merge_net=merge_net)
     match = match_detections(objects.boxes, np.zeros(len(objects.boxes)), s.boxes.numpy(),
                              np.zeros(len(s.boxes)))
     ok = np.flatnonzero(match >= 0)
@@ -268,7 +270,7 @@ def _segment_detections(classifier, s: SceneSample) -> tuple[torch.Tensor, np.nd
 @torch.no_grad()
 def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorConfig,
                         relation_config: RelationConfig, online: bool = True,
-                        segments_classifier=None) -> list[PairExample]:
+                        segments_classifier=None, segments_merge=None) -> list[PairExample]:
     """Pool every image's pairs once from the frozen detector's feature maps (offline: GT boxes;
     online: detections above 0.5 matched to GT, labelled by their GT match, as in VMRN). With
     ``segments_classifier`` (a models.crop_classifier.CropClassifier) the online examples are
@@ -284,7 +286,7 @@ def cache_pair_examples(samples: list[SceneSample], detector, config: DetectorCo
         scale = size[0] / s.image.shape[1]
         box_sets = [(s.boxes, np.arange(len(s.boxes)), False, None)]
         if online and segments_classifier is not None:
-            boxes, gt_index, masks = _segment_detections(segments_classifier, s)
+            boxes, gt_index, masks = _segment_detections(segments_classifier, s, segments_merge)
             if len(boxes) >= 2:
                 box_sets.append((boxes, gt_index, True, masks))
         elif online:
@@ -341,21 +343,24 @@ def train_relations(data: Path | list[Path], detector_path: Path, outs: dict[str
     boxes. ``near_dm``: RelationConfig.near_dm of the heads (None: every pair scored)."""
     detector, det_config = load_detector(detector_path)
     detector.to(distributed.device())
-    classifier = None
+    classifier = merge_net = None
     if objects_path is not None:
         classifier, _ = load_object_model(objects_path)
         if not isinstance(classifier, CropClassifier):
             raise CheckpointError(f"{objects_path}: kind: the online examples need a crop "
                                   f"classifier checkpoint ('classifier'), or --objects detector")
+        merge_net = bundled_merge_net()  # the segments as the pipeline cuts them
     samples = _load_samples(data, det_config.categories, det_config.input, "train")
     pooling = RelationConfig(in_channels=det_config.fpn_channels, depth_geometry=depth_geometry)
     examples = cache_pair_examples(samples, detector, det_config, pooling,
-                                   segments_classifier=classifier)
+                                   segments_classifier=classifier, segments_merge=merge_net)
     del samples
     meta = {"detector_checkpoint": str(detector_path), "n_examples": len(examples),
             "n_online_examples": sum(e.online for e in examples),
             "online_examples": str(objects_path) if objects_path else "detector boxes",
             "data_folders": [str(d) for d in as_folders(data)]}
+    if classifier is not None:  # how its segments were merged
+        meta["online_examples_merge"] = "learned (bundled)" if merge_net is not None else "rule"
     return [fit_relation_head(examples, RelationConfig(arch=arch, in_channels=det_config.fpn_channels,
                                                        depth_geometry=depth_geometry,
                                                        near_dm=near_dm if depth_geometry else None),

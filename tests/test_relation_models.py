@@ -261,14 +261,19 @@ def test_online_examples_from_depth_segments_carry_their_masks(tmp_path):
     store = Store(tmp_path)
     samples = [load_sample(store, k, config.categories, config.input) for k in store.keys()]
     pooling = RelationConfig(in_channels=config.fpn_channels, depth_geometry=True)
-    examples = cache_pair_examples(samples, detector, config, pooling, segments_classifier=classifier)
+    from models.pipeline import bundled_merge_net
+
+    merge = bundled_merge_net()  # the segments as the pipeline cuts them
+    assert merge is not None
+    examples = cache_pair_examples(samples, detector, config, pooling, segments_classifier=classifier,
+                                   segments_merge=merge)
     online = [e for e in examples if e.online]
     assert online, "the segments of the sample scenes match no labelled object"
     assert len(examples) == 2 * len(samples) + len(online)  # GT twice (masks, box pixels)
     for e in online:
         assert (e.pooled.geometry[:, -1] == 1).all()  # mask points, not box pixels
     s = samples[0]
-    boxes, gt_index, masks = _segment_detections(classifier, s)
+    boxes, gt_index, masks = _segment_detections(classifier, s, merge)
     assert len(boxes) == len(gt_index) and masks.max() <= len(boxes)
     assert len(set(gt_index.tolist())) == len(gt_index)  # one segment per labelled object
     from models.metrics import iou
