@@ -12,6 +12,7 @@ detection matches an untried object on the table, the arm takes the lowest-numbe
 """
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING
@@ -61,8 +62,6 @@ class Replanner:
         require_generated(self.scene)  # say so before the run, not at its first pick
 
     def __call__(self, run: ArmRun) -> int | None:
-        import time
-
         untried = [i for i in run.on_table() if i not in run.order]
         if not untried:
             return None

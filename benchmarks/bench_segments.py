@@ -28,6 +28,7 @@ sys.path.insert(0, str(ROOT))
 from annotator import Store  # noqa: E402
 from benchmarks.machine import describe  # noqa: E402
 from models.depth_segments import segment_objects  # noqa: E402
+from models.loading import load_named_merge_net  # noqa: E402
 import sample_scenes  # noqa: E402
 
 
@@ -60,12 +61,7 @@ def main() -> None:
     ap.add_argument("--merge", default="bundled")
     args = ap.parse_args()
     print(describe())
-    merge_net = None
-    if args.merge != "none":
-        from models.loading import bundled
-        from models.segment_merge import load_merge_net
-
-        merge_net = load_merge_net(bundled("merge") if args.merge == "bundled" else Path(args.merge))
+    merge_net = load_named_merge_net(args.merge)
     print("merge:", "rule" if merge_net is None else args.merge)
     store = Store(args.scenes)
     keys = store.keys()[:args.limit]

@@ -26,7 +26,7 @@ from annotator import FormatError, RelationError, RelationGraph, Store
 from annotator.native_format import LABELS_FILE
 
 from .diff import CAUSES, class_agnostic_match, diff_prediction, match_to_labels
-from .loading import bundled, bundled_object_model
+from .loading import bundled, bundled_object_model, merge_net_path
 from .metrics import (ImageRelationResult, RelationMetrics, detection_map, gt_pair_class_counts,
                       score_image_relations)
 from .pipeline import Pipeline
@@ -156,10 +156,8 @@ def models_key(detector: Path | str | None = "bundled", relations: Path | str = 
     paths with the checkpoint files' size and modification time, so a retrained checkpoint is
     a new key."""
     parts = []
-    merge_path = bundled("merge") if merge == "bundled" else (None if merge in (None, "none")
-                                                              else Path(merge))
     for name, path in ((detector, _checkpoint_path(detector)),
-                       (relations, _checkpoint_path(relations)), (merge, merge_path)):
+                       (relations, _checkpoint_path(relations)), (merge, merge_net_path(merge))):
         if path is None or not path.exists():
             parts.append(str(name))
         else:

@@ -22,6 +22,26 @@ def bundled(name: str) -> Path:
     return CHECKPOINT_DIR / BUNDLED[name]
 
 
+def merge_net_path(merge: Path | str | None) -> Path | None:
+    """The checkpoint a merge-step name means: "bundled", a path, or None / "none" / "rule"
+    (the rule merge: no checkpoint)."""
+    if merge in (None, "none", "rule"):
+        return None
+    return bundled("merge") if merge == "bundled" else Path(merge)
+
+
+def load_named_merge_net(merge: Path | str | None):
+    """The depth segments' learned merge step (``models.segment_merge.MergeNet``) named as
+    for ``merge_net_path``; None for the rule merge, also when none is bundled (as before
+    there was one)."""
+    path = merge_net_path(merge)
+    if path is None or (merge == "bundled" and not path.exists()):
+        return None
+    from .segment_merge import load_merge_net
+
+    return load_merge_net(path)
+
+
 def bundled_object_model() -> Path:
     """The bundled depth segments + crop classifier when there is one, else the bundled
     segmenter when there is one, else the bundled box detector."""

@@ -23,7 +23,8 @@ from .geometric import (GeometricConfig, geometric_pair_probabilities, object_po
                         usable_instance_image)
 from .instances import instance_image, instances_from_maps, mask_box
 from .loading import (DEFAULT_RELATIONS, bundled, bundled_object_model, load_detector,
-                      load_object_model, load_relations, training_detector)
+                      load_named_merge_net, load_object_model, load_relations,
+                      training_detector)
 from .relation_tree import combine_converse, probabilities_to_graph
 from .relations import pair_probabilities
 from .segmenter import Segmenter, height_above_table, segment
@@ -118,7 +119,7 @@ class Pipeline:
             self.detector, self.detector_config = load_object_model(path)
         self.segmenter = self.detector if isinstance(self.detector, Segmenter) else None
         self.classifier = self.detector if isinstance(self.detector, CropClassifier) else None
-        self.merge_net = _merge_net(merge) if self.classifier is not None else None
+        self.merge_net = load_named_merge_net(merge) if self.classifier is not None else None
         self.geometric = relations == "geometric"
         self.relations = self.relation_config = None
         # the box detector's backbone feeds its own heads and the learned relation heads
@@ -175,10 +176,12 @@ class Pipeline:
         if self.detector is not None:
             timings["detection"] = (time.perf_counter() - t) * 1e3
         boxes, object_ids = objects.boxes, objects.object_ids
+        # one mask image for every later stage: predicted masks, or the scene's own for GT
+        # boxes (read from disk once), or None for box detections
+        masks = objects.instance_image if objects.instance_image is not None \
+            else usable_instance_image(scene, objects.instance_ids)
         t = time.perf_counter()
         if self.geometric:
-            masks = objects.instance_image if objects.instance_image is not None \
-                else usable_instance_image(scene, objects.instance_ids)
             points = object_points(depth, scene.camera, boxes, masks, objects.instance_ids)
             raw = geometric_pair_probabilities(points, GeometricConfig())
         else:
@@ -186,39 +189,32 @@ class Pipeline:
         probs = combine_converse(raw)
         timings["relations"] = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
-        tops = None
-        if depth is not None:
-            masks = objects.instance_image if objects.instance_image is not None \
-                else usable_instance_image(scene, objects.instance_ids)
-            tops = object_tops(depth, scene.camera, masks, objects.instance_ids, object_ids)
+        tops = object_tops(depth, scene.camera, masks, objects.instance_ids, object_ids) \
+            if depth is not None else {}
         tie = _height_tie_break(object_ids, boxes, tops)
         tree = probabilities_to_graph(object_ids, probs, tie)
         order = tree.graph.manipulation_order()
         timings["graph"] = (time.perf_counter() - t) * 1e3
         grasps = None
         if self.grasps is not None:  # masks for labelled objects, boxes for detections
-            masks = objects.instance_image if objects.instance_image is not None \
-                else usable_instance_image(scene, objects.instance_ids)
             g = self.grasps.predict(rgb if self.grasps.config.input == "rgbd" else None,
                                     depth if depth is not None else scene.depth_m(), scene.camera,
                                     boxes, object_ids, masks, objects.instance_ids)
             grasps, timings["grasps"] = g.per_object, g.timings_ms["grasps"]
-        shapes = self._shapes(scene, depth, objects, timings)
+        shapes = self._shapes(scene, depth, objects, masks, timings)
         timings["total"] = (time.perf_counter() - t0) * 1e3
         return Prediction(boxes, objects.scores, objects.categories, object_ids, probs,
                           tree.pair_labels, tree.graph, order, timings, tree.dropped,
                           objects.all_detections, objects.instance_image, grasps=grasps,
-                          shapes=shapes, tops=tops or {})
+                          shapes=shapes, tops=tops)
 
     def _shapes(self, scene: Scene, depth: np.ndarray | None, objects: Objects,
-                timings: dict[str, float]) -> list:
+                masks: np.ndarray | None, timings: dict[str, float]) -> list:
         """The 3D stage per object: masks for labelled or segmented objects, box pixels for
         detections."""
         if self.shape_stage is None:
             return []
         t = time.perf_counter()
-        masks = objects.instance_image if objects.instance_image is not None \
-            else usable_instance_image(scene, objects.instance_ids)
         points = object_points(depth if depth is not None else scene.depth_m(), scene.camera,
                                objects.boxes, masks, objects.instance_ids, stride=1)
         shapes = [self.shape_stage.run(i, p, scene.camera.T_world_camera)
@@ -332,23 +328,6 @@ def _shape_stage(shape: Path | str | None, areas: Path | str | None):
 
     return ShapeStage.from_checkpoints(path(shape, "completion"),
                                        path(areas, "areas") if areas is not None else None)
-
-
-def bundled_merge_net():
-    """The bundled learned merge step, or None (the rule merge) when there is none."""
-    return _merge_net("bundled")
-
-
-def _merge_net(merge: Path | str | None):
-    """The learned merge step named by ``Pipeline(merge=…)`` (None: the rule merge)."""
-    if merge in (None, "none", "rule"):
-        return None
-    from .segment_merge import load_merge_net
-
-    path = bundled("merge") if merge == "bundled" else Path(merge)
-    if merge == "bundled" and not path.exists():
-        return None  # no bundled merge network: the rule merge, as before there was one
-    return load_merge_net(path)
 
 
 def _height_tie_break(object_ids: list[int], boxes: np.ndarray,

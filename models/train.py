@@ -27,10 +27,10 @@ from .data import SceneSample, load_sample, scan_categories
 from .depth_geometry import depth_geometry_table
 from .detector import DetectorConfig, build_detector
 from .crop_classifier import CropClassifier
-from .loading import load_detector, load_object_model
+from .loading import load_detector, load_named_merge_net, load_object_model
 from .metrics import match_detections
 from .op2l import ObjectPairPooling, PooledPairs
-from .pipeline import bundled_merge_net, classify_segments
+from .pipeline import classify_segments
 from .relations import RelationConfig, RelationNet
 
 
@@ -349,7 +349,7 @@ def train_relations(data: Path | list[Path], detector_path: Path, outs: dict[str
         if not isinstance(classifier, CropClassifier):
             raise CheckpointError(f"{objects_path}: kind: the online examples need a crop "
                                   f"classifier checkpoint ('classifier'), or --objects detector")
-        merge_net = bundled_merge_net()  # the segments as the pipeline cuts them
+        merge_net = load_named_merge_net("bundled")  # the segments as the pipeline cuts them
     samples = _load_samples(data, det_config.categories, det_config.input, "train")
     pooling = RelationConfig(in_channels=det_config.fpn_channels, depth_geometry=depth_geometry)
     examples = cache_pair_examples(samples, detector, det_config, pooling,

@@ -29,6 +29,7 @@ from .crop_classifier import (ClassifierConfig, CropExample, as_tensors, build_c
                               scene_examples)
 from .data import scan_categories
 from .depth_segments import segment_objects
+from .loading import load_named_merge_net
 from .train import (TrainReport, _finish, _resume, _save_final, _save_state, _time_is_up,
                     as_folders, seed_everything)
 
@@ -170,11 +171,7 @@ def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed:
     folders = as_folders(data)
     found = sorted({c for d in folders for c in scan_categories(Store(d))})
     config = ClassifierConfig(categories=categories or found)
-    merge_net = None
-    if merge is not None:
-        from .segment_merge import load_merge_net
-
-        merge_net = load_merge_net(merge)
+    merge_net = load_named_merge_net(merge)
     examples = concatenate([build_examples(d, config, merge_net=merge_net) for d in folders])
     dev = distributed.device()
     model = build_crop_classifier(config).to(dev)

@@ -11,18 +11,15 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import pybullet as p
 
 from annotator import Camera, Scene, bbox_from_mask
 
 from . import world
-from .rebuild import object_spec, scene_lighting, scene_view
+from .rebuild import object_spec, reset_to_table, scene_lighting, scene_view
 from .render import render
 from .scene_world import PreviewUnavailable, SceneWorld, is_generated
-from .world import Pose
 
 
 @dataclass(frozen=True)
@@ -31,12 +28,10 @@ class Snapshot:
     model's ``predict`` takes it as it is. ``instances()`` holds labelled object ids."""
 
     id: str
-    root: Path  # the scene's folder (what the snapshot is a view of)
     camera: Camera
     rgb_image: np.ndarray
     depth_image_mm: np.ndarray
     object_image: np.ndarray  # (H, W) labelled object id per pixel, 0 = table / background
-    has_depth: bool = True
 
     def rgb(self) -> np.ndarray:
         return self.rgb_image
@@ -73,8 +68,7 @@ def observe(client: int, scene: Scene, scene_world: SceneWorld, object_ids: Iter
     ``client`` is a PyBullet client of its own (it is reset). Only generated scenes can be
     rendered again; others raise ``PreviewUnavailable`` saying so."""
     require_generated(scene)
-    table = scene.generator.get("table", {}).get("color_rgba", (0.55, 0.45, 0.35, 1.0))
-    world.reset_world(client, tuple(table))
+    reset_to_table(client, scene)
     entries = {int(e["instance"]): e for e in scene.objects}
     instance_of = {o.id: o.instance for o in scene_world.objects if o.instance is not None}
     object_of_body = {}
@@ -83,10 +77,9 @@ def observe(client: int, scene: Scene, scene_world: SceneWorld, object_ids: Iter
         if entry is None:
             continue
         _, spec, _ = object_spec(entry)
-        pos, quat = p.getBasePositionAndOrientation(scene_world.object(object_id).body,
-                                                    physicsClientId=scene_world.client)
-        object_of_body[world.spawn_object(client, spec, Pose(tuple(pos), tuple(quat)))] = object_id
+        now = world.body_pose(scene_world.client, scene_world.object(object_id).body)
+        object_of_body[world.spawn_object(client, spec, now)] = object_id
     frame = render(client, scene_view(scene), scene_lighting(scene), object_of_body)
-    return Snapshot(name or scene.id, scene.root, scene.camera, frame.rgb, frame.depth_mm,
+    return Snapshot(name or scene.id, scene.camera, frame.rgb, frame.depth_mm,
                     frame.instances)
 

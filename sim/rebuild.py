@@ -26,14 +26,21 @@ def object_spec(entry: dict[str, Any]) -> tuple[int, ObjectSpec, Pose]:
 
 def rebuild_world(client: int, scene: Scene | dict[str, Any]) -> dict[int, int]:
     """Reset ``client`` to the scene's world; returns instance id → body id."""
-    generator, objects = _parts(scene)
-    table = generator.get("table", {})
-    world.reset_world(client, tuple(table.get("color_rgba", (0.55, 0.45, 0.35, 1.0))))
+    _, objects = _parts(scene)
+    reset_to_table(client, scene)
     bodies = {}
     for entry in objects:
         instance, spec, pose = object_spec(entry)
         bodies[instance] = world.spawn_object(client, spec, pose)
     return bodies
+
+
+def reset_to_table(client: int, scene: Scene | dict[str, Any]) -> int:
+    """Reset ``client`` to an empty world with the scene's table (its recorded colour);
+    returns the table's body id."""
+    generator, _ = _parts(scene)
+    rgba = generator.get("table", {}).get("color_rgba")
+    return world.reset_world(client, tuple(rgba)) if rgba else world.reset_world(client)
 
 
 def scene_view(scene: Scene) -> View:

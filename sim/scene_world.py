@@ -25,7 +25,7 @@ from annotator import Labels, Scene, depth_to_points_world, object_points
 
 from . import world
 from .assets import _load_mesh, _mesh_frame, procedural_parts
-from .rebuild import object_spec
+from .rebuild import object_spec, reset_to_table
 from .shapes import parts_mesh
 
 GENERATOR_NAME = "stacklens.sim"
@@ -130,9 +130,7 @@ def observed_points(scene: Scene, labels: Labels) -> dict[int, np.ndarray]:
 # -- generated scenes ----------------------------------------------------------------------------
 def _rebuilt(client: int, scene: Scene, labels: Labels, observed: dict[int, np.ndarray]
              ) -> SceneWorld:
-    generator = scene.generator
-    table = world.reset_world(client, tuple(generator.get("table", {}).get(
-        "color_rgba", (0.55, 0.45, 0.35, 1.0))))
+    table = reset_to_table(client, scene)
     by_instance = {int(e["instance"]): e for e in scene.objects}
     objects = []
     for obj in labels.objects:

@@ -66,8 +66,9 @@ def run_one(root: str, key: str, order: str | Sequence[int], grasps: str, seed: 
     t0 = time.perf_counter()
     scene, labels = Store(root).load(key)
     n = len(labels.objects)
-    chooser = replanner(scene, labels) if replanner is not None else None
-    try:
+    chooser = None
+    try:  # a scene that cannot be looked at again is an error record, like one not simulated
+        chooser = replanner(scene, labels) if replanner is not None else None
         plan = make_plan(scene, labels, chooser or order, grasps, seed,
                          predicted_grasps=fixed_grasps if grasps == "predicted" else None)
         run = start_run(_client(), scene, labels, plan, ArmConfig())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -32,6 +33,25 @@ def app(scenes: Path):
 
 def _fast(robot) -> None:
     robot.options.speed = 50.0  # pacing off: the test waits for results, not for real time
+
+
+@contextmanager
+def _generated_scene_with(tab, **options):
+    """The rebuilt sample scene shown, fast, with Robot-tab ``options`` (order, grasps) set
+    for the block and restored after it."""
+    _, session = tab
+    session.show("a-generated")
+    robot = session.robot
+    _fast(robot)
+    before = {k: getattr(robot.options, k) for k in options}
+    for k, v in options.items():
+        setattr(robot.options, k, v)
+    try:
+        yield robot
+    finally:
+        for k, v in before.items():
+            setattr(robot.options, k, v)
+        session.show("a-generated")
 
 
 def test_reset_draws_the_arm_and_the_objects(tab):
@@ -137,20 +157,13 @@ def test_predicted_grasps_from_the_grasp_network(tab):
     choice per object (each rehearsed; one that fails falls back to an analytic grasp)."""
     from app.robot_panel import GRASP_LABELS
 
-    _, session = tab
-    session.show("a-generated")
-    robot = session.robot
-    _fast(robot)
-    robot.options.grasps = GRASP_LABELS["Grasp network (GR-ConvNet)"]
-    try:
+    with _generated_scene_with(tab, grasps=GRASP_LABELS["Grasp network (GR-ConvNet)"]) as robot:
         assert robot.reset(), robot.panel.status.content
         assert any(g.source == "predicted" for g in robot.run.grasps.values())
         robot.play()
         assert robot.wait() == "done"
         assert len(robot.outcomes) == 2
         assert all(o.grasp is not None for o in robot.outcomes)
-    finally:
-        robot.options.grasps = "analytic"
 
 
 def test_replanned_order_looks_again_before_each_pick(tab):
@@ -158,12 +171,8 @@ def test_replanned_order_looks_again_before_each_pick(tab):
     what is left on the table, and each pick's line says what they found."""
     from app.robot_panel import ORDER_LABELS
 
-    _, session = tab
-    session.show("a-generated")
-    robot = session.robot
-    _fast(robot)
-    robot.options.order = ORDER_LABELS["Model, re-planned after each pick"]
-    try:
+    with _generated_scene_with(tab, order=ORDER_LABELS["Model, re-planned after each pick"]) \
+            as robot:
         assert robot.reset(), robot.panel.status.content
         assert robot.run.order == [] and "looks again" in robot.panel.status.content
         robot.play()
@@ -174,6 +183,3 @@ def test_replanned_order_looks_again_before_each_pick(tab):
         assert robot.panel.steps.content.count("looked again") == 2
         robot.set_scene("b-boxes")  # depth points only: the camera cannot look again
         assert not robot.reset() and "generated scene" in robot.panel.status.content
-    finally:
-        robot.options.order = "labels"
-        session.show("a-generated")

@@ -261,9 +261,9 @@ def test_online_examples_from_depth_segments_carry_their_masks(tmp_path):
     store = Store(tmp_path)
     samples = [load_sample(store, k, config.categories, config.input) for k in store.keys()]
     pooling = RelationConfig(in_channels=config.fpn_channels, depth_geometry=True)
-    from models.pipeline import bundled_merge_net
+    from models.loading import load_named_merge_net
 
-    merge = bundled_merge_net()  # the segments as the pipeline cuts them
+    merge = load_named_merge_net("bundled")  # the segments as the pipeline cuts them
     assert merge is not None
     examples = cache_pair_examples(samples, detector, config, pooling, segments_classifier=classifier,
                                    segments_merge=merge)
