@@ -43,6 +43,9 @@ SETTLE_CHECK_STEPS = 8  # how often a move checks whether the joints arrived
 LIFT_MIN_M = 0.12  # the target is lifted at least this much before it travels
 CLEARANCE_M = 0.05  # a carried object's bottom passes this high over the pile
 MAX_CANDIDATES = 60  # candidate grasps looked at per pick
+BIN_WALL_M = 0.01  # half the thickness of the bin's walls
+DROP_MARGIN_M = 0.02  # an object let go off the bin's centre keeps this far from the walls
+DROP_TIE_M = 0.02  # heaps lower by less than this are as good as the centre's
 
 
 @dataclass(frozen=True)
@@ -252,7 +255,7 @@ class ArmRun:
         """A static open box beside the table (floor and four walls)."""
         c = self.config
         hx, hy = c.bin_half
-        wall, height = 0.01, 0.2  # walls up to 5 cm below the table top
+        wall, height = BIN_WALL_M, 0.2  # walls up to 5 cm below the table top
         floor = c.bin_floor_z
         parts = [((0, 0, floor - wall), (hx, hy, wall)),
                  ((hx, 0, floor + height / 2), (wall, hy, height / 2)),
@@ -293,6 +296,36 @@ class ArmRun:
         d = np.abs(pos[:2] - self.bin_centre)
         # below the table top, or heaped on what is already in the bin (not still in the hand)
         return bool(d[0] < hx and d[1] < hy and pos[2] < BIN_HEAP_Z)
+
+    def _drop_spot(self, object_id: int) -> np.ndarray:
+        """Where over the bin to let the object go: of the bin's centre and eight spots around
+        it where the object's footprint (as it lies now; the hand keeps its yaw) still fits
+        between the walls, the one where what is already in the bin is lowest (the centre
+        first on a tie, within 2 cm). Dropping everything at the centre heaps a pile that
+        grows over the walls, and objects set on its top slide out of the bin."""
+        c = self.config
+        lo, hi = (np.asarray(v) for v in p.getAABB(self.world.object(object_id).body,
+                                                    physicsClientId=self.client))
+        half = (hi[:2] - lo[:2]) / 2
+        room = np.maximum(np.asarray(c.bin_half) - BIN_WALL_M - half - DROP_MARGIN_M, 0.0)
+        spots = [self.bin_centre + room * (i, j) for i in (0, -1, 1) for j in (0, -1, 1)]
+        in_bin = [o.id for o in self.world.objects if o.id != object_id and self.in_bin(o.body)]
+        tops = [self._heap_top(spot, half, in_bin) for spot in spots]
+        best = min(range(len(spots)), key=lambda k: (round(tops[k] / DROP_TIE_M), k))
+        return spots[best]
+
+    def _heap_top(self, xy: np.ndarray, half: np.ndarray, objects: list[int]) -> float:
+        """The highest surface point of ``objects`` (ids) over a footprint of half size
+        ``half`` centred at ``xy``; the bin's floor when none is there. (Surface samples, not
+        rays from above: those hit the hand, which waits over the bin after a drop; not
+        bounding boxes: a box under the others would cover the whole bin.)"""
+        top = self.config.bin_floor_z
+        for i in objects:
+            pts = self.world.surface_samples(i)
+            over = np.all(np.abs(pts[:, :2] - xy) < half, axis=1)
+            if over.any():
+                top = max(top, float(pts[over, 2].max()))
+        return top
 
     # -- frames --------------------------------------------------------------------------------
     def _poses(self) -> dict[int, Pose]:
@@ -398,20 +431,23 @@ class ArmRun:
                 if o.id not in self.removed and o.id not in self.lost]
 
     def _reaches(self, grasp: GraspPose, solids: list[int] | None = None,
-                 hang_m: float | None = None, carry_z: float | None = None
+                 hang_m: float | None = None, carry_z: float | None = None,
+                 drop_xy: np.ndarray | None = None
                  ) -> tuple[dict[str, Reach], dict[str, np.ndarray], str]:
         """IK for the grasp, the approach above it, the carry height and the bin, stopping at
         the first pose out of reach — or, with ``solids``, where the open hand would cut into
         one of them (third item: why the grasp cannot be done, "" when it can). With
         ``hang_m`` (how far the object reaches below the grasp) also the pose lowering it into
         the bin, "lower" (optional: without it the object is let go from the carry height).
+        ``drop_xy``: where over the bin to let it go (default: the bin's centre).
         All IK is done here, before the object is held: teleporting the joints to check a
         reach while a held object is constrained to the hand upsets the constraint solver."""
         c = self.config
         target = np.asarray(grasp.position, dtype=float)
         carry_z = c.carry_z if carry_z is None else carry_z
+        drop = self.bin_centre if drop_xy is None else np.asarray(drop_xy, dtype=float)
         points = {"grasp": target, "approach": target + [0.0, 0.0, c.approach_m],
-                  "carry": np.r_[target[:2], carry_z], "bin": np.r_[self.bin_centre, carry_z]}
+                  "carry": np.r_[target[:2], carry_z], "bin": np.r_[drop, carry_z]}
         reaches = {"grasp": self.panda.best_reach(target, grasp.yaw)}
         yaw = reaches["grasp"].yaw
         for name in ("grasp", "approach", "carry", "bin"):
@@ -425,7 +461,7 @@ class ArmRun:
                     reaches[name].q, grasp.opening, solids):
                 return reaches, points, f"the open hand would cut into an object at the {name}"
         if hang_m is not None:  # where to let go: the object just above the bin's floor
-            points["lower"] = np.r_[self.bin_centre, c.bin_floor_z + c.release_gap_m + hang_m]
+            points["lower"] = np.r_[drop, c.bin_floor_z + c.release_gap_m + hang_m]
             if points["lower"][2] < carry_z - 0.01:
                 reaches["lower"] = self.panda.reach(points["lower"], reaches["bin"].yaw,
                                                     reaches["bin"].q)
@@ -485,10 +521,14 @@ class ArmRun:
             p.restoreState(state, physicsClientId=self.client)
             p.removeState(state, physicsClientId=self.client)
 
-    def _check(self, object_id: int, grasp: GraspPose, reaches: dict[str, Reach]) -> str:
+    def _check(self, object_id: int, grasp: GraspPose, reaches: dict[str, Reach]
+               ) -> tuple[str, float]:
         """Try the grasp in a simulated rehearsal from the current state (the world is
         restored afterwards): "" when the target comes up alone, held by both fingers, and
-        nothing else moved by more than half the disturbance limits; else the reason."""
+        nothing else moved by more than half the disturbance limits; else the reason. Second
+        item: how much the others moved, in units of the disturbance limits (the largest of
+        distance / 2 cm and turn / 10° over the others; inf when the target was not lifted
+        alone) — what the fallback minimises when no candidate passes."""
         obj = self.world.object(object_id)
         body = self.world.body_of()
         others = [i for i in self.on_table() if i != object_id]
@@ -504,21 +544,22 @@ class ArmRun:
             after = self._poses()
             if (after[object_id][0][2] - before[object_id][0][2] < LIFTED_M
                     or self._held is None):
-                return "the rehearsal did not lift it"
-            for i in others:
-                if after[i][0][2] - before[i][0][2] > RIDE_ALONG_M:
-                    return "another object came up with it"
-                if (np.linalg.norm(np.subtract(after[i][0], before[i][0])) > DISTURB_M / 2
-                        or turn_deg(before[i][1], after[i][1]) > DISTURB_DEG / 2):
-                    return "another object moved"
+                return "the rehearsal did not lift it", math.inf
+            if any(after[i][0][2] - before[i][0][2] > RIDE_ALONG_M for i in others):
+                return "another object came up with it", math.inf
+            disturbance = max((max(float(np.linalg.norm(np.subtract(after[i][0], before[i][0])))
+                                   / DISTURB_M, turn_deg(before[i][1], after[i][1]) / DISTURB_DEG)
+                               for i in others), default=0.0)
+            if disturbance > 0.5:
+                return "another object moved", disturbance
             if any(self.panda.finger_contacts(body[i]) for i in others):
-                return "a finger touches another object"
+                return "a finger touches another object", disturbance
             for _ in self._joint_move(reaches["bin"].q, 0.0):  # and does it stay on the way?
                 pass
             if p.getBasePositionAndOrientation(obj.body, physicsClientId=self.client)[0][2] < \
                     after[object_id][0][2] - LIFTED_M:
-                return "the rehearsal dropped it on the way to the bin"
-            return ""
+                return "the rehearsal dropped it on the way to the bin", math.inf
+            return "", disturbance
         finally:
             self._let_go()  # (restoreState does not remove constraints)
             p.restoreState(state, physicsClientId=self.client)
@@ -538,20 +579,24 @@ class ArmRun:
     def _choose(self, object_id: int, candidates: list[GraspPose]
                 ) -> tuple[GraspPose, dict[str, Reach]] | str:
         """The first candidate the arm reaches without the open hand cutting into anything and
-        whose rehearsal holds (at most ``grasp_checks`` rehearsals); failing that the first
-        rehearsed one, then the first reachable one; or why none is reachable."""
+        whose rehearsal holds (at most ``grasp_checks`` rehearsals); failing that the rehearsed
+        one that moved the others least (the first on a tie: a grasp that lifts the target
+        alone before one that does not), then the first reachable one; or why none is
+        reachable."""
         unreachable = ""
         rehearsed = reachable = None
+        least = math.inf  # the rehearsed candidate's disturbance (see _check)
         checks = 0
         self._rejected = []
         solids = self._solids()
         bottom = p.getAABB(self.world.object(object_id).body, physicsClientId=self.client)[0][2]
         top = max((p.getAABB(self.world.object(i).body, physicsClientId=self.client)[1][2]
                    for i in self.on_table() if i != object_id), default=0.0)
+        drop = self._drop_spot(object_id)
         for grasp in candidates[:MAX_CANDIDATES]:
             hang = max(grasp.position[2] - float(bottom), 0.0)
             reaches, points, why = self._reaches(grasp, solids, hang,
-                                                 self._carry_height(grasp, hang, top))
+                                                 self._carry_height(grasp, hang, top), drop)
             if why in points:  # out of reach
                 self._rejected.append(f"{grasp.source}: {why} pose out of reach")
                 if not unreachable:
@@ -570,15 +615,16 @@ class ArmRun:
             if checks >= self.config.grasp_checks:
                 break
             checks += 1
-            rehearsed = rehearsed or (grasp, reaches)
-            why = self._check(object_id, grasp, reaches)
+            why, disturbance = self._check(object_id, grasp, reaches)
             if not why:
                 return grasp, reaches
+            if rehearsed is None or disturbance < least:
+                rehearsed, least = (grasp, reaches), disturbance
             self._rejected.append(f"{grasp.source}: {why}")
         if rehearsed is None and reachable is not None:
             hang = max(reachable.position[2] - float(bottom), 0.0)
             reaches, _, why = self._reaches(reachable, None, hang,
-                                            self._carry_height(reachable, hang, top))
+                                            self._carry_height(reachable, hang, top), drop)
             if not why:
                 rehearsed = reachable, reaches
         return rehearsed or unreachable or "no candidate grasp can be reached"

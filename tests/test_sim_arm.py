@@ -214,3 +214,37 @@ def test_objects_land_in_the_bin_and_fallen_ones_stop_on_the_floor(client):
     world.step(client, 480)  # beside the table and the bin: it falls to the floor and stays
     z = p.getBasePositionAndOrientation(box, physicsClientId=client)[0][2]
     assert run.config.floor_z < z < run.config.floor_z + 0.06
+
+
+def test_drop_spot_is_the_bin_centre_when_empty_and_beside_what_is_there(client):
+    """Objects are let go where the bin is emptiest: the centre of an empty bin, beside an
+    object already lying at the centre (a heap at the centre spills over the walls)."""
+    scene_world = two_box_stack(client)
+    run = _run(scene_world, [2, 1])
+    assert np.allclose(run._drop_spot(2), run.bin_centre)
+    first = scene_world.object(1).body
+    p.resetBasePositionAndOrientation(first, [*run.bin_centre, run.config.bin_floor_z + 0.03],
+                                      [0, 0, 0, 1], physicsClientId=client)
+    spot = run._drop_spot(2)
+    lo, hi = (np.asarray(v)[:2] for v in p.getAABB(first, physicsClientId=client))
+    lo2, hi2 = (np.asarray(v)[:2] for v in p.getAABB(scene_world.object(2).body,
+                                                      physicsClientId=client))
+    half = (hi2 - lo2) / 2
+    assert np.any((spot + half <= lo + 1e-6) | (spot - half >= hi - 1e-6))  # no overlap
+    inner = np.asarray(run.config.bin_half) - 0.01  # inside the walls
+    assert np.all(np.abs(spot - run.bin_centre) + half <= inner)
+
+
+def test_without_a_passing_rehearsal_the_least_disturbing_grasp_is_executed(client, monkeypatch):
+    """When every rehearsed candidate moves another object, the arm executes the one that
+    moved the others least, not simply the first."""
+    scene_world = two_box_stack(client)
+    run = _run(scene_world, [2, 1])
+    candidates = run._candidates(2)[:3]
+    assert len(candidates) == 3
+    scores = {id(g): d for g, d in zip(candidates, (3.0, 1.5, 2.0))}
+    monkeypatch.setattr(ArmRun, "_check",
+                        lambda self, i, g, r: ("another object moved", scores[id(g)]))
+    chosen = run._choose(2, candidates)
+    assert not isinstance(chosen, str) and chosen[0] is candidates[1]
+    assert len(run._rejected) == 3
