@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -67,6 +67,7 @@ class ArmConfig:
     joint_speed_share: float = 0.6  # a transfer's mean joint speed, as a share of each joint's
     # URDF velocity limit (the smooth profile peaks at 1.5× the mean: 90 % of the limit)
     grasp_checks: int = 10  # candidate grasps checked by a simulated trial per pick (0: none)
+    grasp_retries: int = 2  # other grasps tried when the fingers close without holding it
     ik_every: int = 6  # physics steps per IK update along a straight line
     frame_every: int = 4  # physics steps per yielded frame (60 per simulated second: a viewer
     # still gets ≥ 20 a second when the simulation runs slower than real time)
@@ -297,12 +298,12 @@ class ArmRun:
         # below the table top, or heaped on what is already in the bin (not still in the hand)
         return bool(d[0] < hx and d[1] < hy and pos[2] < BIN_HEAP_Z)
 
-    def _drop_spot(self, object_id: int) -> np.ndarray:
-        """Where over the bin to let the object go: of the bin's centre and eight spots around
-        it where the object's footprint (as it lies now; the hand keeps its yaw) still fits
-        between the walls, the one where what is already in the bin is lowest (the centre
-        first on a tie, within 2 cm). Dropping everything at the centre heaps a pile that
-        grows over the walls, and objects set on its top slide out of the bin."""
+    def _drop_spots(self, object_id: int) -> list[np.ndarray]:
+        """Where over the bin to let the object go, best first: the bin's centre and eight
+        spots around it where the object's footprint (as it lies now; the hand keeps its yaw)
+        still fits between the walls, the spot where what is already in the bin is lowest
+        first (the centre first on a tie, within 2 cm). Dropping everything at the centre
+        heaps a pile that grows over the walls, and objects set on its top slide out."""
         c = self.config
         lo, hi = (np.asarray(v) for v in p.getAABB(self.world.object(object_id).body,
                                                     physicsClientId=self.client))
@@ -311,8 +312,8 @@ class ArmRun:
         spots = [self.bin_centre + room * (i, j) for i in (0, -1, 1) for j in (0, -1, 1)]
         in_bin = [o.id for o in self.world.objects if o.id != object_id and self.in_bin(o.body)]
         tops = [self._heap_top(spot, half, in_bin) for spot in spots]
-        best = min(range(len(spots)), key=lambda k: (round(tops[k] / DROP_TIE_M), k))
-        return spots[best]
+        order = sorted(range(len(spots)), key=lambda k: (round(tops[k] / DROP_TIE_M), k))
+        return [spots[k] for k in order]
 
     def _heap_top(self, xy: np.ndarray, half: np.ndarray, objects: list[int]) -> float:
         """The highest surface point of ``objects`` (ids) over a footprint of half size
@@ -432,45 +433,71 @@ class ArmRun:
 
     def _reaches(self, grasp: GraspPose, solids: list[int] | None = None,
                  hang_m: float | None = None, carry_z: float | None = None,
-                 drop_xy: np.ndarray | None = None
+                 drops: Sequence[np.ndarray] = ()
                  ) -> tuple[dict[str, Reach], dict[str, np.ndarray], str]:
         """IK for the grasp, the approach above it, the carry height and the bin, stopping at
         the first pose out of reach — or, with ``solids``, where the open hand would cut into
         one of them (third item: why the grasp cannot be done, "" when it can). With
         ``hang_m`` (how far the object reaches below the grasp) also the pose lowering it into
         the bin, "lower" (optional: without it the object is let go from the carry height).
-        ``drop_xy``: where over the bin to let it go (default: the bin's centre).
+        ``drops``: where over the bin to let it go, best first (default: the bin's centre);
+        the first the hand reaches and can lower the object at is taken.
         All IK is done here, before the object is held: teleporting the joints to check a
         reach while a held object is constrained to the hand upsets the constraint solver."""
         c = self.config
         target = np.asarray(grasp.position, dtype=float)
         carry_z = c.carry_z if carry_z is None else carry_z
-        drop = self.bin_centre if drop_xy is None else np.asarray(drop_xy, dtype=float)
         points = {"grasp": target, "approach": target + [0.0, 0.0, c.approach_m],
-                  "carry": np.r_[target[:2], carry_z], "bin": np.r_[drop, carry_z]}
+                  "carry": np.r_[target[:2], carry_z]}
         reaches = {"grasp": self.panda.best_reach(target, grasp.yaw)}
         yaw = reaches["grasp"].yaw
-        for name in ("grasp", "approach", "carry", "bin"):
-            if name == "approach" or name == "carry":
+        for name in ("grasp", "approach", "carry"):
+            if name != "grasp":
                 reaches[name] = self.panda.reach(points[name], yaw, reaches["grasp"].q)
-            elif name == "bin":
-                reaches[name] = self.panda.best_reach(points[name], yaw, reaches["carry"].q)
             if not reaches[name].ok:
                 return reaches, points, name
             if solids is not None and name in ("grasp", "approach") and self._collides(
                     reaches[name].q, grasp.opening, solids):
                 return reaches, points, f"the open hand would cut into an object at the {name}"
-        if hang_m is not None:  # where to let go: the object just above the bin's floor
+        # the first spot the hand reaches and can lower the object at; else the first it
+        # reaches (the object is let go from the carry height); else the first spot
+        reached = first = None
+        for drop in drops if len(drops) else [self.bin_centre]:
+            option = self._drop_reaches(np.asarray(drop, dtype=float), yaw, reaches["carry"],
+                                        hang_m, carry_z)
+            at = option[1]
+            if at["bin"].ok and at.get("lower", at["bin"]).ok:
+                break
+            reached = reached or (option if at["bin"].ok else None)
+            first = first or option
+        else:
+            option = reached or first
+        points.update(option[0])
+        reaches.update(option[1])
+        if not reaches["bin"].ok:
+            return reaches, points, "bin"
+        return reaches, points, ""
+
+    def _drop_reaches(self, drop: np.ndarray, yaw: float, carry: Reach, hang_m: float | None,
+                      carry_z: float) -> tuple[dict[str, np.ndarray], dict[str, Reach]]:
+        """Points and IK over the bin at ``drop``: "bin" at the carry height and, with
+        ``hang_m``, "lower" (the object just above the bin's floor)."""
+        c = self.config
+        points = {"bin": np.r_[drop, carry_z]}
+        reaches = {"bin": self.panda.best_reach(points["bin"], yaw, carry.q)}
+        if hang_m is not None and reaches["bin"].ok:
             points["lower"] = np.r_[drop, c.bin_floor_z + c.release_gap_m + hang_m]
             if points["lower"][2] < carry_z - 0.01:
                 reaches["lower"] = self.panda.reach(points["lower"], reaches["bin"].yaw,
                                                     reaches["bin"].q)
-        return reaches, points, ""
+        return points, reaches
 
     def _grasp_and_lift(self, grasp: GraspPose, reaches: dict[str, Reach], held: int
-                        ) -> Iterator[ArmFrame]:
+                        ) -> Generator[ArmFrame, None, bool]:
         """From above the grasp: down (slowly at the end), close, hold ``held`` if both fingers
-        are on it, lift to the carry height."""
+        are on it, lift to the carry height. Returns whether it is held; when the closed
+        fingers do not both touch it, they open again before going up (a gripper that closes
+        on nothing, or on one side only, would drag the object along or fling it)."""
         c = self.config
         target = np.asarray(grasp.position, dtype=float)
         above, near = np.asarray(reaches["carry"].target), target + [0.0, 0.0, c.approach_m]
@@ -483,7 +510,9 @@ class ArmRun:
         if self.panda.finger_contacts(held) == 2:
             self._hold(held)
         self._phase = "lift"
-        yield from self._line(target, above, yaw, 0.0, c.slow_speed_m_s)
+        opening = 0.0 if self._held is not None else grasp.opening
+        yield from self._line(target, above, yaw, opening, c.slow_speed_m_s)
+        return self._held is not None
 
     def _hold(self, body: int) -> None:
         """Hold the object as the closed fingers found it: a fixed constraint between the hand
@@ -592,11 +621,11 @@ class ArmRun:
         bottom = p.getAABB(self.world.object(object_id).body, physicsClientId=self.client)[0][2]
         top = max((p.getAABB(self.world.object(i).body, physicsClientId=self.client)[1][2]
                    for i in self.on_table() if i != object_id), default=0.0)
-        drop = self._drop_spot(object_id)
+        drops = self._drop_spots(object_id)
         for grasp in candidates[:MAX_CANDIDATES]:
             hang = max(grasp.position[2] - float(bottom), 0.0)
             reaches, points, why = self._reaches(grasp, solids, hang,
-                                                 self._carry_height(grasp, hang, top), drop)
+                                                 self._carry_height(grasp, hang, top), drops)
             if why in points:  # out of reach
                 self._rejected.append(f"{grasp.source}: {why} pose out of reach")
                 if not unreachable:
@@ -624,7 +653,7 @@ class ArmRun:
         if rehearsed is None and reachable is not None:
             hang = max(reachable.position[2] - float(bottom), 0.0)
             reaches, _, why = self._reaches(reachable, None, hang,
-                                            self._carry_height(reachable, hang, top), drop)
+                                            self._carry_height(reachable, hang, top), drops)
             if not why:
                 rehearsed = reachable, reaches
         return rehearsed or unreachable or "no candidate grasp can be reached"
@@ -655,7 +684,6 @@ class ArmRun:
                                   message=chosen)
             return (yield from self._finish(outcome))
         grasp, reaches = chosen
-        yaw = reaches["grasp"].yaw
 
         others = [i for i in self.on_table() if i != object_id]
         body = self.world.body_of()
@@ -667,7 +695,22 @@ class ArmRun:
             yield from self._line(hand, np.r_[hand[:2], travel_z], self._hand_yaw(),
                                   min(self.panda.opening(), grasp.opening), c.speed_m_s)
         yield from self._joint_move(reaches["carry"].q, grasp.opening)
-        yield from self._grasp_and_lift(grasp, reaches, obj.body)
+        tried: list[GraspPose] = []
+        history: list[str] = []
+        while not (yield from self._grasp_and_lift(grasp, reaches, obj.body)):
+            # the fingers closed without holding it: up again, and the next candidate
+            tried.append(grasp)
+            history += [*self._rejected, f"{grasp.source}: the fingers closed without holding "
+                                         "it; the next grasp was tried"]
+            self._rejected = []
+            if len(tried) > c.grasp_retries:
+                break
+            chosen = self._choose(object_id, [g for g in candidates if g not in tried])
+            if isinstance(chosen, str):
+                break
+            grasp, reaches = chosen
+            yield from self._joint_move(reaches["carry"].q, grasp.opening)
+        self._rejected = history + self._rejected
         lifted_pose = self._poses()
         rise = {i: lifted_pose[i][0][2] - before[i][0][2] for i in before}
         lifted = rise[object_id] > LIFTED_M and (self._held is not None

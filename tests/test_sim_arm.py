@@ -221,11 +221,11 @@ def test_drop_spot_is_the_bin_centre_when_empty_and_beside_what_is_there(client)
     object already lying at the centre (a heap at the centre spills over the walls)."""
     scene_world = two_box_stack(client)
     run = _run(scene_world, [2, 1])
-    assert np.allclose(run._drop_spot(2), run.bin_centre)
+    assert np.allclose(run._drop_spots(2)[0], run.bin_centre)
     first = scene_world.object(1).body
     p.resetBasePositionAndOrientation(first, [*run.bin_centre, run.config.bin_floor_z + 0.03],
                                       [0, 0, 0, 1], physicsClientId=client)
-    spot = run._drop_spot(2)
+    spot = run._drop_spots(2)[0]
     lo, hi = (np.asarray(v)[:2] for v in p.getAABB(first, physicsClientId=client))
     lo2, hi2 = (np.asarray(v)[:2] for v in p.getAABB(scene_world.object(2).body,
                                                       physicsClientId=client))
@@ -248,3 +248,18 @@ def test_without_a_passing_rehearsal_the_least_disturbing_grasp_is_executed(clie
     chosen = run._choose(2, candidates)
     assert not isinstance(chosen, str) and chosen[0] is candidates[1]
     assert len(run._rejected) == 3
+
+
+def test_fingers_that_close_on_nothing_open_and_the_next_grasp_is_tried(client):
+    """Without rehearsals a grasp beside the box is executed as it is: the fingers close on
+    nothing, open again, and the arm takes the next candidate instead of carrying nothing."""
+    from sim.grasp_poses import GraspPose
+
+    scene_world = two_box_stack(client)
+    cfg = ArmConfig(grasp_checks=0)
+    beside = GraspPose((0.0, 0.15, 0.02), 0.0, 0.08, "predicted")
+    summary = ArmRun(scene_world, [2, 1], {2: beside}, cfg,
+                     plan=lambda w, i: analytic_plan(w, i, 2 * cfg.stroke_m)).run()
+    first = summary.outcomes[0]
+    assert first.status == "removed" and first.grasp.source == "analytic"
+    assert any("closed without holding" in r for r in first.rejected)
