@@ -2,8 +2,8 @@
 # Rebuilds the bundled grasp networks (models/checkpoints/grconvnet.pt, ggcnn.pt) and their
 # evaluation JSON: generate scenes with simulated grasp labels (train split; held-out test-split
 # objects), train both nets with one torch thread each, evaluate on the test split.
-# Both learn from 1500 scenes for 40 epochs (seventh session): GR-ConvNet 82.5 min on one thread
-# of the shared 2-core CPU beside other jobs, GG-CNN a few minutes; data 16 min with one worker.
+# Both learn from 1500 scenes (seventh session): GR-ConvNet 40 epochs, 82.5 min on one thread of
+# the shared 2-core CPU beside other jobs; GG-CNN 120 epochs, 23 min; data 16 min, one worker.
 # Usage: bash scripts/train_grasps.sh [WORK]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,7 +22,7 @@ mkdir -p "$work" "$ck/eval"
 $sl train grasps --data "$work/train1500" --out "$ck/grconvnet.pt" --arch grconvnet \
   --channels 16 --input-size 96 --epochs 40 --seed 0 --threads 1 &
 $sl train grasps --data "$work/train1500" --out "$ck/ggcnn.pt" --arch ggcnn --input-size 96 \
-  --epochs 40 --seed 0 --threads 1 --grasp-pixels-only &
+  --epochs 120 --seed 0 --threads 1 --grasp-pixels-only &
 wait
 
 for arch in grconvnet ggcnn; do
