@@ -310,19 +310,19 @@ class ArmRun:
         half = (hi[:2] - lo[:2]) / 2
         room = np.maximum(np.asarray(c.bin_half) - BIN_WALL_M - half - DROP_MARGIN_M, 0.0)
         spots = [self.bin_centre + room * (i, j) for i in (0, -1, 1) for j in (0, -1, 1)]
-        in_bin = [o.id for o in self.world.objects if o.id != object_id and self.in_bin(o.body)]
-        tops = [self._heap_top(spot, half, in_bin) for spot in spots]
+        heap = [self.world.surface_samples(o.id) for o in self.world.objects
+                if o.id != object_id and self.in_bin(o.body)]
+        tops = [self._heap_top(spot, half, heap) for spot in spots]
         order = sorted(range(len(spots)), key=lambda k: (round(tops[k] / DROP_TIE_M), k))
         return [spots[k] for k in order]
 
-    def _heap_top(self, xy: np.ndarray, half: np.ndarray, objects: list[int]) -> float:
-        """The highest surface point of ``objects`` (ids) over a footprint of half size
-        ``half`` centred at ``xy``; the bin's floor when none is there. (Surface samples, not
-        rays from above: those hit the hand, which waits over the bin after a drop; not
-        bounding boxes: a box under the others would cover the whole bin.)"""
+    def _heap_top(self, xy: np.ndarray, half: np.ndarray, heap: list[np.ndarray]) -> float:
+        """The highest of the ``heap`` points (each object's surface samples) over a footprint
+        of half size ``half`` centred at ``xy``; the bin's floor when none is there. (Surface
+        samples, not rays from above: those hit the hand, which waits over the bin after a
+        drop; not bounding boxes: a box under the others would cover the whole bin.)"""
         top = self.config.bin_floor_z
-        for i in objects:
-            pts = self.world.surface_samples(i)
+        for pts in heap:
             over = np.all(np.abs(pts[:, :2] - xy) < half, axis=1)
             if over.any():
                 top = max(top, float(pts[over, 2].max()))
@@ -461,17 +461,17 @@ class ArmRun:
                 return reaches, points, f"the open hand would cut into an object at the {name}"
         # the first spot the hand reaches and can lower the object at; else the first it
         # reaches (the object is let go from the carry height); else the first spot
-        reached = first = None
+        fallback = None
         for drop in drops if len(drops) else [self.bin_centre]:
             option = self._drop_reaches(np.asarray(drop, dtype=float), yaw, reaches["carry"],
                                         hang_m, carry_z)
             at = option[1]
             if at["bin"].ok and at.get("lower", at["bin"]).ok:
                 break
-            reached = reached or (option if at["bin"].ok else None)
-            first = first or option
+            if fallback is None or (at["bin"].ok and not fallback[1]["bin"].ok):
+                fallback = option
         else:
-            option = reached or first
+            option = fallback
         points.update(option[0])
         reaches.update(option[1])
         if not reaches["bin"].ok:
@@ -513,6 +513,29 @@ class ArmRun:
         opening = 0.0 if self._held is not None else grasp.opening
         yield from self._line(target, above, yaw, opening, c.slow_speed_m_s)
         return self._held is not None
+
+    def _grasp_retrying(self, object_id: int, candidates: list[GraspPose], grasp: GraspPose,
+                        reaches: dict[str, Reach], body: int
+                        ) -> Generator[ArmFrame, None, tuple[GraspPose, dict[str, Reach]]]:
+        """Grasp and lift; when the fingers close without holding it, up again and the next
+        candidate (at most ``grasp_retries`` more). Returns the grasp tried last and its
+        reaches (the carry and the bin go by them); all rejections are in ``_rejected``."""
+        tried: list[GraspPose] = []
+        history: list[str] = []
+        while not (yield from self._grasp_and_lift(grasp, reaches, body)):
+            tried.append(grasp)
+            history += [*self._rejected, f"{grasp.source}: the fingers closed without holding "
+                                         "it; the next grasp was tried"]
+            self._rejected = []
+            if len(tried) > self.config.grasp_retries:
+                break
+            chosen = self._choose(object_id, [g for g in candidates if g not in tried])
+            if isinstance(chosen, str):
+                break
+            grasp, reaches = chosen
+            yield from self._joint_move(reaches["carry"].q, grasp.opening)
+        self._rejected = history + self._rejected
+        return grasp, reaches
 
     def _hold(self, body: int) -> None:
         """Hold the object as the closed fingers found it: a fixed constraint between the hand
@@ -695,22 +718,8 @@ class ArmRun:
             yield from self._line(hand, np.r_[hand[:2], travel_z], self._hand_yaw(),
                                   min(self.panda.opening(), grasp.opening), c.speed_m_s)
         yield from self._joint_move(reaches["carry"].q, grasp.opening)
-        tried: list[GraspPose] = []
-        history: list[str] = []
-        while not (yield from self._grasp_and_lift(grasp, reaches, obj.body)):
-            # the fingers closed without holding it: up again, and the next candidate
-            tried.append(grasp)
-            history += [*self._rejected, f"{grasp.source}: the fingers closed without holding "
-                                         "it; the next grasp was tried"]
-            self._rejected = []
-            if len(tried) > c.grasp_retries:
-                break
-            chosen = self._choose(object_id, [g for g in candidates if g not in tried])
-            if isinstance(chosen, str):
-                break
-            grasp, reaches = chosen
-            yield from self._joint_move(reaches["carry"].q, grasp.opening)
-        self._rejected = history + self._rejected
+        grasp, reaches = yield from self._grasp_retrying(object_id, candidates, grasp, reaches,
+                                                         obj.body)
         lifted_pose = self._poses()
         rise = {i: lifted_pose[i][0][2] - before[i][0][2] for i in before}
         lifted = rise[object_id] > LIFTED_M and (self._held is not None
