@@ -187,10 +187,17 @@ def _eval_grasps_sim(args: argparse.Namespace) -> int:
 
     metrics = simulate_top1(Store(args.data[0]), GraspPredictor.load(args.model or "grconvnet"),
                             limit=args.limit)
-    rate = "—" if metrics["sim_success"] is None else f"{100 * metrics['sim_success']:.1f} %"
-    print(f"{metrics['arch']}: simulated top-1 grasp success {rate} ({metrics['successes']}/"
-          f"{metrics['n']} objects in {metrics['n_scenes']} scenes; failures "
-          f"{metrics['failures'] or 'none'}; {metrics['ms_per_object'] or 0:.0f} ms/object)")
+    pct = lambda v: "—" if v is None else f"{100 * v:.1f} %"  # noqa: E731
+    print(f"{metrics['arch']}: simulated top-1 grasp success {pct(metrics['sim_success'])} "
+          f"({metrics['successes']}/{metrics['n']} objects in {metrics['n_scenes']} scenes; "
+          f"failures {metrics['failures'] or 'none'}); fitted to the hand "
+          f"{pct(metrics['sim_success_fitted'])} ({metrics['successes_fitted']}/{metrics['n']}; "
+          f"failures {metrics['failures_fitted'] or 'none'}); "
+          f"{metrics['ms_per_object'] or 0:.0f} ms/object")
+    if metrics["graspable"] is not None:
+        print(f"on the {metrics['graspable']} objects with a labelled grasp: top-1 "
+              f"{pct(metrics['sim_success_graspable'])}, fitted "
+              f"{pct(metrics['sim_success_fitted_graspable'])}")
     if args.json:
         from annotator.atomic import write_json_atomic
 

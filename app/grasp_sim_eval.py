@@ -2,15 +2,24 @@
 
 For every object of the scenes, the grasp network's top-1 grasp on that object is lifted to a
 3D gripper pose (models.grasp_pose) and tried once with the floating Panda hand in the scene's
-rebuilt world (sim.grasp_labels.try_grasp, no search over other approaches). The lifted pose's
-position is the first surface the camera sees; the fingers close inside the object, along the line of
-sight, at 0.8 of its seen height (:func:`closing_centre`). This module joins models and sim,
-which never import each other.
+rebuilt world (sim.grasp_labels.try_grasp, no search over other approaches). Two figures:
+
+- ``sim_success``: the network's top-1 as lifted. The lifted pose's position is the first
+  surface the camera sees; the fingers close inside the object, along the line of sight, at
+  0.8 of its seen height (:func:`closing_centre`).
+- ``sim_success_fitted``: the object's best grasp that the open hand fits around in the depth
+  points (models.hand_fit: the closing axis turned and the centre moved as little as needed);
+  an object none of whose grasps fits counts as a failure ("no hand fit: …").
+
+Where the scenes carry simulated grasp labels, both are also given over the objects with at
+least one labelled grasp (``graspable``: the stock hand can hold them at all). This module
+joins models and sim, which never import each other.
 """
 from __future__ import annotations
 
 import sys
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 from tqdm import tqdm
@@ -19,11 +28,10 @@ from annotator import Store
 from models.geometric import usable_instance_image
 from models.grasp_pose import GripperPose
 from models.grasp_predict import GraspPredictor
+from models.hand_fit import FINGERTIP_CLEARANCE_M, HEIGHT_SHARE, HandGeometry
 
 TABLE_Z = 0.0  # sim.world: the table top is the plane z = 0
-HEIGHT_SHARE = 0.8  # of the seen height above the table, where the pads close (chosen on the
-# sample scenes' lifted label rectangles: 0.5 → 9, 0.7 → 16, 0.8 → 21, 1.0 → 19 of 57 held)
-FINGERTIP_CLEARANCE_M = 0.02  # lowest pad centre: the pads reach ~1.2 cm beyond it (sim.panda_hand)
+TOP_DOWN = np.array([0.0, 0.0, -1.0])
 
 
 def closing_centre(pose: GripperPose, camera_origin: np.ndarray,
@@ -46,18 +54,43 @@ def closing_centre(pose: GripperPose, camera_origin: np.ndarray,
     return position + (height - target) / -ray[2] * ray
 
 
+@dataclass
+class _Tally:
+    """Successes and failure reasons of one way of choosing the grasp."""
+
+    successes: int = 0
+    graspable_successes: int = 0
+    failures: dict[str, int] = field(default_factory=dict)
+
+    def add(self, success: bool, reason: str, graspable: bool) -> None:
+        if success:
+            self.successes += 1
+            self.graspable_successes += graspable
+        else:
+            self.failures[reason] = self.failures.get(reason, 0) + 1
+
+
+def _share(k: int, n: int) -> float | None:
+    return k / n if n else None
+
+
 def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = None,
-                  progress: bool = True) -> dict:
-    """Metrics ``sim_success`` (share of objects whose top-1 grasp held), ``n`` (objects),
-    ``n_scenes``, ``failures`` (reason → count), ``ms_per_object`` (network + simulation)."""
+                  progress: bool = True, hand: HandGeometry = HandGeometry()) -> dict:
+    """Metrics ``sim_success`` (share of objects whose top-1 grasp held), ``sim_success_fitted``
+    (the best grasp fitted to ``hand``), ``n`` (objects), ``n_scenes``, ``graspable`` (objects
+    with a labelled grasp; None when the scenes have no grasp labels) and both successes over
+    them, ``failures`` / ``failures_fitted`` (reason → count), ``by_category`` (category →
+    objects, graspable, top-1 and fitted successes), ``ms_per_object`` (network, hand fit and
+    both simulations)."""
     import pybullet as p
 
     from sim import world
     from sim.grasp_labels import try_grasp
 
     keys = store.keys()[:limit] if limit else store.keys()
-    successes = n = n_scenes = 0
-    failures: dict[str, int] = {}
+    raw, fitted = _Tally(), _Tally()
+    n = n_scenes = graspable = labelled_scenes = 0
+    by_category: dict[str, dict[str, int]] = {}
     total_ms = 0.0
     client = world.connect()
     try:
@@ -67,31 +100,55 @@ def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = N
             if scene.source != "synthetic" or not scene.objects:
                 continue  # only generated scenes can be rebuilt in the simulator
             n_scenes += 1
+            labelled_scenes += any(o.grasps for o in labels.objects)
             boxes = np.array([o.bbox for o in labels.objects], np.float64).reshape(-1, 4)
             instance_ids = [o.instance for o in labels.objects]
             instances = usable_instance_image(scene, instance_ids)
             rgb = scene.rgb() if predictor.config.input == "rgbd" else None
             t = time.perf_counter()
             pred = predictor.predict(rgb, scene.depth_m(), scene.camera, boxes, labels.object_ids,
-                                     instances, instance_ids)
-            for oid in labels.object_ids:
+                                     instances, instance_ids, hand=hand)
+            for obj in labels.objects:
                 n += 1
-                top = pred.top1_of(oid)
+                can = bool(obj.grasps)
+                graspable += can
+                row = by_category.setdefault(obj.category, {"n": 0, "graspable": 0, "top1": 0,
+                                                           "fitted": 0})
+                row["n"] += 1
+                row["graspable"] += can
+                top = pred.top1_of(obj.id)
                 if top is None or top.pose is None:
                     reason = "not visible" if top is None else "no 3D pose"
-                    failures[reason] = failures.get(reason, 0) + 1
+                    raw.add(False, reason, can)
+                    fitted.add(False, reason, can)
                     continue
                 centre = closing_centre(top.pose, scene.camera.T_world_camera[:3, 3])
-                result = try_grasp(client, scene, labels, oid, centre,
+                result = try_grasp(client, scene, labels, obj.id, centre,
                                    top.pose.closing, top.pose.approach)
-                if result.success:
-                    successes += 1
-                else:
-                    failures[result.reason] = failures.get(result.reason, 0) + 1
+                raw.add(result.success, result.reason, can)
+                row["top1"] += result.success
+                best = pred.fitted_of(obj.id)
+                if best is None:
+                    why = top.fit.reason if top.fit is not None else "not fitted"
+                    fitted.add(False, f"no hand fit: {why}", can)
+                    continue
+                result = try_grasp(client, scene, labels, obj.id, best.fit.centre,
+                                   best.fit.closing, TOP_DOWN)
+                fitted.add(result.success, result.reason, can)
+                row["fitted"] += result.success
             total_ms += (time.perf_counter() - t) * 1e3
     finally:
         p.disconnect(physicsClientId=client)
-    return {"arch": predictor.config.arch, "sim_success": successes / n if n else None,
-            "n": n, "n_scenes": n_scenes, "successes": successes,
-            "failures": dict(sorted(failures.items())),
+    labelled = labelled_scenes > 0
+    return {"arch": predictor.config.arch, "sim_success": _share(raw.successes, n),
+            "sim_success_fitted": _share(fitted.successes, n),
+            "n": n, "n_scenes": n_scenes, "successes": raw.successes,
+            "successes_fitted": fitted.successes,
+            "graspable": graspable if labelled else None,
+            "sim_success_graspable": _share(raw.graspable_successes, graspable) if labelled else None,
+            "sim_success_fitted_graspable": (_share(fitted.graspable_successes, graspable)
+                                             if labelled else None),
+            "failures": dict(sorted(raw.failures.items())),
+            "failures_fitted": dict(sorted(fitted.failures.items())),
+            "by_category": dict(sorted(by_category.items())),
             "ms_per_object": total_ms / n if n else None}

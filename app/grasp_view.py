@@ -34,6 +34,7 @@ class GraspView:
     rect: Grasp  # image pixels
     quality: float | None  # network quality; None for labels
     pose: GripperPose | None  # None when it cannot be lifted to 3D
+    fit_note: str = ""  # network grasps: how the hand fit changed the grasp, or why it fails
 
 
 def contact_pose(g: Grasp, camera: Camera) -> GripperPose | None:
@@ -69,9 +70,16 @@ def label_grasp_views(labels: Labels, depth_m: np.ndarray, camera: Camera,
 
 
 def predicted_grasp_views(per_object: dict, top: int = TOP_GRASPS) -> tuple[GraspView, ...]:
-    """``GraspPrediction.per_object`` (object id → [PredictedGrasp], best first) as views."""
-    return tuple(GraspView(oid, rank, g.rect, float(g.quality), g.pose)
-                 for oid, gs in per_object.items() for rank, g in enumerate(gs[:top]))
+    """``GraspPrediction.per_object`` (object id → [PredictedGrasp], best first) as views. A
+    grasp fitted to the hand (``PredictedGrasp.fit``, models.hand_fit) is drawn where the hand
+    would close: turned and centred on the object, at the pads' height."""
+    out = []
+    for oid, gs in per_object.items():
+        for rank, g in enumerate(gs[:top]):
+            fitted = g.fit.pose(CLEARANCE_M) if g.fit is not None else None
+            note = g.fit.summary() if g.fit is not None else ""
+            out.append(GraspView(oid, rank, g.rect, float(g.quality), fitted or g.pose, note))
+    return tuple(out)
 
 
 def _chosen(views: tuple[GraspView, ...], object_id: int, top: int) -> list[GraspView]:

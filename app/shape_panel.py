@@ -154,7 +154,8 @@ class ShapePanel:
             grasp = "" if g is None else (
                 "; top grasp " + (f"q {g.quality:.2f}" if g.quality is not None else "labelled")
                 + (f", opening {100 * g.pose.opening_m:.1f} cm" if g.pose is not None
-                   else ", not liftable to 3D"))
+                   else ", not liftable to 3D")
+                + (f"; {g.fit_note}" if g.fit_note else ""))
             lines.append(f"- **#{obj.object_id}**: {angle}{grasp}"
                          + "".join(f"; {n}" for n in obj.notes if "ill-defined" not in n))
         self.status.content = "\n".join(lines)

@@ -153,6 +153,7 @@ def _grasp_views(scene: Scene, labels: Labels, predictor) -> tuple[dict, dict]:
     """(views by source, messages by source) of the grasp layers: the labelled grasps and the
     grasp network's (``predictor``: a models.grasp_predict.GraspPredictor or None)."""
     from models.geometric import usable_instance_image
+    from models.hand_fit import HandGeometry
 
     from .grasp_view import label_grasp_views, predicted_grasp_views
 
@@ -167,7 +168,8 @@ def _grasp_views(scene: Scene, labels: Labels, predictor) -> tuple[dict, dict]:
     instance_ids = [o.instance for o in labels.objects]
     rgb = scene.rgb() if predictor.config.input == "rgbd" else None
     pred = predictor.predict(rgb, depth, scene.camera, boxes, labels.object_ids,
-                             usable_instance_image(scene, instance_ids), instance_ids)
+                             usable_instance_image(scene, instance_ids), instance_ids,
+                             hand=HandGeometry())
     views["prediction"] = predicted_grasp_views(pred.per_object)
     messages["prediction"] = "" if views["prediction"] else "the grasp network found no grasp"
     return views, messages

@@ -22,9 +22,11 @@ from .grasp_input import CropWindow, network_input, scene_crop
 from .grasp_maps import GraspMaps, PostprocessConfig, detect_grasps, grasp_at, postprocess
 from .grasp_nets import ARCHS, GraspNetConfig, build_grasp_net
 from .grasp_pose import GraspLiftError, GripperPose, lift_grasp
+from .hand_fit import TABLE_TOLERANCE_M, HandFit, HandGeometry, fit_grasp
 from .loading import CHECKPOINT_DIR
 
 GRASPS_PER_OBJECT = 3
+FIT_STRIDE = 2  # depth pixels sampled for the hand fit (every second row and column)
 
 
 def bundled_grasp_net(name: str) -> Path:
@@ -52,6 +54,7 @@ class PredictedGrasp:
     from_peak: bool = True  # False: the object's best pixel, below the peak threshold
     pose: GripperPose | None = None
     lift_error: str | None = None
+    fit: HandFit | None = None  # the open hand checked against the depth points (hand_fit)
 
     def to_dict(self) -> dict:
         r = self.rect
@@ -60,7 +63,8 @@ class PredictedGrasp:
                 "quality": round(self.quality, 4), "object": self.object_id,
                 "from_peak": self.from_peak,
                 "pose": self.pose.to_dict() if self.pose is not None else None,
-                **({"lift_error": self.lift_error} if self.lift_error else {})}
+                **({"lift_error": self.lift_error} if self.lift_error else {}),
+                **({"hand_fit": self.fit.to_dict()} if self.fit is not None else {})}
 
 
 @dataclass
@@ -78,6 +82,11 @@ class GraspPrediction:
     def top1_of(self, object_id: int) -> PredictedGrasp | None:
         found = self.per_object.get(object_id) or []
         return found[0] if found else None
+
+    def fitted_of(self, object_id: int) -> PredictedGrasp | None:
+        """The object's best grasp that the hand fits around (needs ``predict(hand=…)``)."""
+        return next((g for g in self.per_object.get(object_id) or []
+                     if g.fit is not None and g.fit.fits), None)
 
     def to_dict(self) -> dict:
         return {str(k): [g.to_dict() for g in v] for k, v in self.per_object.items()}
@@ -104,10 +113,13 @@ class GraspPredictor:
 
     def predict(self, rgb: np.ndarray | None, depth_m: np.ndarray, camera: Camera,
                 boxes: np.ndarray, object_ids: list[int], instances: np.ndarray | None = None,
-                instance_ids: list[int | None] | None = None, lift: bool = True) -> GraspPrediction:
+                instance_ids: list[int | None] | None = None, lift: bool = True,
+                hand: HandGeometry | None = None) -> GraspPrediction:
         """Grasps for the objects ``object_ids`` with ``boxes`` (n, 4); ``instances`` (an
         instance image) and ``instance_ids`` assign them by mask instead of by box. With
-        ``lift``, every kept grasp is also lifted to a 3D pose."""
+        ``lift``, every kept grasp is also lifted to a 3D pose; with a ``hand`` too, each
+        object's lifted grasps are fitted to that hand against the depth points
+        (:func:`models.hand_fit.fit_grasp`; :meth:`GraspPrediction.fitted_of`)."""
         t0 = time.perf_counter()
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         depth_m = np.asarray(depth_m, dtype=np.float32)
@@ -137,9 +149,26 @@ class GraspPredictor:
                     g.pose = lift_grasp(g.rect, depth_m, camera, self.approach)
                 except GraspLiftError as exc:
                     g.lift_error = str(exc)
+            if hand is not None:
+                _fit_to_hand(per_object, owner, depth_m, camera, hand)
         t1 = time.perf_counter()
         return GraspPrediction(found, per_object, window, maps,
                                {"network": (t_net - t0) * 1e3, "grasps": (t1 - t0) * 1e3})
+
+
+def _fit_to_hand(per_object: dict[int, list[PredictedGrasp]], owner: np.ndarray,
+                 depth_m: np.ndarray, camera: Camera, hand: HandGeometry) -> None:
+    from annotator.geometry import depth_to_points_world
+
+    points, flat = depth_to_points_world(depth_m, camera, FIT_STRIDE)
+    owners = owner.reshape(-1)[flat]
+    # the table is most of the image and never an obstacle: drop it once, not per grasp
+    above = np.isfinite(points).all(axis=1) & (points[:, 2] > TABLE_TOLERANCE_M)
+    points, owners = points[above], owners[above]
+    for oid, grasps in per_object.items():
+        for g in grasps:
+            if g.pose is not None:
+                g.fit = fit_grasp(g.pose, owners == oid, points, hand)
 
 
 def _owner_image(shape: tuple[int, int], boxes: np.ndarray, object_ids: list[int],

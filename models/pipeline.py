@@ -21,6 +21,7 @@ from .depth_segments import segment_objects
 from .depth_geometry import depth_geometry_table
 from .geometric import (GeometricConfig, geometric_pair_probabilities, object_points,
                         usable_instance_image)
+from .hand_fit import HandGeometry
 from .instances import instance_image, instances_from_maps, mask_box
 from .loading import (DEFAULT_RELATIONS, bundled, bundled_object_model, load_detector,
                       load_named_merge_net, load_object_model, load_relations,
@@ -199,7 +200,8 @@ class Pipeline:
         if self.grasps is not None:  # masks for labelled objects, boxes for detections
             g = self.grasps.predict(rgb if self.grasps.config.input == "rgbd" else None,
                                     depth if depth is not None else scene.depth_m(), scene.camera,
-                                    boxes, object_ids, masks, objects.instance_ids)
+                                    boxes, object_ids, masks, objects.instance_ids,
+                                    hand=HandGeometry())
             grasps, timings["grasps"] = g.per_object, g.timings_ms["grasps"]
         shapes = self._shapes(scene, depth, objects, masks, timings)
         timings["total"] = (time.perf_counter() - t0) * 1e3

@@ -11,6 +11,7 @@ from models.grasp_eval import evaluate_grasps
 from models.grasp_nets import GraspNetConfig, build_grasp_net, grasp_loss
 from models.grasp_predict import GraspPredictor, load_grasp_net
 from models.grasp_train import fit_grasp_net, load_grasp_samples, training_pair
+from models.hand_fit import HandGeometry
 from models.checkpoint import CheckpointError
 from tests.grasp_scenes import make_grasp_scene
 from tests.scene_factory import default_camera
@@ -111,6 +112,24 @@ def test_prediction_lifts_grasps_and_assigns_objects(box_scene):
         assert 0 < g.pose.position[2] < 0.3  # on the boxes, above the table
     assert pred.top1 is not None and "grasps" in pred.timings_ms
     json.dumps(pred.to_dict())
+    assert all(g.fit is None for gs in pred.per_object.values() for g in gs)  # not asked for
+
+
+def test_prediction_fits_each_lifted_grasp_to_the_hand(box_scene):
+    scene = load_scene(box_scene)
+    labels = load_labels(box_scene, scene.camera)
+    boxes = np.array([o.bbox for o in labels.objects], float)
+    pred = _untrained().predict(scene.rgb(), scene.depth_m(), scene.camera, boxes, labels.object_ids,
+                                scene.instances(), [o.instance for o in labels.objects],
+                                hand=HandGeometry())
+    for oid, grasps in pred.per_object.items():
+        for g in grasps:
+            assert g.fit is not None and g.fit.reason
+            assert json.loads(json.dumps(g.to_dict()))["hand_fit"]["fits"] == g.fit.fits
+        best = pred.fitted_of(oid)
+        assert best is None or (best.fit.fits and best in grasps)
+        if best is not None:  # the pads close on this object, above the table
+            assert 0 < best.fit.centre[2] < best.pose.position[2] + 1e-9
 
 
 def test_edge_cases_give_results_not_crashes(box_scene):

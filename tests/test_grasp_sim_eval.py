@@ -47,4 +47,9 @@ def test_eval_grasps_sim_on_an_isolated_scene(tmp_path: Path):
     assert metrics["n"] == 1 and metrics["n_scenes"] == 1
     assert metrics["sim_success"] in (0.0, 1.0)
     assert metrics["successes"] + sum(metrics["failures"].values()) == 1
-    assert "simulated top-1 grasp success" in run.stdout
+    assert metrics["sim_success_fitted"] in (0.0, 1.0)  # the same grasps fitted to the hand
+    assert metrics["successes_fitted"] + sum(metrics["failures_fitted"].values()) == 1
+    assert metrics["graspable"] is None  # generated without grasp labels
+    [row] = metrics["by_category"].values()
+    assert row["n"] == 1 and row["fitted"] == metrics["successes_fitted"]
+    assert "simulated top-1 grasp success" in run.stdout and "fitted to the hand" in run.stdout

@@ -7,7 +7,8 @@ import numpy as np
 
 from annotator import Grasp, Store
 from app.grasp_view import (ALL, FINGER_M, STEM_M, GraspView, contact_pose, draw_grasp_rectangles,
-                            gripper_lines, gripper_segments, label_grasp_views)
+                            gripper_lines, gripper_segments, label_grasp_views,
+                            predicted_grasp_views)
 from app.palette import object_color
 from models.grasp_pose import GripperPose
 
@@ -64,3 +65,22 @@ def test_label_grasps_take_their_pose_from_the_finger_contacts():
     assert abs(np.dot(v.pose.closing, v.pose.approach)) < 1e-9
     assert v.pose.opening_m > np.linalg.norm(c1 - c0) - 1e-9
     assert contact_pose(Grasp(1, 1, 1, 1, 0), scene.camera) is None
+
+
+def test_a_grasp_fitted_to_the_hand_is_drawn_where_the_hand_closes():
+    from models.grasp_predict import PredictedGrasp
+    from models.hand_fit import COLLISION, HandFit
+
+    fitted = HandFit(True, "fits", np.array([0.01, 0.02, 0.04]), np.array([0.0, 1.0, 0.0]),
+                     0.05, 10.0, 0.012)
+    a = PredictedGrasp(Grasp(40, 30, 20, 6, 0), 0.9, 1, pose=_pose(0.0), fit=fitted)
+    b = PredictedGrasp(Grasp(40, 30, 20, 6, 0), 0.4, 1, pose=_pose(0.2), fit=HandFit(False, COLLISION))
+    c = PredictedGrasp(Grasp(10, 10, 8, 4, 90), 0.7, 2, pose=_pose(0.3))  # not fitted
+    views = predicted_grasp_views({1: [a, b], 2: [c]})
+    best = views[0]
+    assert np.allclose(best.pose.position, [0.01, 0.02, 0.04])  # the pads' centre, not the surface
+    assert np.allclose(best.pose.closing, [0, 1, 0]) and np.isclose(best.pose.roll, -np.pi / 2)
+    assert best.pose.opening_m > 0.05  # the object's width plus a clearance each side
+    assert "turned +10°" in best.fit_note and "1.2 cm" in best.fit_note
+    assert views[1].pose is b.pose and "does not fit" in views[1].fit_note  # drawn as lifted
+    assert views[2].pose is c.pose and views[2].fit_note == ""
