@@ -72,8 +72,10 @@ def predicted_grasps(prediction: Prediction, labels: Labels, scene, max_opening:
 
 def lifted_grasps(prediction: Prediction, mapping: dict[int, int], scene, max_opening: float
                   ) -> dict:
-    """Object id (``mapping``'s values) → the best of its predicted grasps that lifts to 3D
-    with ``scene``'s depth and camera."""
+    """Object id (``mapping``'s values) → the best of its predicted grasps for the arm: the
+    first that the hand fits around in the depth points (``PredictedGrasp.fit``, turned and
+    centred as models.hand_fit found it), else the first that lifts to 3D with ``scene``'s
+    depth and camera."""
     from dataclasses import replace
 
     from sim.grasp_poses import lift_rectangle
@@ -84,12 +86,29 @@ def lifted_grasps(prediction: Prediction, mapping: dict[int, int], scene, max_op
         label_id = mapping.get(det_id)
         if label_id is None or label_id in out:
             continue
+        fitted = next((g.fit for g in grasps if g.fit is not None and g.fit.fits), None)
+        if fitted is not None:
+            out[label_id] = fitted_grasp_pose(fitted, max_opening)
+            continue
         for g in grasps:
             pose = lift_rectangle(g.rect, depth, scene.camera, max_opening)
             if pose is not None:
                 out[label_id] = replace(pose, source="predicted")
                 break
     return out
+
+
+def fitted_grasp_pose(fit, max_opening: float):
+    """A models.hand_fit.HandFit as the arm's top-down grasp: the pads' centre, the closing
+    direction's yaw, opened by the labels' clearance beyond the object's width."""
+    import math
+
+    from sim.grasp_poses import FINGER_CLEARANCE_M, GraspPose
+
+    x, y, z = (float(v) for v in fit.centre)
+    yaw = math.atan2(float(fit.closing[1]), float(fit.closing[0]))
+    return GraspPose((x, y, z), yaw, min(fit.width_m + FINGER_CLEARANCE_M, max_opening),
+                     "predicted")
 
 
 def predicted_plans(data, limit: int | None = None, grasps: bool = False,

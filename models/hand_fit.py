@@ -10,8 +10,9 @@ that for a top-down approach and refines the grasp as it goes:
 2. take the object's points under the finger line (a band as wide as the pads), and the
    object's extent along the axis in it: wider than the opening less the margins → try the
    next angle;
-3. centre the fingers on that extent, close at :data:`HEIGHT_SHARE` of the seen height (but
-   keep the fingertips :data:`FINGERTIP_CLEARANCE_M` above the table);
+3. centre the fingers on that extent, close at :data:`HEIGHT_SHARE` of the object's seen
+   height above its lowest seen point — the table, or the object it stands on — (but keep the
+   fingertips :data:`FINGERTIP_CLEARANCE_M` above the table);
 4. reject the pose when any seen point (this object's or another's) lies in the open fingers'
    or the palm's volume.
 
@@ -96,9 +97,11 @@ FITS, TOO_WIDE, COLLISION, NOTHING, NOT_TOP_DOWN = (
     "no seen point between the fingers", "approach is not top-down")
 
 
-def closing_height(top_m: float, table_z: float = 0.0) -> float:
-    """World z where the pads close on an object whose seen top is ``top_m``."""
-    return table_z + max(HEIGHT_SHARE * (top_m - table_z), FINGERTIP_CLEARANCE_M)
+def closing_height(top_m: float, bottom_m: float | None = None, table_z: float = 0.0) -> float:
+    """World z where the pads close on an object seen from ``bottom_m`` (its lowest seen
+    point: the table, or the object it stands on; default the table) up to ``top_m``."""
+    bottom = table_z if bottom_m is None else max(bottom_m, table_z)
+    return max(bottom + HEIGHT_SHARE * (top_m - bottom), table_z + FINGERTIP_CLEARANCE_M)
 
 
 def _turned(axis_xy: np.ndarray, degrees: float) -> np.ndarray:
@@ -167,6 +170,11 @@ def fit_grasp(pose: GripperPose, on_object: np.ndarray, scene_points: np.ndarray
         return HandFit(False, NOTHING)
     axis = axis / np.linalg.norm(axis)
     origin = np.asarray(pose.position[:2], np.float64)
+    # an object on another one starts where that one ends: its lowest seen point, not the
+    # table; one seen down to within the fingertip clearance stands on the table
+    bottom = float(np.percentile(pts[mine, 2], 2.0))
+    if bottom < table_z + FINGERTIP_CLEARANCE_M:
+        bottom = table_z
     rel = pts[:, :2] - origin
     gap = hand.finger_thickness_m + 2 * hand.margin_m
     first_reason = None
@@ -177,7 +185,7 @@ def fit_grasp(pose: GripperPose, on_object: np.ndarray, scene_points: np.ndarray
         near = band & mine & (np.abs(s) <= gap)
         reason = NOTHING
         if near.any():
-            z_close = closing_height(float(np.percentile(pts[near, 2], 90.0)), table_z)
+            z_close = closing_height(float(np.percentile(pts[near, 2], 90.0)), bottom, table_z)
             tall = band & (pts[:, 2] >= z_close - hand.fingertip_below_m - hand.margin_m)
             run = _grasped_run(s[tall], mine[tall], gap)
             if run is not None:

@@ -91,8 +91,9 @@ def test_predicted_grasp_areas_in_chromium(server_url: str, tmp_path: Path):
 
 
 def test_grasp_rectangles_and_grippers_in_chromium(server_url: str, tmp_path: Path):
-    """Switch on the grippers and the grasp-rectangle image; the predicted top grasps appear.
-    ``STACKLENS_GRASP_SCREENSHOT=docs/graspview.png`` keeps the screenshot."""
+    """Switch on the grippers and the grasp-rectangle image; the predicted top grasps appear,
+    each with what the hand fit made of it. ``STACKLENS_GRASP_SCREENSHOT=docs/graspview.png``
+    keeps the screenshot."""
     sync_api = pytest.importorskip("playwright.sync_api")
     shot = tmp_path / "grasps.png"
     with sync_api.sync_playwright() as pw:
@@ -114,6 +115,8 @@ def test_grasp_rectangles_and_grippers_in_chromium(server_url: str, tmp_path: Pa
             page.screenshot(path=str(shot))
             body = page.locator("body").inner_text()
             assert "Traceback" not in body and "cannot compute grasps" not in body
+            # each top grasp says whether the open hand fits around its object
+            assert "fitted to the hand: turned" in body or "the hand does not fit" in body
         finally:
             browser.close()
     target = os.environ.get("STACKLENS_GRASP_SCREENSHOT")

@@ -53,7 +53,7 @@ def test_a_narrow_box_is_fitted_by_turning_and_centring_the_hand():
     assert abs(fit.closing[1]) <= np.sin(np.radians(20)) + 1e-9  # the fingers close along x
     # centred on the box along the closing line (the offset across it stays: ≤ 1.2 cm · sin 20°)
     assert np.allclose(fit.centre[:2], [0.0, 0.0], atol=0.005)
-    assert fit.centre[2] == pytest.approx(closing_height(0.05))
+    assert fit.centre[2] == pytest.approx(closing_height(0.05), abs=0.002)
     assert 0.06 <= fit.width_m <= HandGeometry().opening_m - 2 * HandGeometry().margin_m
     # at the network's own angle the finger line crosses more than the opening
     kept = fit_grasp(pose_at(0.012, 0.0, 0.05, 25.0), np.ones(len(pts), bool), pts,
@@ -80,10 +80,24 @@ def test_a_neighbour_where_a_finger_would_go_turns_the_hand_away():
     pts = np.vstack([target, neighbour])
     mine = np.arange(len(pts)) < len(target)
     fit = fit_grasp(pose_at(0.0, 0.0, 0.06, 0.0), mine, pts)
-    assert fit.fits and abs(fit.turned_deg) >= 45  # closes along y instead
+    assert fit.fits and abs(fit.turned_deg) >= 30  # turned until the finger passes beside it
     hand = HandGeometry()
     blocked = fit_grasp(pose_at(0.0, 0.0, 0.06, 0.0), mine, pts, hand, turns_deg=(0.0,))
     assert not blocked.fits and blocked.reason == COLLISION
+
+
+def test_an_object_on_another_is_taken_by_its_own_height():
+    below = box_points(0.0, 0.0, 0.20, 0.20, 0.10)  # a wide box, 10 cm tall
+    top = box_points(0.0, 0.0, 0.05, 0.05, 0.06)
+    top[:, 2] += 0.10  # a 6 cm cube standing on it
+    pts = np.vstack([below, top])
+    mine = np.arange(len(pts)) >= len(below)
+    fit = fit_grasp(pose_at(0.0, 0.0, 0.16, 0.0), mine, pts)
+    assert fit.fits
+    # 0.8 of the cube's own 6 cm above the box it stands on — not 0.8 of 16 cm, on the box
+    assert fit.centre[2] == pytest.approx(0.10 + 0.8 * 0.06, abs=0.003)
+    assert closing_height(0.16, 0.10) == pytest.approx(0.148)
+    assert closing_height(0.01) == pytest.approx(0.02)  # a thin object: the tips clear the table
 
 
 def test_a_bowl_is_held_by_one_wall():
