@@ -267,9 +267,11 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         print(f"  {names[r.child]} rests on {names[r.parent]}")
     for i, gs in (pred.grasps or {}).items():
         pose = gs[0].pose if gs else None
+        fit = gs[0].fit if gs else None
         print(f"  grasp {names[i]}: " + (f"at {', '.join(f'{v:.3f}' for v in pose.position)} m, "
                                          f"opening {100 * pose.opening_m:.1f} cm" if pose else
-                                         (gs[0].lift_error if gs else "not visible")))
+                                         (gs[0].lift_error if gs else "not visible"))
+              + (f"; {fit.summary()}" if fit is not None else ""))
     print(f"{pred.timings_ms['total']:.0f} ms")
     if pred.shapes:
         from .shape_cli import print_shapes

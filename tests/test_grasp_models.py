@@ -214,4 +214,6 @@ def test_cli_predict_returns_grasps_per_object(box_scene, tmp_path, capsys):
                  "--json", str(out)]) == 0
     pred = json.loads(out.read_text())
     assert set(pred["grasps"]) == {str(o["id"]) for o in pred["objects"]}
-    assert "grasp " in capsys.readouterr().out
+    assert all("hand_fit" in gs[0] for gs in pred["grasps"].values() if gs and gs[0]["pose"])
+    text = capsys.readouterr().out
+    assert "grasp " in text and ("fitted to the hand" in text or "the hand does not fit" in text)
