@@ -9,7 +9,8 @@ rebuilt world (sim.grasp_labels.try_grasp, no search over other approaches). Two
   0.8 of its seen height (:func:`closing_centre`).
 - ``sim_success_fitted``: the object's best grasp that the open hand fits around in the depth
   points (models.hand_fit: the closing axis turned and the centre moved as little as needed);
-  an object none of whose grasps fits counts as a failure ("no hand fit: …").
+  for an object none of whose grasps fits, the top-1 as lifted (its failures read
+  "… (no hand fit: …)").
 
 Where the scenes carry simulated grasp labels, both are also given over the objects with at
 least one labelled grasp (``graspable``: the stock hand can hold them at all). This module
@@ -128,13 +129,13 @@ def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = N
                 raw.add(result.success, result.reason, can)
                 row["top1"] += result.success
                 best = pred.fitted_of(obj.id)
-                if best is None:
+                if best is None:  # nothing fits: the hand goes in as the network said
                     why = top.fit.reason if top.fit is not None else "not fitted"
-                    fitted.add(False, f"no hand fit: {why}", can)
-                    continue
-                result = try_grasp(client, scene, labels, obj.id, best.fit.centre,
-                                   best.fit.closing, TOP_DOWN)
-                fitted.add(result.success, result.reason, can)
+                    fitted.add(result.success, f"{result.reason} (no hand fit: {why})", can)
+                else:
+                    result = try_grasp(client, scene, labels, obj.id, best.fit.centre,
+                                       best.fit.closing, TOP_DOWN)
+                    fitted.add(result.success, result.reason, can)
                 row["fitted"] += result.success
             total_ms += (time.perf_counter() - t) * 1e3
     finally:
