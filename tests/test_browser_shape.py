@@ -63,6 +63,32 @@ def _shape_layers_screenshot(server_url: str, shot: Path, layer: str) -> str:
             browser.close()
 
 
+# Whether the checkbox in the row of the visible label ``label`` is ticked (null: no such row).
+_TICKED_JS = """(label) => {
+  const el = [...document.querySelectorAll('label, p, span, div')].find(
+      e => e.children.length === 0 && e.textContent.trim() === label && e.offsetParent !== null);
+  let row = el;
+  while (row && !row.querySelector('input[type=checkbox]')) row = row.parentElement;
+  return row ? row.querySelector('input[type=checkbox]').checked : null;
+}"""
+
+
+def _tick(page, label: str) -> None:
+    """Click a layer's checkbox label until its box is ticked: a click that lands while the
+    folder is still being laid out can be lost."""
+    for _ in range(3):
+        if page.evaluate(_TICKED_JS, label):
+            return
+        page.get_by_text(label).filter(visible=True).first.click()
+        try:
+            page.wait_for_function(f"() => ({_TICKED_JS})({json.dumps(label)}) === true",
+                                   timeout=10_000)
+            return
+        except Exception:  # playwright's TimeoutError: click again
+            continue
+    raise AssertionError(f"the {label!r} checkbox did not get ticked")
+
+
 def _check_voxels_drawn(shot: Path, keep_as: str) -> None:
     image = np.asarray(Image.open(shot).convert("RGB"))
     viewport = image[100:700, 400:850].reshape(-1, 3)
@@ -104,8 +130,8 @@ def test_grasp_rectangles_and_grippers_in_chromium(server_url: str, tmp_path: Pa
             page.get_by_text("Manipulation order:").wait_for(timeout=60_000)
             _dismiss_webgl_notice(page)
             page.get_by_text("3D shape").first.click()
-            page.get_by_text("Gripper at top grasps").filter(visible=True).first.click()
-            page.get_by_text("Grasp rectangles (image)").filter(visible=True).first.click()
+            _tick(page, "Gripper at top grasps")
+            _tick(page, "Grasp rectangles (image)")
             page.wait_for_function("() => /top grasp q/.test(document.body.innerText)",
                                    timeout=240_000)
             image_label = page.get_by_text("Grasp rectangles (thick sides").filter(visible=True)
