@@ -50,12 +50,12 @@ def _shape_layers_screenshot(server_url: str, shot: Path, layer: str) -> str:
             page.get_by_text("Manipulation order:").wait_for(timeout=60_000)
             _dismiss_webgl_notice(page)
             page.get_by_text("3D shape").first.click()
-            page.get_by_text(layer).first.click()
-            page.get_by_text("PCA axes").first.click()
+            _tick(page, layer)
+            _tick(page, "PCA axes")
             # the notes arrive when the worker has computed the scene's 3D views
             page.wait_for_function("() => /lateral|ill-defined/.test(document.body.innerText)",
                                    timeout=240_000)
-            page.get_by_text("Points").first.click()  # hide the cloud: the voxels stand out
+            _tick(page, "Points", ticked=False)  # hide the cloud: the voxels stand out
             time.sleep(3)
             page.screenshot(path=str(shot))
             return page.locator("body").inner_text()
@@ -63,30 +63,34 @@ def _shape_layers_screenshot(server_url: str, shot: Path, layer: str) -> str:
             browser.close()
 
 
-# Whether the checkbox in the row of the visible label ``label`` is ticked (null: no such row).
+# Whether the checkbox of the visible label ``label`` is ticked (null: no such checkbox).
 _TICKED_JS = """(label) => {
   const el = [...document.querySelectorAll('label, p, span, div')].find(
       e => e.children.length === 0 && e.textContent.trim() === label && e.offsetParent !== null);
+  if (el && el.htmlFor && document.getElementById(el.htmlFor))
+    return document.getElementById(el.htmlFor).checked;
   let row = el;
   while (row && !row.querySelector('input[type=checkbox]')) row = row.parentElement;
   return row ? row.querySelector('input[type=checkbox]').checked : null;
 }"""
 
 
-def _tick(page, label: str) -> None:
-    """Click a layer's checkbox label until its box is ticked: a click that lands while the
-    folder is still being laid out can be lost."""
-    for _ in range(3):
-        if page.evaluate(_TICKED_JS, label):
+def _tick(page, label: str, ticked: bool = True) -> None:
+    """Click a layer's checkbox label until its box shows ``ticked``: a click that lands while
+    the panel is still being laid out can be lost, or wait on an element drawn over it."""
+    want = "true" if ticked else "false"
+    for attempt in range(3):
+        if page.evaluate(_TICKED_JS, label) is ticked:
             return
-        page.get_by_text(label).filter(visible=True).first.click()
+        target = page.get_by_text(label).filter(visible=True).first
         try:
-            page.wait_for_function(f"() => ({_TICKED_JS})({json.dumps(label)}) === true",
+            target.click(timeout=10_000, force=attempt > 0)
+            page.wait_for_function(f"() => ({_TICKED_JS})({json.dumps(label)}) === {want}",
                                    timeout=10_000)
             return
-        except Exception:  # playwright's TimeoutError: click again
+        except Exception:  # playwright's TimeoutError: try again
             continue
-    raise AssertionError(f"the {label!r} checkbox did not get ticked")
+    raise AssertionError(f"the {label!r} checkbox did not become {'ticked' if ticked else 'unticked'}")
 
 
 def _check_voxels_drawn(shot: Path, keep_as: str) -> None:
