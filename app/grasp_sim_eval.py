@@ -32,7 +32,6 @@ from models.grasp_predict import GraspPredictor
 from models.hand_fit import FINGERTIP_CLEARANCE_M, HEIGHT_SHARE, HandGeometry
 
 TABLE_Z = 0.0  # sim.world: the table top is the plane z = 0
-TOP_DOWN = np.array([0.0, 0.0, -1.0])
 
 
 def closing_centre(pose: GripperPose, camera_origin: np.ndarray,
@@ -133,8 +132,9 @@ def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = N
                     why = top.fit.reason if top.fit is not None else "not fitted"
                     fitted.add(result.success, f"{result.reason} (no hand fit: {why})", can)
                 else:
-                    result = try_grasp(client, scene, labels, obj.id, best.fit.centre,
-                                       best.fit.closing, TOP_DOWN)
+                    pose = best.fit.pose()
+                    result = try_grasp(client, scene, labels, obj.id, pose.position,
+                                       pose.closing, pose.approach)
                     fitted.add(result.success, result.reason, can)
                 row["fitted"] += result.success
             total_ms += (time.perf_counter() - t) * 1e3

@@ -78,6 +78,7 @@ def lifted_grasps(prediction: Prediction, mapping: dict[int, int], scene, max_op
     depth and camera."""
     from dataclasses import replace
 
+    from models.grasp_predict import first_fitted
     from sim.grasp_poses import lift_rectangle
 
     depth = scene.depth_m()
@@ -86,9 +87,9 @@ def lifted_grasps(prediction: Prediction, mapping: dict[int, int], scene, max_op
         label_id = mapping.get(det_id)
         if label_id is None or label_id in out:
             continue
-        fitted = next((g.fit for g in grasps if g.fit is not None and g.fit.fits), None)
+        fitted = first_fitted(grasps)
         if fitted is not None:
-            out[label_id] = fitted_grasp_pose(fitted, max_opening)
+            out[label_id] = fitted_grasp_pose(fitted.fit, max_opening)
             continue
         for g in grasps:
             pose = lift_rectangle(g.rect, depth, scene.camera, max_opening)

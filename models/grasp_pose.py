@@ -92,9 +92,10 @@ def _closing_axis(camera: Camera, g: Grasp, approach: np.ndarray, theta: float) 
     return d if img[0] * u[0] + img[1] * u[1] >= 0 else -d
 
 
-def roll_of(closing: np.ndarray, approach_kind: str, camera: Camera) -> float:
+def roll_of(closing: np.ndarray, approach_kind: str, camera: Camera | None = None) -> float:
     """Angle of the closing axis from the reference axis, about the approach: world x for a
-    top-down approach, camera x for the camera approach; wrapped to [−π/2, π/2)."""
+    top-down approach, camera x for the camera approach (which needs ``camera``); wrapped to
+    [−π/2, π/2)."""
     if approach_kind == "table":
         angle = np.arctan2(closing[1], closing[0])
     else:

@@ -67,6 +67,11 @@ class PredictedGrasp:
                 **({"hand_fit": self.fit.to_dict()} if self.fit is not None else {})}
 
 
+def first_fitted(grasps: list[PredictedGrasp]) -> PredictedGrasp | None:
+    """The first of ``grasps`` (best first) that the hand fits around, or None."""
+    return next((g for g in grasps if g.fit is not None and g.fit.fits), None)
+
+
 @dataclass
 class GraspPrediction:
     grasps: list[PredictedGrasp]  # every quality peak, best first
@@ -85,8 +90,7 @@ class GraspPrediction:
 
     def fitted_of(self, object_id: int) -> PredictedGrasp | None:
         """The object's best grasp that the hand fits around (needs ``predict(hand=…)``)."""
-        return next((g for g in self.per_object.get(object_id) or []
-                     if g.fit is not None and g.fit.fits), None)
+        return first_fitted(self.per_object.get(object_id) or [])
 
     def to_dict(self) -> dict:
         return {str(k): [g.to_dict() for g in v] for k, v in self.per_object.items()}

@@ -6,11 +6,12 @@ most failures of the network's top-1 grasp were the open hand colliding (docs/no
 Real systems check the open hand against the depth image before they move; this module does
 that for a top-down approach and refines the grasp as it goes:
 
-1. turn the closing axis by 0°, ±10°, ±20°, … (the network's angle first);
-2. take the object's points under the finger line (a band as wide as the pads), and the
-   object's extent along the axis in it: wider than the opening less the margins → try the
-   next angle;
-3. centre the fingers on that extent, close at :data:`HEIGHT_SHARE` of the object's seen
+1. turn the closing axis by 0°, ±5°, … ±90° (the network's angle first);
+2. along the finger line (a band as wide as the pads) every seen point above the fingertips is
+   an obstacle; obstacles closer than a finger's thickness form one run, and the fingers
+   straddle the run holding the object's point nearest the network's centre (a whole box, one
+   wall of a bowl): wider than the opening less the margins → try the next angle;
+3. centre the fingers on that run, close at :data:`HEIGHT_SHARE` of the object's seen
    height above its lowest seen point — the table, or the object it stands on — (but keep the
    fingertips :data:`FINGERTIP_CLEARANCE_M` above the table);
 4. reject the pose when any seen point (this object's or another's) lies in the open fingers'
@@ -25,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .grasp_pose import GripperPose
+from .grasp_pose import GripperPose, roll_of
 
 HEIGHT_SHARE = 0.8  # of the seen height above the table, where the pads close (chosen on the
 # sample scenes' lifted label rectangles: 0.5 → 9, 0.7 → 16, 0.8 → 21, 1.0 → 19 of 57 held)
@@ -70,10 +71,9 @@ class HandFit:
         opened to the object's width plus ``clearance_m`` each side; None when it does not fit."""
         if not self.fits:
             return None
-        roll = float((np.arctan2(self.closing[1], self.closing[0]) + np.pi / 2) % np.pi - np.pi / 2)
-        return GripperPose(np.asarray(self.centre, float), np.array([0.0, 0.0, -1.0]),
-                           np.asarray(self.closing, float), roll,
-                           float(self.width_m + 2 * clearance_m), 0.0)
+        closing = np.asarray(self.closing, float)
+        return GripperPose(np.asarray(self.centre, float), np.array([0.0, 0.0, -1.0]), closing,
+                           roll_of(closing, "table"), float(self.width_m + 2 * clearance_m), 0.0)
 
     def summary(self) -> str:
         """One line for people: how the grasp was changed, or why it does not fit."""
