@@ -165,8 +165,10 @@ def _eval_grasps(args: argparse.Namespace) -> int:
 
     if args.sim:
         return _eval_grasps_sim(args)
-    metrics = evaluate_grasps(Store(args.data[0]), GraspPredictor.load(args.model or "grconvnet"),
-                              limit=args.limit)
+    jaw = {} if args.jaw == "hand" else {"jaw_m": None}
+    metrics = evaluate_grasps(Store(args.data[0]),
+                              GraspPredictor.load(args.model or "grconvnet", **jaw), limit=args.limit)
+    metrics["jaw"] = args.jaw
     fmt = lambda v: "—" if v is None else f"{100 * v:.1f} %"  # noqa: E731
     print(f"{metrics['arch']}: top-1 accuracy per image {fmt(metrics['accuracy_image'])}, "
           f"per object {fmt(metrics['accuracy_object'])} ({metrics['n']} images, "
@@ -542,6 +544,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sim", action="store_true",
                    help="grasps: simulated top-1 success per object (synthetic scenes; the "
                         "network's top grasp lifted to 3D and tried with a floating Panda hand)")
+    p.add_argument("--jaw", choices=("hand", "reference"), default="hand",
+                   help="grasps: a predicted rectangle's jaw size is the Panda's pad width at its "
+                        "depth, as the simulated labels draw it (default), or the reference "
+                        "post-processing's opening / 2")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("predict", help="predict objects, relations and the grasp order of a scene")

@@ -104,6 +104,14 @@ def roll_of(closing: np.ndarray, approach_kind: str, camera: Camera | None = Non
     return float((angle + np.pi / 2) % np.pi - np.pi / 2)
 
 
+def jaw_pixels(g: Grasp, depth_m: np.ndarray, camera: Camera, jaw_m: float) -> float:
+    """Image length of a jaw ``jaw_m`` metres across rectangle ``g`` at the depth under its
+    centre (how the simulated labels draw the Panda's finger pads); raises GraspLiftError
+    when there is no depth there."""
+    z = robust_depth(depth_m, g.cx, g.cy)
+    return jaw_m / _metres_per_pixel(camera.K, z, np.deg2rad(g.theta_deg) + np.pi / 2)
+
+
 def lift_grasp(g: Grasp, depth_m: np.ndarray, camera: Camera, approach: str = "table") -> GripperPose:
     """The world gripper pose of image rectangle ``g``; raises GraspLiftError when there is no
     depth under its centre or the rectangle is degenerate."""

@@ -8,7 +8,7 @@ has a top-1 grasp to show and to score.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -21,11 +21,12 @@ from .checkpoint import CheckpointError, load_checkpoint, load_state_strict
 from .grasp_input import CropWindow, network_input, scene_crop
 from .grasp_maps import GraspMaps, PostprocessConfig, detect_grasps, grasp_at, postprocess
 from .grasp_nets import ARCHS, GraspNetConfig, build_grasp_net
-from .grasp_pose import GraspLiftError, GripperPose, lift_grasp
+from .grasp_pose import GraspLiftError, GripperPose, jaw_pixels, lift_grasp
 from .hand_fit import TABLE_TOLERANCE_M, HandFit, HandGeometry, fit_grasp
 from .loading import CHECKPOINT_DIR
 
 GRASPS_PER_OBJECT = 3
+PANDA_JAW_M = HandGeometry.pad_width_m  # the finger pads' extent across the closing axis
 FIT_STRIDE = 2  # depth pixels sampled for the hand fit (every second row and column)
 
 
@@ -100,8 +101,13 @@ class GraspPredictor:
     """A grasp network with its input cropping and reference post-processing."""
 
     def __init__(self, model: torch.nn.Module, config: GraspNetConfig,
-                 post: PostprocessConfig = PostprocessConfig(), approach: str = "table") -> None:
+                 post: PostprocessConfig = PostprocessConfig(), approach: str = "table",
+                 jaw_m: float | None = PANDA_JAW_M) -> None:
+        """``jaw_m``: each rectangle's jaw size is the hand's pad width in metres at the
+        grasp's depth, as the simulated labels draw it; None keeps the reference's
+        opening / 2."""
         self.model, self.config, self.post, self.approach = model.eval(), config, post, approach
+        self.jaw_m = jaw_m
 
     @classmethod
     def load(cls, path: Path | str = "grconvnet", **kwargs) -> "GraspPredictor":
@@ -147,8 +153,12 @@ class GraspPredictor:
                 if best is not None:
                     mine = [PredictedGrasp(best[0], best[1], oid, from_peak=False)]
             per_object[oid] = mine
+        unique = {id(g): g for gs in [found, *per_object.values()] for g in gs}.values()
+        if self.jaw_m is not None:
+            for g in unique:
+                g.rect = _with_jaw(g.rect, depth_m, camera, self.jaw_m)
         if lift:
-            for g in {id(g): g for gs in [found, *per_object.values()] for g in gs}.values():
+            for g in unique:
                 try:
                     g.pose = lift_grasp(g.rect, depth_m, camera, self.approach)
                 except GraspLiftError as exc:
@@ -158,6 +168,13 @@ class GraspPredictor:
         t1 = time.perf_counter()
         return GraspPrediction(found, per_object, window, maps,
                                {"network": (t_net - t0) * 1e3, "grasps": (t1 - t0) * 1e3})
+
+
+def _with_jaw(rect: Grasp, depth_m: np.ndarray, camera: Camera, jaw_m: float) -> Grasp:
+    try:
+        return replace(rect, h=jaw_pixels(rect, depth_m, camera, jaw_m))
+    except GraspLiftError:  # no depth under it: the reference jaw stays (the lift reports why)
+        return rect
 
 
 def _fit_to_hand(per_object: dict[int, list[PredictedGrasp]], owner: np.ndarray,

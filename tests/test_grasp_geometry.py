@@ -6,7 +6,7 @@ from annotator import Grasp
 from models.grasp_input import CropWindow, augment, height_map, network_input, scene_crop
 from models.grasp_maps import detect_grasps, grasp_targets, peak_local_max, postprocess
 from models.grasp_metrics import angle_difference_deg, grasp_matches, matches_any, rectangle_iou
-from models.grasp_pose import GraspLiftError, lift_grasp, project_pose, robust_depth
+from models.grasp_pose import GraspLiftError, jaw_pixels, lift_grasp, project_pose, robust_depth
 from tests.scene_factory import default_camera
 
 
@@ -185,6 +185,19 @@ def test_lift_position_and_opening_in_metres():
     assert np.allclose(pose.position, T[:3, 3] + 0.7 * T[:3, 2])
     assert pose.opening_m == pytest.approx(0.05)
     assert pose.roll == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("theta", [0.0, 37.0, 90.0])
+def test_jaw_pixels_lift_back_to_the_jaw_in_metres(theta):
+    camera = default_camera()
+    depth = _plane_depth(camera)
+    g = Grasp(300.0, 200.0, 40.0, 1.0, theta)
+    h = jaw_pixels(g, depth, camera, 0.021)
+    assert h > 1.0
+    assert lift_grasp(Grasp(g.cx, g.cy, g.w, h, theta), depth, camera).jaw_m == pytest.approx(0.021)
+    depth[190:210, 290:310] = 0.0
+    with pytest.raises(GraspLiftError, match="no depth reading"):
+        jaw_pixels(g, depth, camera, 0.021)
 
 
 def test_robust_depth_takes_the_near_surface_and_ignores_holes():
