@@ -11,7 +11,11 @@ one object ends and the next begins is found in three steps:
    component, so a segment covers its object up to the rim;
 3. **merge** touching segments whose shared border is continuous in depth and whose mean
    chromaticity (colour with the brightness divided out) is the same: a generated object has
-   one colour, so such pieces are one object split by shading or a highlight.
+   one colour, so such pieces are one object split by shading or a highlight;
+4. **join across an occluder** two segments that do not touch but have the same colour and
+   both lie behind the same nearer segment, within ``max_gap_px``: an object partly hidden by
+   another one in front of it is seen as two pieces (val: IA 0.560 → 0.587, objects found
+   0.965 → 0.969, spurious detections 43 → 34; ``docs/notes/session-9.md``).
 
 The cut thresholds were chosen on the val split (``docs/notes/segments.md``): a low colour step
 over-segments on purpose, and the merge joins what shading split.
@@ -41,6 +45,8 @@ class SegmentConfig:
     continuity: float = 0.5  # share of a shared border continuous in depth needed to merge
     min_border_px: int = 5  # borders shorter than this never merge
     min_area_px: int = 40  # segments smaller than this after merging are dropped
+    join_occluded: bool = True  # step 4: join same-colour segments seen on both sides of an occluder
+    max_gap_px: int = 40  # step 4: the two parts are at most this far apart in the image
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -75,6 +81,8 @@ def segment_objects(rgb: np.ndarray, depth_m: np.ndarray, camera: Camera,
         labels = _merge_same_surface(p.labels, p.depth, p.rgb, cfg)
     else:
         labels = _merge_learned(p, camera, merge_net, cfg)
+    if cfg.join_occluded:
+        labels = join_across_occluders(labels, p.depth, p.rgb, cfg)
     out[p.window] = _relabel_by_size(labels, cfg.min_area_px)
     return out
 
@@ -160,6 +168,62 @@ def _merge_same_surface(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray,
             if n >= cfg.min_border_px and k / n >= cfg.continuity
             and np.abs(mean[a] - mean[b]).sum() < cfg.chroma_step]
     return join_pairs(labels, same, [True] * len(same))
+
+
+def _mean_chromaticity(labels: np.ndarray, rgb: np.ndarray) -> np.ndarray:
+    """(max label + 1, 3) mean chromaticity (colour with the brightness divided out) per label."""
+    colour = rgb.astype(np.float64) + 1.0
+    chroma = colour / colour.sum(axis=-1, keepdims=True)
+    flat = labels.ravel()
+    counts = np.bincount(flat, minlength=labels.max() + 1).astype(np.float64)
+    return np.stack([np.bincount(flat, weights=chroma[..., c].ravel(), minlength=labels.max() + 1)
+                     for c in range(3)], 1) / np.maximum(counts, 1)[:, None]
+
+
+def _behind_counts(labels: np.ndarray, depth: np.ndarray, depth_step: float) -> dict:
+    """{(behind, front): border pixels} where segment ``front`` is nearer the camera by more
+    than ``depth_step`` (relative) than segment ``behind`` one or two pixels away along a row
+    or column (two: a cut pixel grown into the wrong side hides a one-pixel jump)."""
+    counts: dict = {}
+    for k in (1, 2):
+        for a, b, za, zb in ((labels[:, :-k], labels[:, k:], depth[:, :-k], depth[:, k:]),
+                             (labels[:-k], labels[k:], depth[:-k], depth[k:])):
+            m = (a != b) & (a != 0) & (b != 0)
+            jump = depth_step * np.minimum(za, zb)
+            a_behind, b_behind = m & (za - zb > jump), m & (zb - za > jump)
+            pairs = np.concatenate([np.stack([a[a_behind], b[a_behind]], 1),
+                                    np.stack([b[b_behind], a[b_behind]], 1)])
+            for key, n in zip(*np.unique(pairs, axis=0, return_counts=True)):
+                counts[(int(key[0]), int(key[1]))] = counts.get((int(key[0]), int(key[1])), 0) + int(n)
+    return counts
+
+
+def join_across_occluders(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray,
+                          cfg: SegmentConfig) -> np.ndarray:
+    """Step 4: an object partly hidden by a nearer one is often seen as two pieces, one on each
+    side of it. Join two segments that do not touch, have the same mean chromaticity, lie
+    behind the same occluder along a border of at least ``min_border_px`` each, and come within
+    ``max_gap_px`` of each other."""
+    behind = _behind_counts(labels, depth, cfg.depth_step)
+    by_front: dict[int, list[int]] = {}
+    for (b, f), n in behind.items():
+        if n >= cfg.min_border_px:
+            by_front.setdefault(f, []).append(b)
+    if not any(len(v) > 1 for v in by_front.values()):
+        return labels
+    touching = {(int(a), int(b)) for a, b, _ in _border_pairs(labels, depth, cfg.depth_step)}
+    mean = _mean_chromaticity(labels, rgb)
+    joined = []
+    for parts in by_front.values():
+        for i, a in enumerate(parts):
+            for b in parts[i + 1:]:
+                key = (min(a, b), max(a, b))
+                if key in touching or np.abs(mean[a] - mean[b]).sum() >= cfg.chroma_step:
+                    continue
+                gap = ndimage.distance_transform_edt(labels != a)
+                if gap[labels == b].min() <= cfg.max_gap_px:
+                    joined.append(key)
+    return join_pairs(labels, joined, [True] * len(joined)) if joined else labels
 
 
 def join_pairs(labels: np.ndarray, pairs, join) -> np.ndarray:

@@ -66,6 +66,37 @@ def test_shading_is_merged_and_a_colour_change_is_not():
     assert len(set(np.unique(seg[5:25, 6:19]))) == 1 and len(set(np.unique(seg[5:25, 21:34]))) == 1
 
 
+def _slab_behind_a_bar(width: int, bar: slice, far_colour=(200, 60, 50)):
+    """A red slab (10 cm high) with a taller blue bar standing in front of its middle: the
+    camera sees the slab in two pieces, one on each side of the bar."""
+    depth = np.ones((30, width))
+    rgb = np.zeros((30, width, 3), np.uint8)
+    depth[5:25, 5:width - 5] = 0.9
+    rgb[5:25, 5:width // 2] = (200, 60, 50)
+    rgb[5:25, width // 2:width - 5] = far_colour
+    depth[1:29, bar] = 0.8
+    rgb[1:29, bar] = (40, 60, 200)
+    return rgb, depth
+
+
+def test_an_object_seen_on_both_sides_of_an_occluder_is_one_segment():
+    rgb, depth = _slab_behind_a_bar(40, slice(17, 23))
+    seg = segment_objects(rgb, depth, _flat_camera())
+    assert seg.max() == 2  # the slab (both pieces) and the bar
+    assert seg[15, 8] == seg[15, 32] != seg[15, 20]
+    off = segment_objects(rgb, depth, _flat_camera(), SegmentConfig(join_occluded=False))
+    assert off.max() == 3 and off[15, 8] != off[15, 32]
+    rgb, depth = _slab_behind_a_bar(40, slice(17, 23), far_colour=(60, 200, 50))
+    assert segment_objects(rgb, depth, _flat_camera()).max() == 3  # another colour: two objects
+
+
+def test_pieces_further_apart_than_max_gap_are_not_joined():
+    rgb, depth = _slab_behind_a_bar(120, slice(30, 90))  # 60 px between the pieces
+    cam = _flat_camera(120, 30)
+    assert segment_objects(rgb, depth, cam).max() == 3
+    assert segment_objects(rgb, depth, cam, SegmentConfig(max_gap_px=70)).max() == 2
+
+
 def test_empty_nan_and_tiny_inputs_give_no_segments():
     cam = _flat_camera()
     rgb = np.zeros((30, 40, 3), np.uint8)
