@@ -220,10 +220,20 @@ def join_across_occluders(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray
                 key = (min(a, b), max(a, b))
                 if key in touching or np.abs(mean[a] - mean[b]).sum() >= cfg.chroma_step:
                     continue
-                gap = ndimage.distance_transform_edt(labels != a)
-                if gap[labels == b].min() <= cfg.max_gap_px:
+                if _gap_px(labels, a, b, cfg.max_gap_px) <= cfg.max_gap_px:
                     joined.append(key)
     return join_pairs(labels, joined, [True] * len(joined)) if joined else labels
+
+
+def _gap_px(labels: np.ndarray, a: int, b: int, limit: int) -> float:
+    """Pixel distance between segments ``a`` and ``b``, or inf when it is over ``limit`` (the
+    distance transform runs on a's box grown by ``limit`` only)."""
+    ys, xs = np.nonzero(labels == a)
+    y1, x1 = max(ys.min() - limit, 0), max(xs.min() - limit, 0)
+    win = labels[y1:ys.max() + limit + 1, x1:xs.max() + limit + 1]
+    if not (win == b).any():
+        return float("inf")
+    return float(ndimage.distance_transform_edt(win != a)[win == b].min())
 
 
 def join_pairs(labels: np.ndarray, pairs, join) -> np.ndarray:
