@@ -2,7 +2,7 @@
 
 Depth makes "where is an object" easy: every pixel standing more than ``min_height_m`` above
 the table plane (world z = 0, from depth and ``T_world_camera``) belongs to some object. Where
-one object ends and the next begins is found in three steps:
+one object ends and the next begins is found in four steps:
 
 1. **cut** pixels where depth jumps (relative step) or the colour changes sharply between
    4-neighbours (``annotator.segmentation.discontinuities``); the rest of the foreground splits
@@ -14,8 +14,8 @@ one object ends and the next begins is found in three steps:
    one colour, so such pieces are one object split by shading or a highlight;
 4. **join across an occluder** two segments that do not touch but have the same colour and
    both lie behind the same nearer segment, within ``max_gap_px``: an object partly hidden by
-   another one in front of it is seen as two pieces (val: IA 0.560 → 0.587, objects found
-   0.965 → 0.969, spurious detections 43 → 34; ``docs/notes/session-9.md``).
+   another one in front of it is seen as two pieces (val: IA 0.560 → 0.600, objects found
+   0.965 → 0.981, spurious detections 43 → 24; ``docs/notes/session-9.md``).
 
 The cut thresholds were chosen on the val split (``docs/notes/segments.md``): a low colour step
 over-segments on purpose, and the merge joins what shading split.
@@ -154,12 +154,7 @@ def _merge_same_surface(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray,
     pairs = _border_pairs(labels, depth, cfg.depth_step)
     if len(pairs) == 0:
         return labels
-    colour = rgb.astype(np.float64) + 1.0
-    chroma = colour / colour.sum(axis=-1, keepdims=True)
-    flat = labels.ravel()
-    counts = np.bincount(flat, minlength=ids.max() + 1).astype(np.float64)
-    mean = np.stack([np.bincount(flat, weights=chroma[..., c].ravel(), minlength=ids.max() + 1)
-                     for c in range(3)], 1) / np.maximum(counts, 1)[:, None]
+    mean = _mean_chromaticity(labels, rgb)
     keys, inverse = np.unique(pairs[:, :2], axis=0, return_inverse=True)
     inverse = inverse.ravel()
     border = np.bincount(inverse)
