@@ -24,10 +24,11 @@ mkdir -p "$work" "$ck/eval"
 $sl train detector --data "$work/train" --out "$ck/detector.pt" --input rgbd --epochs 7 --seed 0 --threads 1
 # The depth segments' learned merge step (1 min): which touching pieces are one object
 $sl train merge --data "$work/train" --out "$ck/merge.pt" --epochs 60 --seed 0 --threads 1
-# The object model: depth segments + crop classifier, on the weighted and the balanced scenes
-# (41 min with one thread beside another job).
+# The object model: depth segments + crop classifier, on the weighted and the balanced scenes,
+# cut as the pipeline cuts them (learned merge, pieces joined across occluders; 35 min with one
+# thread beside another job).
 $sl train classifier --data "$work/train" "$work/train_balanced" --out "$ck/classifier.pt" \
-  --epochs 30 --seed 0 --threads 1 --balance 0.5 --jitter 0.1
+  --epochs 30 --seed 0 --threads 1 --balance 0.5 --jitter 0.1 --merge "$ck/merge.pt"
 # the three heads on features pooled once (writes $ck/vmrn.pt, gvmrn.pt, gsaged.pt), on 2–5 and
 # 6–12 object scenes; only pairs closer than 10 cm are scored; online examples are the box
 # detector's matched detections (box pixels: better on val than the segments with their masks)
