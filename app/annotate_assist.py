@@ -14,7 +14,8 @@ _pipeline_lock = threading.Lock()
 def suggest_relations(scene: Scene, labels: Labels, relations: str = "geometric"
                       ) -> list[Relation]:
     """Relations among the labelled boxes (acyclic) from the geometric RGB-D baseline or a
-    bundled relation head ("gsaged", "gvmrn", "vmrn"), fed the labelled boxes and masks."""
+    bundled relation model ("trees", "gsaged", "gvmrn", "vmrn"), fed the labelled boxes and
+    masks."""
     if not labels.objects:
         raise ValueError("add objects first: suggestions relate the labelled objects")
     if scene.image_path("depth") is None or not scene.image_path("depth").exists():

@@ -41,7 +41,8 @@ DIFF_COLORS = {"missing": (40, 200, 60), "extra": (230, 40, 40), "reversed": (25
 
 
 GEOMETRIC_SOURCE = "geometric baseline"
-SUGGESTION_SOURCES = {GEOMETRIC_SOURCE: "geometric", "GSAGED (bundled)": "gsaged",
+SUGGESTION_SOURCES = {GEOMETRIC_SOURCE: "geometric", "trees on 3D descriptors (bundled)": "trees",
+                      "GSAGED (bundled)": "gsaged",
                       "GVMRN (bundled)": "gvmrn", "VMRN (bundled)": "vmrn"}
 """What "Suggest relations" runs on the labelled boxes: a name of ``models.Pipeline``'s heads."""
 

@@ -113,6 +113,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                                 seed=args.seed, command=_command_line(),
                                 limit_minutes=args.limit_minutes)
         reports = [report]
+    elif args.arch == "trees":
+        return _train_trees(args)
     else:
         detector = args.detector or bundled("detector")
         arch = args.arch or "vmrn"
@@ -134,6 +136,46 @@ def _cmd_train(args: argparse.Namespace) -> int:
             continue
         print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} "
               f"min, final loss {report.final_loss:.4f}")
+    return 0
+
+
+def _train_trees(args: argparse.Namespace) -> int:
+    """``train relations --arch trees``: boosted trees on the 3D pair descriptors, fitted on
+    the labelled objects and on the bundled depth segments matched to them."""
+    from models.crop_classifier import CropClassifier
+    from models.loading import bundled, load_named_merge_net, load_object_model
+    from models.train_trees import TreeConfig, train_relation_trees
+
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    segments = None
+    if args.objects == "detector":
+        print("stacklens train relations --arch trees: --objects: the trees learn from masks: "
+              "a crop classifier checkpoint, 'bundled' or 'none' (labelled objects only)",
+              file=sys.stderr)
+        return 2
+    if args.objects != "none":
+        path = bundled("classifier") if args.objects in (None, "bundled") else Path(args.objects)
+        classifier, _ = load_object_model(path)
+        if not isinstance(classifier, CropClassifier):
+            print(f"stacklens train relations --arch trees: --objects: {path} is not a crop "
+                  f"classifier checkpoint", file=sys.stderr)
+            return 2
+        segments = (classifier, load_named_merge_net(args.merge or "bundled"))
+    defaults = TreeConfig()
+    config = TreeConfig(max_iter=args.trees or defaults.max_iter,
+                        max_leaf_nodes=args.leaves or defaults.max_leaf_nodes,
+                        near_dm=defaults.near_dm if args.near_dm is None else args.near_dm)
+    try:
+        report = train_relation_trees(args.data, args.out, config, seed=args.seed,
+                                      command=_command_line(), segments=segments)
+    except ValueError as exc:  # no related pairs in the data
+        print(f"stacklens train relations: {exc}", file=sys.stderr)
+        return 1
+    print(f"saved {report.out}: {report.epochs} boosting rounds in {report.seconds / 60:.1f} min, "
+          f"training log-loss {report.final_loss:.4f}")
     return 0
 
 
@@ -211,7 +253,9 @@ def _eval_grasps_sim(args: argparse.Namespace) -> int:
 def _pipeline(args: argparse.Namespace):
     from models.pipeline import Pipeline
 
-    relations = "geometric" if args.geometric else (args.relations or "gsaged")
+    from models.loading import DEFAULT_RELATIONS
+
+    relations = "geometric" if args.geometric else (args.relations or DEFAULT_RELATIONS)
     use_detector = getattr(args, "boxes", "detected") == "detected"
     detector = (args.detector or "bundled") if use_detector else None
     grasps = getattr(args, "grasps", None)
@@ -331,7 +375,7 @@ def _model_options(p: argparse.ArgumentParser) -> None:
                         "segmenter or a box detector (default: the bundled one)")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--relations", default=None,
-                       help="relation checkpoint, or a bundled head: vmrn, gvmrn, gsaged (default)")
+                       help="relation checkpoint, or a bundled head: vmrn, gvmrn, gsaged, trees (default)")
     group.add_argument("--geometric", action="store_true",
                        help="use the geometric RGB-D baseline instead of a learned head")
     p.add_argument("--boxes", choices=("gt", "detected"), default="detected",
@@ -494,10 +538,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder of training scenes (classifier, merge, relations, shape, areas: one or "
                         "more, e.g. 2–5 and 6–12 object scenes)")
     p.add_argument("--out", type=Path, required=True, help="checkpoint to write")
-    p.add_argument("--arch", choices=("vmrn", "gvmrn", "gsaged", "all", "grconvnet", "ggcnn"),
+    p.add_argument("--arch", choices=("vmrn", "gvmrn", "gsaged", "all", "trees", "grconvnet",
+                                      "ggcnn"),
                    default=None,
                    help="relation head (default vmrn; 'all' trains the three on features pooled "
-                        "once, writing OUT/<arch>.pt) or grasp network (default grconvnet)")
+                        "once, writing OUT/<arch>.pt; 'trees': boosted trees on the 3D pair "
+                        "descriptors) or grasp network (default grconvnet)")
+    p.add_argument("--trees", type=int, default=None, metavar="N",
+                   help="relation trees: boosting rounds (default 150)")
+    p.add_argument("--leaves", type=int, default=None, metavar="L",
+                   help="relation trees: leaves per tree (default 63)")
     p.add_argument("--channels", type=int, default=16, help="grasps: GR-ConvNet width")
     p.add_argument("--input-size", type=int, default=160, help="grasps: network input pixels")
     p.add_argument("--grasp-pixels-only", action="store_true",
@@ -508,11 +558,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objects", default=None, metavar="CKPT|detector",
                    help="relation heads: the crop classifier whose depth segments (with their "
                         "masks), matched to the labels, are the online examples (default: the "
-                        "bundled one); 'detector' uses the box detector's detections instead")
+                        "bundled one); 'detector' uses the box detector's detections instead; "
+                        "'none' (trees only): the labelled objects alone")
     p.add_argument("--near-dm", type=float, default=None, metavar="DM",
                    help="relation heads: score only pairs whose objects come closer than DM "
                         "decimetres (1.0 = the descriptor's 10 cm clip); the others are no "
-                        "relation (default: score every pair)")
+                        "relation (default: score every pair; trees: 1.0)")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--no-depth-geometry", action="store_true",
                    help="relation heads: 2D box geometry only, no 3D descriptors from the depth image")

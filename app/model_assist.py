@@ -24,7 +24,8 @@ import viser
 from annotator import FormatError
 from models.assist import accept_edge, accept_prediction
 from models.checkpoint import CheckpointError
-from models.gradcam import PairHeatmap, pair_gradcam, union_views
+from models.gradcam import UNION_SIZE, PairHeatmap, pair_gradcam, union_crop, union_views
+from models.pair_evidence import PairEvidence, pair_evidence
 from models.uncertainty import mean_pair_entropy, most_uncertain_first
 
 from .editors import EditorRegistry
@@ -92,6 +93,7 @@ class ModelAssist:
         self.panel = panel
         self.pairs: dict[str, tuple[int, int]] = {}
         self.heatmap: PairHeatmap | None = None
+        self.evidence: PairEvidence | None = None  # the trees' reading of the last pair
         self.ranking: list[tuple[str, float]] = []
         self.ranking_cancelled = False  # the last ranking stopped early (Cancel)
         self.ranking_progress_times: list[float] = []  # perf_counter of each progress update
@@ -175,6 +177,8 @@ class ModelAssist:
             if r.gt_boxes:
                 by_id = {o.id: o.instance for o in r.labels.objects}
                 instances = [by_id.get(k) for k in ids]
+            if pipeline.trees is not None:  # no pixels looked at: show what they read
+                return self._evidence(r, pair, i, j, instances)
             heat = pair_gradcam(pipeline, r.scene, r.prediction.boxes, i, j, instances)
         except (ValueError, CheckpointError, FormatError) as exc:
             self._fail("No heat map", str(exc))
@@ -261,6 +265,34 @@ class ModelAssist:
     def _chosen_pair(self) -> tuple[int, int] | None:
         return self.pairs.get(self.panel.pair.value)
 
+    def _evidence(self, r: RunResult, pair: tuple[int, int], i: int, j: int,
+                  instances: list[int | None] | None) -> None:
+        """The relation trees' reading of the pair (their 3D descriptors) beside its union
+        crop, where a learned head shows its Grad-CAM."""
+        names = {o.id: o.name for o in r.objects}
+        a, b = names[pair[0]], names[pair[1]]
+        pred = r.prediction
+        ids, image = instances, None
+        if not r.gt_boxes and pred.instance_image is not None:
+            ids, image = list(pred.object_ids), pred.instance_image
+        evidence = pair_evidence(r.scene, pred.boxes, i, j, (a, b), ids, image)
+        probs = pred.pair_probs[i, j]
+        k = max(range(3), key=lambda c: probs[c])
+        relation = (f"{b} rests on {a}", f"{a} rests on {b}", f"no relation between {a} and {b}")[k]
+        crop = union_crop(r.rgb, evidence.union_box)
+        with self._lock:
+            self.heatmap = None
+            self.evidence = evidence
+            p = self.panel
+            with self.client.atomic():
+                p.union_image.image = crop
+                p.heatmap_image.image = placeholder_image(UNION_SIZE, UNION_SIZE,
+                                                          "trees: no heat map")
+                p.heatmap_text.content = (
+                    f"**{relation}** (p = {probs[k]:.2f}, {r.relations}). The trees look at no "
+                    f"pixels; what they read:\n\n" + "\n".join(f"- {line}" for line in evidence.lines))
+        return None
+
     def _fail(self, title: str, message: str) -> bool:
         self.last_error = message
         self.client.add_notification(title, message, color="red", auto_close_seconds=15.0)
@@ -269,6 +301,7 @@ class ModelAssist:
     def _result_changed(self, result: RunResult | None) -> None:
         with self._lock:
             self.pairs = pair_options(result) if result is not None else {}
+            self.evidence = None
             self.panel.pair.options = list(self.pairs) or [NO_PAIR]
             self.heatmap = None
             blank = placeholder_image(224, 224, "union box")

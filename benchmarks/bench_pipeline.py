@@ -34,7 +34,7 @@ def main() -> None:
     scenes = [store.load(k)[0] for k in store.keys()]
     print(f"{len(scenes)} scenes from {args.scenes}")
     print(f"{'relations':<10}{'median total ms':>16}{'max':>8}   median per stage (ms)")
-    for relations in ("vmrn", "gvmrn", "gsaged", "geometric"):
+    for relations in ("trees", "vmrn", "gvmrn", "gsaged", "geometric"):
         pipe = Pipeline(relations=relations)
         pipe.predict(scenes[0])  # warm-up
         runs = [pipe.predict(s).timings_ms for _ in range(args.repeats) for s in scenes]

@@ -16,7 +16,8 @@ labelled boxes' instance masks and with box pixels (as for detected boxes).
 
     .venv/bin/python benchmarks/bench_relations.py --stage-only --threads 1 [--scene DIR]
 
-``--scene``: a generated scene folder to reuse (generating 20 objects takes a minute).
+``--scene``: a generated scene folder to reuse (generating 20 objects takes a minute);
+``--trees``: the relation trees to time after the heads (default: the bundled ``trees``).
 """
 from __future__ import annotations
 
@@ -81,12 +82,14 @@ def main() -> None:
                     help="only the relation stage of the bundled heads at 20 objects")
     ap.add_argument("--scene", type=Path, default=None,
                     help="a generated scene folder for the relation stage (default: generate one)")
+    ap.add_argument("--trees", default="trees",
+                    help="relation trees to time beside the heads (default: the bundled ones)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     print(describe())
     if args.stage_only:
-        time_relation_stage(args.repeats, args.scene)
+        time_relation_stage(args.repeats, args.scene, trees=args.trees)
         return
     feats = {k: torch.randn(1, 128, h, w) for k, (h, w) in {"0": (30, 40), "1": (15, 20), "2": (8, 10)}.items()}
     size = (240, 320)
@@ -108,7 +111,7 @@ def main() -> None:
         med, _ = time_ms(lambda: pool(feats, [scene_boxes(20)], [size]), args.repeats)
     print(f"of which OP2L pooling alone at 20 objects: {med:.1f} ms")
     time_depth_descriptors(max(3, args.repeats // 5))
-    time_relation_stage(args.repeats, args.scene)
+    time_relation_stage(args.repeats, args.scene, trees=args.trees)
 
 
 def time_depth_descriptors(repeats: int) -> None:
@@ -135,7 +138,8 @@ def time_depth_descriptors(repeats: int) -> None:
                 print(f"{name:<18}{m:>8}{len(pairs):>8}{med:>11.1f}{mx:>9.1f}")
 
 
-def time_relation_stage(repeats: int, scene_dir: Path | None, n: int = 20) -> None:
+def time_relation_stage(repeats: int, scene_dir: Path | None, n: int = 20,
+                        trees: Path | str | None = "trees") -> None:
     """Descriptors, head and the whole ``Pipeline._relations`` of each bundled head, on the
     labelled boxes of a generated n-object scene (features from the head's own detector)."""
     import tempfile
@@ -194,6 +198,46 @@ def time_relation_stage(repeats: int, scene_dir: Path | None, n: int = 20) -> No
                       f"{h_med:>8.1f} ({h_max:>4.0f}){r_med:>8.1f} ({r_max:>4.0f})"
                       f"{cpu[0]:>11.1f}{cpu[1]:>7.1f}{cpu[2]:>7.1f}")
         assert np.isfinite(tables[0].numpy()).all()
+        if trees is not None:
+            time_tree_stage(trees, scene, labels, depth, repeats)
+
+
+def time_tree_stage(trees: Path | str, scene, labels, depth, repeats: int) -> None:
+    """The relation trees' stage: descriptors of every pair, the trees on the near pairs, and
+    the whole ``Pipeline._tree_relations`` call."""
+    import numpy as np
+
+    from models.pipeline import Pipeline, _label_objects
+    from models.relations.trees import near_pairs, pair_rows
+
+    pipe = Pipeline(detector=None, relations=trees)
+    size = (scene.camera.height, scene.camera.width)
+    for points in ("masks", "box pixels"):
+        objects = _label_objects(labels)
+        if points == "box pixels":
+            objects.instance_ids = None
+        boxes = objects.boxes
+
+        def descriptors():
+            return depth_geometry_table(scene, boxes, objects.instance_ids, None, depth)
+
+        table = descriptors()
+        rows, pairs = pair_rows(table, boxes, size, near_pairs(table, pipe.trees.near_dm))
+
+        def head():
+            return pipe.trees.pair_probabilities(rows)
+
+        def stage():
+            return pipe._tree_relations(scene, depth, objects)
+
+        d_med, d_max = time_ms(descriptors, repeats)
+        h_med, h_max = time_ms(head, repeats)
+        r_med, r_max = time_ms(stage, repeats)
+        cpu = [cpu_ms(f, repeats) for f in (descriptors, head, stage)]
+        print(f"{'trees':<8}{points:<12}{len(pairs):>6}{d_med:>8.1f} ({d_max:>4.0f})"
+              f"{h_med:>8.1f} ({h_max:>4.0f}){r_med:>8.1f} ({r_max:>4.0f})"
+              f"{cpu[0]:>11.1f}{cpu[1]:>7.1f}{cpu[2]:>7.1f}")
+    assert np.isfinite(stage()).all()
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from .pipeline import Pipeline
 GT_BOXES = "GT boxes"
 GEOMETRIC = "geometric"
 SEGMENTS = "depth segments + classifier (bundled)"
+TREES = "trees on 3D descriptors (bundled)"
 OBJECT_MODEL_KINDS = ("detector", "segmenter", "classifier")
 
 
@@ -70,8 +71,10 @@ def find_models(extra: Path | None = None) -> ModelCatalog:
         detectors.append(ModelEntry(SEGMENTS, "detector", CHECKPOINT_DIR / BUNDLED["classifier"]))
     detectors.append(ModelEntry("detector (bundled)", "detector",
                                 CHECKPOINT_DIR / BUNDLED["detector"]))
-    relations = [ModelEntry(f"{n.upper()} (bundled)", "relations", CHECKPOINT_DIR / BUNDLED[n])
-                 for n in ("gsaged", "gvmrn", "vmrn")]
+    relations = [ModelEntry(TREES, "relations", CHECKPOINT_DIR / BUNDLED["trees"])] \
+        if (CHECKPOINT_DIR / BUNDLED["trees"]).exists() else []  # the default relation stage
+    relations += [ModelEntry(f"{n.upper()} (bundled)", "relations", CHECKPOINT_DIR / BUNDLED[n])
+                  for n in ("gsaged", "gvmrn", "vmrn")]
     relations.append(ModelEntry(GEOMETRIC, "relations"))
     problems: list[str] = []
     if extra is not None:
@@ -104,13 +107,13 @@ def compatibility_problem(pipeline: Pipeline) -> str | None:
 
 def depth_problem(pipeline: Pipeline, scene: Scene) -> str | None:
     """Why ``pipeline`` cannot run on ``scene`` for lack of a depth image, else None."""
-    needs = (pipeline.geometric or pipeline.segmenter is not None
+    needs = (pipeline.geometric or pipeline.trees is not None or pipeline.segmenter is not None
              or (pipeline.feature_config is not None and pipeline.feature_config.input == "rgbd")
              or (pipeline.relation_config is not None and pipeline.relation_config.depth_geometry))
     path = scene.image_path("depth")
     if needs and (path is None or not path.exists()):
         return (f"scene {scene.id!r} has no depth image, and this model needs depth "
-                f"(RGB-D detector or segmenter, 3D descriptors or the geometric baseline): choose GT boxes "
+                f"(RGB-D detector or segmenter, 3D descriptors, the relation trees or the geometric baseline): choose GT boxes "
                 f"with an RGB-only model")
     return None
 

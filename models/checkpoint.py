@@ -72,7 +72,9 @@ def load_checkpoint(path: Path, kind: str | None = None) -> Checkpoint:
         raise CheckpointError(f"{path}: format: expected {FORMAT!r} (a file saved by stacklens train)")
     if kind is not None and payload.get("kind") != kind:
         raise CheckpointError(f"{path}: kind: expected a {kind} checkpoint, got {payload.get('kind')!r}")
-    state = {k: (v.float() if v.is_floating_point() else v) for k, v in payload["state_dict"].items()}
+    # float16 (how weights are stored) back to float32; float64 (the trees' thresholds) stays
+    state = {k: (v.float() if v.is_floating_point() and v.dtype != torch.float64 else v)
+             for k, v in payload["state_dict"].items()}
     return Checkpoint(payload["kind"], payload["config"], state, payload.get("metadata", {}))
 
 

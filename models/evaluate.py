@@ -26,7 +26,7 @@ from annotator import FormatError, RelationError, RelationGraph, Store
 from annotator.native_format import LABELS_FILE
 
 from .diff import CAUSES, class_agnostic_match, diff_prediction, match_to_labels
-from .loading import bundled, bundled_object_model, merge_net_path
+from .loading import BUNDLED_RELATIONS, DEFAULT_RELATIONS, bundled, bundled_object_model, merge_net_path
 from .metrics import (ImageRelationResult, RelationMetrics, detection_map, gt_pair_class_counts,
                       score_image_relations)
 from .pipeline import Pipeline
@@ -145,12 +145,12 @@ def _checkpoint_path(name: Path | str | None) -> Path | None:
         return None
     if name == "bundled":
         return bundled_object_model()
-    if name in ("vmrn", "gvmrn", "gsaged"):
+    if name in BUNDLED_RELATIONS:
         return bundled(str(name))
     return Path(name)
 
 
-def models_key(detector: Path | str | None = "bundled", relations: Path | str = "gsaged",
+def models_key(detector: Path | str | None = "bundled", relations: Path | str = DEFAULT_RELATIONS,
                merge: Path | str | None = "bundled") -> str:
     """A cache key for the models ``Pipeline(detector, relations, merge=…)`` loads: their
     paths with the checkpoint files' size and modification time, so a retrained checkpoint is
@@ -363,6 +363,6 @@ def evaluate_relations(store: Store, pipeline: Pipeline, boxes: str = "detected"
         if on_progress is not None:
             on_progress(done, len(keys))
     bar.close()
-    name = "geometric" if pipeline.geometric else pipeline.relation_config.arch
+    name = pipeline.relations_name
     metrics = summarize(results, boxes, name, len(failures), cancelled)
     return EvalResult(metrics, results, failures, cancelled)

@@ -55,8 +55,8 @@ def pair_gradcam(pipeline: Pipeline, scene: Scene, boxes: np.ndarray, i: int, j:
     ``boxes``, pixels) under ``pipeline``'s learned head; ``relation`` defaults to the one the
     head predicts. Raises ValueError when there is nothing to explain."""
     if pipeline.relations is None:
-        raise ValueError("Grad-CAM needs a learned relation head: the geometric baseline "
-                         "does not look at image features")
+        raise ValueError(f"Grad-CAM needs a learned relation head: the {pipeline.relations_name}"
+                         f" relation stage does not look at image features")
     n = len(boxes)
     if not (0 <= i < n and 0 <= j < n) or i == j:
         raise ValueError(f"a pair of two different objects among {n}, not ({i}, {j})")
@@ -130,11 +130,21 @@ def heatmap_overlay(rgb: np.ndarray, heat: np.ndarray, alpha: float = 0.5) -> np
     return (rgb * (1 - alpha) + colored[..., ::-1] * alpha).astype(np.uint8)
 
 
+def _resized(im: np.ndarray, size: int) -> np.ndarray:
+    return cv2.resize(im, (size, size), interpolation=cv2.INTER_AREA)
+
+
+def union_crop(rgb: np.ndarray, union_box: tuple[int, int, int, int], size: int = UNION_SIZE
+               ) -> np.ndarray:
+    """The square crop of the image around a pair's union box, ``size`` px."""
+    x1, y1, x2, y2 = square_crop(union_box, rgb.shape[:2])
+    return _resized(np.ascontiguousarray(rgb[y1:y2, x1:x2]), size)
+
+
 def union_views(rgb: np.ndarray, result: PairHeatmap, size: int = UNION_SIZE
                 ) -> tuple[np.ndarray, np.ndarray]:
     """The square union crop of the image and the same crop with the heat map, ``size`` px."""
     x1, y1, x2, y2 = square_crop(result.union_box, rgb.shape[:2])
     crop = np.ascontiguousarray(rgb[y1:y2, x1:x2])
     heat = heatmap_overlay(crop, result.heatmap[y1:y2, x1:x2])
-    resize = lambda im: cv2.resize(im, (size, size), interpolation=cv2.INTER_AREA)  # noqa: E731
-    return resize(crop), resize(heat)
+    return _resized(crop, size), _resized(heat, size)

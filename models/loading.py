@@ -9,13 +9,17 @@ from .checkpoint import CheckpointError, load_checkpoint, load_state_strict
 from .crop_classifier import ClassifierConfig, CropClassifier, build_crop_classifier
 from .detector import DetectorConfig, build_detector
 from .relations import RelationConfig, RelationNet
+from .relations.trees import TreeEnsemble, TreeRelations
 from .segmenter import Segmenter, SegmenterConfig, build_segmenter
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 BUNDLED = {"detector": "detector.pt", "segmenter": "segmenter.pt", "classifier": "classifier.pt", "vmrn": "vmrn.pt",
            "gvmrn": "gvmrn.pt", "gsaged": "gsaged.pt", "completion": "completion.pt",
-           "areas": "areas.pt", "merge": "merge.pt"}
-DEFAULT_RELATIONS = "gsaged"
+           "areas": "areas.pt", "merge": "merge.pt", "trees": "trees.pt"}
+# relation heads that come bundled, by the name the command line and Pipeline take
+BUNDLED_RELATIONS = ("vmrn", "gvmrn", "gsaged", "trees")
+TREES_KIND = "relation-trees"  # checkpoint kind of models.train_trees
+DEFAULT_RELATIONS = "trees"  # the relation trees: best on every val set (model card)
 
 
 def bundled(name: str) -> Path:
@@ -112,3 +116,24 @@ def load_relations(path: Path | str) -> tuple[RelationNet, RelationConfig, dict]
         raise CheckpointError(f"{path}: config: {exc}") from None
     load_state_strict(model, ckpt, path)
     return model.eval(), config, ckpt.metadata
+
+
+def load_relation_trees(path: Path | str) -> tuple[TreeRelations, dict, dict]:
+    """A ``stacklens train relations --arch trees`` checkpoint: the trees, config, metadata."""
+    ckpt = load_checkpoint(Path(path), TREES_KIND)
+    try:
+        trees = TreeEnsemble.from_arrays({k: v.numpy() for k, v in ckpt.state_dict.items()})
+        near_dm = ckpt.config.get("near_dm")
+        near_dm = None if near_dm is None else float(near_dm)
+    except (ValueError, TypeError) as exc:
+        raise CheckpointError(f"{path}: {exc}") from None
+    return TreeRelations(trees, near_dm), ckpt.config, ckpt.metadata
+
+
+def relations_kind(path: Path | str) -> str:
+    """"trees" for a relation-trees checkpoint, else "net" (a learned head, or an unreadable
+    file: loading it then says why)."""
+    try:
+        return "trees" if load_checkpoint(Path(path)).kind == TREES_KIND else "net"
+    except CheckpointError:
+        return "net"

@@ -23,9 +23,9 @@ from .geometric import (GeometricConfig, geometric_pair_probabilities, object_po
                         usable_instance_image)
 from .hand_fit import HandGeometry
 from .instances import instance_image, instances_from_maps, mask_box
-from .loading import (DEFAULT_RELATIONS, bundled, bundled_object_model, load_detector,
-                      load_named_merge_net, load_object_model, load_relations,
-                      training_detector)
+from .loading import (BUNDLED_RELATIONS, DEFAULT_RELATIONS, bundled, bundled_object_model,
+                      load_detector, load_named_merge_net, load_object_model,
+                      load_relation_trees, load_relations, relations_kind, training_detector)
 from .relation_tree import combine_converse, probabilities_to_graph
 from .relations import pair_probabilities
 from .segmenter import Segmenter, height_above_table, segment
@@ -92,7 +92,8 @@ class Pipeline:
 
     detector: a checkpoint path (a box detector or a segmenter), "bundled", or None to use the
         scene's ground-truth boxes.
-    relations: a checkpoint path, a bundled name ("vmrn", "gvmrn", "gsaged") or "geometric".
+    relations: a checkpoint path (a learned head or relation trees), a bundled name ("vmrn",
+        "gvmrn", "gsaged", "trees") or "geometric".
     """
 
     def __init__(self, detector: Path | str | None = "bundled",
@@ -123,13 +124,16 @@ class Pipeline:
         self.merge_net = load_named_merge_net(merge) if self.classifier is not None else None
         self.geometric = relations == "geometric"
         self.relations = self.relation_config = None
+        self.trees = None  # the relation trees (models.relations.trees) when chosen
         # the box detector's backbone feeds its own heads and the learned relation heads
         self.feature_model = self.feature_config = None
         if self.detector is not None and self.segmenter is None and self.classifier is None:
             self.feature_model, self.feature_config = self.detector, self.detector_config
-        if not self.geometric:
-            path = bundled(str(relations)) if str(relations) in ("vmrn", "gvmrn", "gsaged") \
-                else Path(relations)
+        path = None if self.geometric else (
+            bundled(str(relations)) if str(relations) in BUNDLED_RELATIONS else Path(relations))
+        if path is not None and relations_kind(path) == "trees":
+            self.trees, _, _ = load_relation_trees(path)  # no image features needed
+        elif path is not None:
             self.relations, self.relation_config, meta = load_relations(path)
             if self.feature_model is None:
                 # Learned heads pool the box detector's feature maps: load the one they were
@@ -154,6 +158,7 @@ class Pipeline:
         rgb = scene.rgb()
         masks_from_depth = self.segmenter is not None or self.classifier is not None
         depth = scene.depth_m() if (masks_from_depth or rgbd_features or self.geometric
+                                    or self.trees is not None
                                     or self.relation_config.depth_geometry) else None
         if self.feature_model is not None:
             img = image_from_arrays(rgb, depth if rgbd_features else None)
@@ -185,6 +190,8 @@ class Pipeline:
         if self.geometric:
             points = object_points(depth, scene.camera, boxes, masks, objects.instance_ids)
             raw = geometric_pair_probabilities(points, GeometricConfig())
+        elif self.trees is not None:
+            raw = self._tree_relations(scene, depth, objects)
         else:
             raw = self._relations(features, image_size, scale, scene, depth, objects)
         probs = combine_converse(raw)
@@ -261,6 +268,26 @@ class Pipeline:
         image = instance_image(found, (scene.camera.height, scene.camera.width))
         ids = list(range(1, len(found) + 1))
         return Objects(boxes, scores, cats, ids, ids, image, (all_boxes, all_scores, all_cats))
+
+    @property
+    def relations_name(self) -> str:
+        """The relation stage: "geometric", "trees" or the learned head's arch."""
+        if self.geometric or self.trees is not None:
+            return "geometric" if self.geometric else "trees"
+        return self.relation_config.arch
+
+    def _tree_relations(self, scene: Scene, depth: np.ndarray, objects: Objects) -> np.ndarray:
+        """Pair probabilities from the 3D descriptors and the boxes (the objects' masks, or
+        the scene's own for labelled boxes)."""
+        n = len(objects.boxes)
+        if n < 2:
+            probs = np.zeros((n, n, 3))
+            probs[..., 2] = 1
+            return probs
+        table = depth_geometry_table(scene, objects.boxes, objects.instance_ids, depth_m=depth,
+                                     instance_image=objects.instance_image)
+        return self.trees.scene_probabilities(table, objects.boxes,
+                                              (scene.camera.height, scene.camera.width))
 
     def _relations(self, features: dict[str, Tensor], image_size, scale: float, scene: Scene,
                    depth: np.ndarray | None, objects: Objects) -> np.ndarray:

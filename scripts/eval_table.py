@@ -11,7 +11,7 @@ from pathlib import Path
 
 # "detected": the bundled object model (depth segments + crop classifier); "detector": the
 # previous one, the box detector (kept for comparison)
-ROWS = [(arch, boxes, test) for arch in ("vmrn", "gvmrn", "gsaged", "geometric")
+ROWS = [(arch, boxes, test) for arch in ("trees", "vmrn", "gvmrn", "gsaged", "geometric")
         for boxes, test in (("gt", "2–5"), ("detected", "2–5"), ("detector", "2–5"),
                             ("crowded-gt", "6–12"))]
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Rebuilds the bundled checkpoints in models/checkpoints/ and their evaluation JSON from nothing:
 # generate the data, train the detector, the segments' merge step, the crop classifier and the
-# three relation heads, evaluate on held-out test-split objects. Takes about 3.5 hours on a
+# three relation heads and the relation trees, evaluate on held-out test-split objects. Takes about 3.5 hours on a
 # 2-core CPU. Usage: bash scripts/train_bundled.sh [WORK]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,9 +34,13 @@ $sl train classifier --data "$work/train" "$work/train_balanced" --out "$ck/clas
 # detector's matched detections (box pixels: better on val than the segments with their masks)
 $sl train relations --data "$work/train" "$work/train_crowded" --detector "$ck/detector.pt" \
   --objects detector --near-dm 1.0 --out "$ck" --arch all --epochs 12 --seed 0 --threads 1
+# the relation trees (the default relation stage; 2.2 min): boosted trees on the 3D pair
+# descriptors of the labelled objects and of the classifier's depth segments matched to them
+$sl train relations --arch trees --data "$work/train" "$work/train_crowded" --out "$ck/trees.pt" \
+  --objects "$ck/classifier.pt" --merge "$ck/merge.pt" --seed 0 --threads 1
 
 # "detected" = the bundled object model (classifier.pt); "detector" = the box detector
-for arch in vmrn gvmrn gsaged; do
+for arch in trees vmrn gvmrn gsaged; do
   $sl eval relations --data "$work/test" --relations "$ck/$arch.pt" --json "$ck/eval/$arch-detected.json"
   $sl eval relations --data "$work/test" --relations "$ck/$arch.pt" --detector "$ck/detector.pt" --json "$ck/eval/$arch-detector.json"
   $sl eval relations --data "$work/test" --relations "$ck/$arch.pt" --boxes gt --json "$ck/eval/$arch-gt.json"

@@ -348,6 +348,27 @@ def test_pair_heatmap_from_the_button(tab):
     assert heat is not None and heat.heatmap.shape == (480, 640)
 
 
+@pytest.mark.parametrize("detector", ["GT boxes", "depth segments + classifier (bundled)"])
+def test_the_trees_reading_of_a_pair_from_the_button(tab, detector):
+    """The default relation stage, the trees, looks at no pixels: the button shows what they
+    read (their 3D descriptors, in cm) beside the pair's union crop, not a heat map."""
+    probe, session = tab
+    session.show("a-four")
+    assert session.model.panel.relations.value == "trees on 3D descriptors (bundled)"  # default
+    _choose(session, detector, "trees on 3D descriptors (bundled)")
+    result = session.model.run().result(timeout=60)
+    assert result is not None, session.model.last_error
+    session.assist.panel.pair.value = next(iter(session.assist.pairs))
+    uuid = probe.gui_uuid("GuiButtonGroupMessage", "Pair actions")
+    start = len(probe.messages())
+    probe.send_gui_value(uuid, "Show heatmap")
+    text = _markdown(probe, "what they read", start, timeout=60)
+    assert "closest points" in str(text.fields) and " cm " in str(text.fields)
+    assert session.assist.heatmap is None and session.assist.evidence is not None
+    # labelled masks for GT boxes, the segments' own masks for the depth segments
+    assert session.assist.evidence.lines[-1] == "points from the objects' masks"
+
+
 def test_heatmap_of_the_geometric_baseline_says_why_not(tab):
     probe, session = tab
     session.show("a-four")

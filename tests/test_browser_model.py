@@ -1,10 +1,11 @@
 """The Model and Evaluate tabs in headless Chromium, as a person uses them on bundled sample
 scenes: open "Model", press "Run model", read "Predicted order:"; open "Evaluate", press
 "Evaluate", pick the worst scene and see its diff against the labels; choose a wrong pair,
-see its heat map, and fix the labels with one click.
+read what the default relation trees read for it, switch to GSAGED and see its heat map, and
+fix the labels with one click.
 
 Set ``STACKLENS_MODEL_SCREENSHOTS=docs`` to also write ``model.png``, ``evaluate.png``,
-``diff.png``, ``heatmap.png`` and ``fix.png`` there.
+``diff.png``, ``reading.png``, ``heatmap.png`` and ``fix.png`` there.
 """
 from __future__ import annotations
 
@@ -93,18 +94,38 @@ def test_run_model_then_evaluate_in_chromium(app: StackLensApp, tmp_path: Path):
             page.screenshot(path=str(tmp_path / "diff.png"))
             assert "Traceback" not in page.locator("body").inner_text()
 
-            # The wrong pair of the worst scene (listed first, named by its error): its heat map.
-            _wait(lambda: session.assist.pairs)
-            pairs = session.assist.pairs
-            # a wrong pair of two detections that both match labelled objects can be fixed
-            # alone ("Accept this edge"); otherwise the whole prediction is accepted
-            fixable = {frozenset(p.detections) for p in session.model.result.diff.pairs
-                       if p.kind != "correct" and None not in p.detections + p.objects}
-            wrong = next((t for t, ab in pairs.items() if frozenset(ab) in fixable),
-                         next((t for t in pairs if " — " in t), next(iter(pairs))))
-            click(page.get_by_role("combobox", name="Pair", exact=True))
-            click(page.get_by_role("option", name=wrong, exact=True))
-            _wait(lambda: session.assist.panel.pair.value == wrong)
+            # The wrong pair of the worst scene (listed first, named by its error): what the
+            # default relation stage (the trees) read for it, then GSAGED's heat map of it.
+            def choose_wrong_pair():
+                _wait(lambda: session.assist.pairs)
+                pairs = session.assist.pairs
+                # a wrong pair of two detections that both match labelled objects can be fixed
+                # alone ("Accept this edge"); otherwise the whole prediction is accepted
+                fixable = {frozenset(p.detections) for p in session.model.result.diff.pairs
+                           if p.kind != "correct" and None not in p.detections + p.objects}
+                wrong = next((t for t, ab in pairs.items() if frozenset(ab) in fixable),
+                             next((t for t in pairs if " — " in t), next(iter(pairs))))
+                click(page.get_by_role("combobox", name="Pair", exact=True))
+                click(page.get_by_role("option", name=wrong, exact=True))
+                _wait(lambda: session.assist.panel.pair.value == wrong)
+                return pairs, fixable, wrong
+
+            choose_wrong_pair()
+            click(page.get_by_role("button", name="Show heatmap"))
+            text = page.get_by_text("what they read").first
+            text.wait_for(timeout=120_000)
+            assert session.assist.evidence is not None and session.assist.heatmap is None
+            text.evaluate("e => e.scrollIntoView({block: 'start'})")
+            time.sleep(1.5)
+            page.screenshot(path=str(tmp_path / "reading.png"))
+
+            previous = session.model.result
+            click(page.get_by_role("combobox", name="Relation head"))
+            click(page.get_by_role("option", name="GSAGED (bundled)", exact=True))
+            click(page.get_by_role("button", name="Run model"))
+            _wait(lambda: session.model.result is not previous
+                  and session.model.result.relations == "GSAGED (bundled)")
+            pairs, fixable, wrong = choose_wrong_pair()
             click(page.get_by_role("button", name="Show heatmap"))
             text = page.get_by_text("what the head looked at").first
             text.wait_for(timeout=120_000)
@@ -135,5 +156,6 @@ def test_run_model_then_evaluate_in_chromium(app: StackLensApp, tmp_path: Path):
     target = os.environ.get("STACKLENS_MODEL_SCREENSHOTS")
     if target:
         Path(target).mkdir(parents=True, exist_ok=True)
-        for name in ("model.png", "evaluate.png", "diff.png", "heatmap.png", "fix.png"):
+        for name in ("model.png", "evaluate.png", "diff.png", "reading.png", "heatmap.png",
+                     "fix.png"):
             shutil.copyfile(tmp_path / name, Path(target) / name)

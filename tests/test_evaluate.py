@@ -138,6 +138,7 @@ class BlockingPipeline:
 
     def __init__(self, inner: Pipeline) -> None:
         self.inner, self.detector, self.geometric = inner, None, True
+        self.relations_name = "geometric"
         self.calls, self.entered, self.release = 0, threading.Event(), threading.Event()
 
     def predict(self, scene, labels=None):

@@ -1,0 +1,57 @@
+"""What the relation trees read for one pair: the 3D descriptor values behind their decision,
+in centimetres and shares, as the failure inspector shows them (the trees look at no pixels,
+so there is no Grad-CAM of them; these numbers are their whole input besides the boxes)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from annotator import Scene
+
+from .depth_geometry import CLOSEST, depth_geometry_table
+
+_CM = 10.0  # descriptor decimetres → centimetres
+
+
+@dataclass(frozen=True)
+class PairEvidence:
+    union_box: tuple[int, int, int, int]  # exclusive pixel box around both objects
+    lines: tuple[str, ...]  # one reading per line, subject first
+
+
+def describe_pair(d: np.ndarray, d_converse: np.ndarray, a: str, b: str) -> tuple[str, ...]:
+    """Readings of the descriptor ``d`` of (a, b) and ``d_converse`` of (b, a)."""
+    lines = [f"closest points {d[CLOSEST] * _CM:.1f} cm apart"
+             + (" (10 cm or more: too far to touch)" if d[CLOSEST] >= 1.0 else "")]
+    if d[CLOSEST] < 1.0:
+        lines.append(f"{a}'s underside comes within {d[14] * _CM:.1f} cm of {b}, "
+                     f"{b}'s within {d_converse[14] * _CM:.1f} cm of {a}")
+        lines.append(f"where they come closest {a} is {d[13] * _CM:+.1f} cm higher than {b}")
+    lines.append(f"{a}'s lowest point is {d[6] * _CM:+.1f} cm from {b}'s top, "
+                 f"{b}'s lowest {d_converse[6] * _CM:+.1f} cm from {a}'s top")
+    if d[8] > 0 or d[9] > 0:
+        lines.append(f"their footprints overlap: {d[8]:.0%} of {a}'s, {d[9]:.0%} of {b}'s; "
+                     f"{a} is higher in {d[10]:.0%} of the shared cells "
+                     f"(by {d[11] * _CM:+.1f} cm on average)")
+    else:
+        lines.append("their footprints on the table do not overlap")
+    lines.append("points from " + ("the objects' masks" if d[15] else "the boxes' pixels"))
+    return tuple(lines)
+
+
+def pair_evidence(scene: Scene, boxes: np.ndarray, i: int, j: int, names: tuple[str, str],
+                  instance_ids: list[int | None] | None = None,
+                  instance_image: np.ndarray | None = None) -> PairEvidence:
+    """The trees' reading of boxes ``i`` and ``j`` (indices into ``boxes``): from the labelled
+    masks (``instance_ids`` of GT boxes), predicted masks (``instance_image`` whose values are
+    ``instance_ids``) or box pixels."""
+    n = len(boxes)
+    if not (0 <= i < n and 0 <= j < n) or i == j:
+        raise ValueError(f"a pair of two different objects among {n}, not ({i}, {j})")
+    table = depth_geometry_table(scene, boxes, instance_ids, [(i, j), (j, i)],
+                                 instance_image=instance_image)
+    b = np.asarray(boxes, dtype=np.float64)
+    union = (int(min(b[i, 0], b[j, 0])), int(min(b[i, 1], b[j, 1])),
+             int(np.ceil(max(b[i, 2], b[j, 2]))), int(np.ceil(max(b[i, 3], b[j, 3]))))
+    return PairEvidence(union, describe_pair(table[i, j], table[j, i], *names))

@@ -1,0 +1,141 @@
+"""Training the relation trees (``models.relations.trees``): one input row per ordered pair of
+labelled objects (their masks give the points), the labelled pair relation as the target,
+scikit-learn's histogram gradient boosting as the fitter. No image features, no GPU: a few
+minutes on 1500 scenes on a 2-core CPU, most of it reading the scenes.
+
+    stacklens train relations --arch trees --data data/train data/train_crowded --out trees.pt
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from annotator import NOREL, Store
+from annotator.relation_graph import RelationGraph
+
+from .checkpoint import Checkpoint, save_checkpoint
+from .depth_geometry import depth_geometry_table
+from .metrics import match_detections
+from .pipeline import classify_segments
+from .relations.trees import ROW_DIM, TreeEnsemble, from_sklearn, near_pairs, pair_rows
+from .train import TrainReport, as_folders
+
+from .loading import TREES_KIND
+
+
+@dataclass
+class TreeConfig:
+    """The boosting settings and the near-pair filter the trees are trained and used with."""
+
+    max_iter: int = 150
+    learning_rate: float = 0.1
+    max_leaf_nodes: int = 63
+    l2_regularization: float = 1.0
+    # As RelationConfig.near_dm: pairs whose closest points are this far apart or more
+    # (decimetres, in either direction) are no relation, neither fitted nor scored.
+    near_dm: float | None = 1.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+_NO_ROWS = (np.zeros((0, ROW_DIM)), np.zeros(0, np.int64))
+
+
+def _labelled_rows(table: np.ndarray, boxes: np.ndarray, R: np.ndarray, image_size,
+                   near_dm: float | None) -> tuple[np.ndarray, np.ndarray]:
+    rows, pairs = pair_rows(table, boxes, image_size, near_pairs(table, near_dm))
+    return rows, R[pairs[:, 0], pairs[:, 1]]
+
+
+def scene_rows(store: Store, key: str, near_dm: float | None, segments=None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Rows (k, ROW_DIM) and pair labels (k,) of a labelled scene's near ordered pairs: of
+    the labelled objects (their masks), and with ``segments`` (a crop classifier and a merge
+    step, as the pipeline cuts objects) also of the kept depth segments matched to the labels
+    at IoU > 0.5 whatever their class, with the segments' masks — the points the trees get
+    at run time."""
+    scene, labels = store.load(key)
+    boxes = np.array([o.bbox for o in labels.objects], dtype=np.float64).reshape(-1, 4)
+    if len(boxes) < 2:
+        return _NO_ROWS
+    size = (scene.camera.height, scene.camera.width)
+    depth = scene.depth_m()
+    R = RelationGraph.from_labels(labels).pair_labels()
+    table = depth_geometry_table(scene, boxes, [o.instance for o in labels.objects], depth_m=depth)
+    parts = [_labelled_rows(table, boxes, R, size, near_dm)]
+    if segments is not None:
+        classifier, merge_net = segments
+        objects = classify_segments(classifier, scene.rgb(), depth, scene, merge_net=merge_net)
+        match = match_detections(objects.boxes, np.zeros(len(objects.boxes)), boxes,
+                                 np.zeros(len(boxes)))
+        ok = np.flatnonzero(match >= 0)
+        if len(ok) >= 2:
+            ids = [objects.instance_ids[k] for k in ok]
+            seg_table = depth_geometry_table(scene, objects.boxes[ok], ids, depth_m=depth,
+                                             instance_image=objects.instance_image)
+            gt = match[ok]
+            parts.append(_labelled_rows(seg_table, objects.boxes[ok], R[np.ix_(gt, gt)], size,
+                                        near_dm))
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def collect_rows(data: Path | list[Path], near_dm: float | None, progress: bool = True,
+                 segments=None) -> tuple[np.ndarray, np.ndarray, int]:
+    """Every near pair of every scene of the folders: rows, labels, number of scenes."""
+    stores = [Store(d) for d in as_folders(data)]
+    keys = [(s, k) for s in stores for k in s.keys()]
+    parts = [scene_rows(s, k, near_dm, segments)
+             for s, k in tqdm(keys, desc="pair rows", unit="scene", disable=not progress)]
+    rows = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, ROW_DIM))
+    targets = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, np.int64)
+    return rows, targets, len(keys)
+
+
+def fit_trees(rows: np.ndarray, targets: np.ndarray, config: TreeConfig, seed: int = 0
+              ) -> TreeEnsemble:
+    """Boosted trees on the rows; every pair label must occur (a tree for each)."""
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    missing = sorted(set(range(1, NOREL + 1)) - set(np.unique(targets).tolist()))
+    if missing:
+        raise ValueError(f"the training pairs lack pair label(s) {missing}: the trees need "
+                         f"related and unrelated pairs (more scenes, or scenes with stacks)")
+    model = HistGradientBoostingClassifier(
+        max_iter=config.max_iter, learning_rate=config.learning_rate,
+        max_leaf_nodes=config.max_leaf_nodes, l2_regularization=config.l2_regularization,
+        early_stopping=False, random_state=seed)
+    model.fit(rows, targets)
+    return from_sklearn(model)
+
+
+def save_trees(path: Path, trees: TreeEnsemble, config: TreeConfig, metadata: dict) -> None:
+    state = {name: torch.as_tensor(np.asarray(value)) for name, value in trees.to_arrays().items()}
+    save_checkpoint(path, Checkpoint(TREES_KIND, {"arch": "trees", **config.to_dict()}, state,
+                                     metadata), half=False)  # thresholds must stay exact
+
+
+def train_relation_trees(data: Path | list[Path], out: Path, config: TreeConfig = TreeConfig(),
+                         seed: int = 0, command: str = "", progress: bool = True,
+                         segments=None) -> TrainReport:
+    """Fit and save the trees. ``segments``: (crop classifier, merge step or None) whose
+    depth segments add rows with the masks the pipeline will give (None: labelled objects
+    only)."""
+    t0 = time.time()
+    rows, targets, n_scenes = collect_rows(data, config.near_dm, progress, segments)
+    trees = fit_trees(rows, targets, config, seed)
+    seconds = time.time() - t0
+    counts = {int(k): int(v) for k, v in zip(*np.unique(targets, return_counts=True))}
+    save_trees(out, trees, config, {
+        "command": command, "seed": seed, "seconds": round(seconds, 1),
+        "data_folders": [str(d) for d in as_folders(data)], "n_scenes": n_scenes,
+        "n_pairs": int(len(rows)), "pairs_by_label": counts, "n_trees": int(len(trees.roots)),
+        "rows_from": "labelled objects" + (" and depth segments" if segments else "")})
+    loss = float(-np.log(np.clip(trees.pair_probabilities(rows)[
+        np.arange(len(rows)), targets - 1], 1e-12, None)).mean()) if len(rows) else 0.0
+    return TrainReport(Path(out), config.max_iter, seconds, loss)

@@ -1,0 +1,193 @@
+"""The relation trees: flattened trees predict as scikit-learn does, their checkpoint loads
+safely and says what is wrong with a bad one, far pairs are no relation, the layout features
+are those of the boxes, and the training path learns the sample scenes."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from annotator import CHILD, FATHER, NOREL, Store
+from models.checkpoint import CheckpointError
+from models.depth_geometry import CLOSEST, DEPTH_GEOMETRY_DIM
+from models.relations.trees import (ROW_DIM, TreeEnsemble, TreeRelations, box_layout,
+                                    from_sklearn, near_pairs, pair_rows)
+
+SAMPLES = Path(__file__).parent.parent / "sample_scenes"
+
+
+def _fitted(seed: int = 0):
+    from sklearn.ensemble import HistGradientBoostingClassifier
+
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(600, 6))
+    y = np.where(X[:, 0] + 0.5 * X[:, 1] > 0.8, FATHER, np.where(X[:, 2] > 0.5, CHILD, NOREL))
+    X[rng.random(X.shape) < 0.05] = np.nan  # some missing values: both NaN routes are used
+    model = HistGradientBoostingClassifier(max_iter=20, max_leaf_nodes=15, random_state=0)
+    return model.fit(X, y), X
+
+
+def test_flattened_trees_predict_as_scikit_learn():
+    model, X = _fitted()
+    trees = from_sklearn(model)
+    probs = trees.pair_probabilities(X)
+    # columns [FATHER, CHILD, NOREL], scikit-learn's in the order of its classes_ (1, 2, 3)
+    np.testing.assert_allclose(probs, model.predict_proba(X), atol=1e-12)
+    again = TreeEnsemble.from_arrays(trees.to_arrays())
+    np.testing.assert_allclose(again.pair_probabilities(X[:50]), probs[:50], atol=0)
+
+
+def test_bad_tree_arrays_are_refused_with_the_field_named():
+    model, _ = _fitted()
+    arrays = from_sklearn(model).to_arrays()
+    broken = dict(arrays, left=np.full_like(arrays["left"], 10**9))
+    with pytest.raises(ValueError, match="outside the forest"):
+        TreeEnsemble.from_arrays(broken)
+    with pytest.raises(ValueError, match="missing threshold"):
+        TreeEnsemble.from_arrays({k: v for k, v in arrays.items() if k != "threshold"})
+    with pytest.raises(ValueError, match="one per node"):
+        TreeEnsemble.from_arrays(dict(arrays, value=arrays["value"][:-1]))
+
+
+def test_box_layout_of_two_hand_made_boxes():
+    boxes = np.array([[0, 0, 100, 50], [50, 0, 150, 100]], float)
+    f = box_layout(boxes, (480, 640))
+    assert f.shape == (2, 2, 10)
+    np.testing.assert_allclose(f[0, 1, 0], 0.0)  # same width
+    np.testing.assert_allclose(f[0, 1, 1], np.log(0.5))  # half as tall
+    np.testing.assert_allclose(f[0, 1, 2], -50 / 640)  # centre 50 px to the left
+    np.testing.assert_allclose(f[0, 1, 2], -f[1, 0, 2])
+    np.testing.assert_allclose(f[0, 1, 6], f[1, 0, 6])  # IoU is symmetric
+    np.testing.assert_allclose(f[0, 1, 6], 2500 / (5000 + 10000 - 2500))
+    np.testing.assert_allclose([f[0, 1, 7], f[0, 1, 8]], [0.5, 0.25])  # overlap / own area
+    assert (f[..., 9] == 2).all()
+
+
+def test_far_pairs_are_no_relation_without_being_scored():
+    model, _ = _fitted()
+    trees = from_sklearn(model)
+    n = 3
+    table = np.zeros((n, n, DEPTH_GEOMETRY_DIM), np.float32)
+    table[..., CLOSEST] = 1.0  # all 10 cm or more apart ...
+    table[0, 1, CLOSEST] = 0.2  # ... except 0 → 1 (the closer direction counts for both)
+    assert near_pairs(table, 1.0).tolist() == [[0, 1], [1, 0]]
+    assert len(near_pairs(table, None)) == n * (n - 1)
+    boxes = np.array([[0, 0, 10, 10], [5, 5, 20, 20], [100, 100, 120, 130]], float)
+    probs = TreeRelations(trees, 1.0).scene_probabilities(table, boxes, (480, 640))
+    assert probs.shape == (n, n, 3)
+    np.testing.assert_allclose(probs.sum(-1)[~np.eye(n, dtype=bool)], 1.0)
+    far = [(0, 2), (2, 0), (1, 2), (2, 1)]
+    assert all(tuple(probs[i, j]) == (0.0, 0.0, 1.0) for i, j in far)
+    rows, pairs = pair_rows(table, boxes, (480, 640), np.array([[0, 1]]))
+    assert rows.shape == (1, ROW_DIM)
+    np.testing.assert_allclose(probs[0, 1], trees.pair_probabilities(rows)[0])
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> tuple[Path, Path]:
+    """Trees fitted on the first 12 sample scenes (labelled objects only)."""
+    from app.cli import main
+
+    root = tmp_path_factory.mktemp("trees")
+    data = root / "scenes"
+    keys = sorted(p.name for p in SAMPLES.iterdir() if (p / "scene.json").exists())[:12]
+    for k in keys:
+        shutil.copytree(SAMPLES / k, data / k)
+    out = root / "trees.pt"
+    assert main(["train", "relations", "--arch", "trees", "--data", str(data), "--out", str(out),
+                 "--objects", "none", "--trees", "40", "--leaves", "15"]) == 0
+    return data, out
+
+
+def test_trees_learn_the_scenes_they_were_fitted_on(trained):
+    """Through the pipeline on the labelled boxes: the fitted scenes' trees come back."""
+    from models.evaluate import evaluate_relations
+    from models.loading import load_relation_trees
+    from models.pipeline import Pipeline
+
+    data, out = trained
+    trees, config, meta = load_relation_trees(out)
+    assert config["arch"] == "trees" and config["max_iter"] == 40 and trees.near_dm == 1.0
+    assert meta["rows_from"] == "labelled objects" and meta["n_scenes"] == 12
+    assert len(trees.trees.roots) == 40 * 3
+    pipeline = Pipeline(detector=None, relations=out)
+    assert pipeline.relations_name == "trees" and pipeline.feature_model is None
+    result = evaluate_relations(Store(data), pipeline, boxes="gt", progress=False)
+    assert result.metrics["IA"] >= 0.9, result.metrics["IA"]
+
+
+def test_bundled_trees_are_the_default_relation_stage():
+    from models.loading import DEFAULT_RELATIONS, bundled
+    from models.pipeline import Pipeline
+
+    assert DEFAULT_RELATIONS == "trees" and bundled("trees").exists()
+    store = Store(SAMPLES)
+    scene, labels = store.load(store.keys()[0])
+    pred = Pipeline(detector=None).predict(scene, labels)
+    n = len(labels.objects)
+    assert pred.pair_probs.shape == (n, n, 3) and "relations" in pred.timings_ms
+    assert len(pred.order) == n
+
+
+def test_corrupt_trees_checkpoint_names_the_file(tmp_path, trained, capsys):
+    from app.cli import main
+    from models.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+    from models.loading import load_relation_trees
+
+    _, out = trained
+    ckpt = load_checkpoint(out)
+    state = dict(ckpt.state_dict)
+    state["right"] = torch.full_like(state["right"], 10**9)
+    bad = tmp_path / "bad.pt"
+    save_checkpoint(bad, Checkpoint(ckpt.kind, ckpt.config, state, ckpt.metadata), half=False)
+    with pytest.raises(CheckpointError, match=f"{bad}: trees: a node index"):
+        load_relation_trees(bad)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable"):
+        load_relation_trees(garbage)
+    # the trees learn from masks: box detections are refused with a message, not a traceback
+    assert main(["train", "relations", "--arch", "trees", "--data", str(tmp_path),
+                 "--out", str(tmp_path / "x.pt"), "--objects", "detector"]) == 2
+    assert "the trees learn from masks" in capsys.readouterr().err
+
+
+def test_segment_rows_add_the_masks_the_pipeline_gives(trained):
+    """With the bundled segments, each scene adds rows of its matched depth segments."""
+    from models.loading import bundled, load_named_merge_net, load_object_model
+    from models.train_trees import scene_rows
+
+    data, _ = trained
+    store = Store(data)
+    key = store.keys()[0]
+    gt_rows, gt_labels = scene_rows(store, key, 1.0)
+    classifier, _ = load_object_model(bundled("classifier"))
+    rows, labels = scene_rows(store, key, 1.0, (classifier, load_named_merge_net("bundled")))
+    assert len(rows) > len(gt_rows) and rows.shape[1] == ROW_DIM
+    np.testing.assert_allclose(rows[:len(gt_rows)], gt_rows)
+    assert set(labels.tolist()) <= {FATHER, CHILD, NOREL}
+    # the converse of a segment pair's label is the label of the converse pair
+    assert (labels == FATHER).sum() == (labels == CHILD).sum()
+
+
+def test_a_pairs_reading_in_centimetres():
+    from models.pair_evidence import describe_pair
+
+    d = np.zeros(DEPTH_GEOMETRY_DIM, np.float32)
+    d[CLOSEST], d[14], d[13], d[6], d[8], d[9], d[10], d[11], d[15] = \
+        0.02, 0.03, 0.5, 0.01, 0.8, 0.3, 1.0, 0.6, 1
+    c = np.zeros(DEPTH_GEOMETRY_DIM, np.float32)
+    c[CLOSEST], c[14], c[6] = 0.02, 0.9, -0.9
+    lines = describe_pair(d, c, "cup", "book")
+    assert lines[0] == "closest points 0.2 cm apart"
+    assert lines[1] == "cup's underside comes within 0.3 cm of book, book's within 9.0 cm of cup"
+    assert lines[2] == "where they come closest cup is +5.0 cm higher than book"
+    assert "80% of cup's, 30% of book's" in lines[4] and "+6.0 cm" in lines[4]
+    assert lines[-1] == "points from the objects' masks"
+    far = d.copy()
+    far[CLOSEST], far[8], far[9] = 1.0, 0, 0
+    lines = describe_pair(far, c, "cup", "book")
+    assert "too far to touch" in lines[0] and "do not overlap" in lines[2]
