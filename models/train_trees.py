@@ -116,7 +116,8 @@ def fit_trees(rows: np.ndarray, targets: np.ndarray, config: TreeConfig, seed: i
 
 def save_trees(path: Path, trees: TreeEnsemble, config: TreeConfig, metadata: dict) -> None:
     state = {name: torch.as_tensor(np.asarray(value)) for name, value in trees.to_arrays().items()}
-    save_checkpoint(path, Checkpoint(TREES_KIND, {"arch": "trees", **config.to_dict()}, state,
+    config_dict = {"arch": "trees", "row_dim": ROW_DIM, **config.to_dict()}
+    save_checkpoint(path, Checkpoint(TREES_KIND, config_dict, state,
                                      metadata), half=False)  # thresholds must stay exact
 
 

@@ -191,3 +191,33 @@ def test_a_pairs_reading_in_centimetres():
     far[CLOSEST], far[8], far[9] = 1.0, 0, 0
     lines = describe_pair(far, c, "cup", "book")
     assert "too far to touch" in lines[0] and "do not overlap" in lines[2]
+
+
+def test_each_objects_context_among_the_others():
+    from models.relations.trees import object_context
+
+    n = 3
+    table = np.ones((n, n, DEPTH_GEOMETRY_DIM), np.float32)
+    table[0, 1, 14] = 0.01  # 0's underside touches 1 ...
+    table[0, 2, 14] = 0.3  # ... and comes 3 cm from 2
+    table[2, 1, 14] = 0.02  # 2's underside touches 1
+    ctx = object_context(table, np.array([[0, 1], [0, 2], [1, 0]]))
+    # (0, 1): 0's underside nearest another object (2): 0.3; 1's underside nearest one but 0: far
+    np.testing.assert_allclose(ctx[0], [0.3, 1.0, 1, 0])
+    np.testing.assert_allclose(ctx[1], [0.01, 0.02, 1, 1])  # (0, 2): 0 touches 1, 2 touches 1
+    np.testing.assert_allclose(ctx[2], [1.0, 0.3, 0, 1])
+    two = object_context(table[:2, :2], np.array([[0, 1]]))
+    np.testing.assert_allclose(two[0], [1.0, 1.0, 1, 0])  # no third object: far
+
+
+def test_trees_for_other_rows_are_refused(tmp_path, trained):
+    from models.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+    from models.loading import load_relation_trees
+
+    _, out = trained
+    ckpt = load_checkpoint(out)
+    old = tmp_path / "old.pt"
+    save_checkpoint(old, Checkpoint(ckpt.kind, dict(ckpt.config, row_dim=42), ckpt.state_dict,
+                                    ckpt.metadata), half=False)
+    with pytest.raises(CheckpointError, match=f"{old}: config: row_dim: expected trees on {ROW_DIM}"):
+        load_relation_trees(old)

@@ -9,7 +9,9 @@ at once, without scikit-learn or pickle.
 
 A pair's row: the descriptor of (s, o), that of (o, s), and the boxes' layout (log width and
 height ratios, centre offsets and bottom / top edge offsets over the image size, IoU, the
-intersection over each box's area, the number of objects).
+intersection over each box's area, the number of objects), and each object's context among the
+others: how close its underside comes to a third object, and how many objects its underside
+touches (does something else hold it up?).
 """
 from __future__ import annotations
 
@@ -23,7 +25,10 @@ from ..depth_geometry import CLOSEST, DEPTH_GEOMETRY_DIM
 from ..metrics import iou
 
 LAYOUT_DIM = 10
-ROW_DIM = 2 * DEPTH_GEOMETRY_DIM + LAYOUT_DIM
+CONTEXT_DIM = 4
+ROW_DIM = 2 * DEPTH_GEOMETRY_DIM + LAYOUT_DIM + CONTEXT_DIM
+_UNDERSIDE = 14  # descriptor column: closest distance from s's lowest quarter to o (dm)
+_TOUCH_DM = 0.05  # an underside this close (5 mm) to an object touches it
 # column of the probability table ([FATHER, CHILD, NOREL], as the other heads) of each label
 _COLUMN = {FATHER: 0, CHILD: 1, NOREL: 2}
 
@@ -47,6 +52,25 @@ def box_layout(boxes: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
                     axis=-1)
 
 
+def object_context(descriptors: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """(k, CONTEXT_DIM) per pair (s, o): the closest approach of s's underside to an object
+    other than o and of o's underside to an object other than s (dm, at most 1.0 = far), and
+    how many objects the underside of s and of o touches (within 5 mm)."""
+    n = len(descriptors)
+    under = descriptors[..., _UNDERSIDE].astype(np.float64)
+    under = np.where(np.eye(n, dtype=bool), np.inf, under)
+    s, o = pairs[:, 0], pairs[:, 1]
+    k = np.arange(len(pairs))
+
+    def closest_other(subject: np.ndarray, partner: np.ndarray) -> np.ndarray:
+        u = under[subject].copy()
+        u[k, partner] = np.inf
+        return np.minimum(u.min(axis=1), 1.0) if n > 2 else np.ones(len(pairs))
+
+    touches = (under < _TOUCH_DM).sum(axis=1)
+    return np.stack([closest_other(s, o), closest_other(o, s), touches[s], touches[o]], axis=1)
+
+
 def pair_rows(descriptors: np.ndarray, boxes: np.ndarray, image_size: tuple[int, int],
               pairs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The trees' input rows (k, ROW_DIM) of ``pairs`` (k, 2; default every ordered pair) from
@@ -58,7 +82,8 @@ def pair_rows(descriptors: np.ndarray, boxes: np.ndarray, image_size: tuple[int,
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     s, o = pairs[:, 0], pairs[:, 1]
     layout = box_layout(boxes, image_size)
-    rows = np.concatenate([descriptors[s, o], descriptors[o, s], layout[s, o]], axis=1)
+    rows = np.concatenate([descriptors[s, o], descriptors[o, s], layout[s, o],
+                           object_context(descriptors, pairs)], axis=1)
     return rows.astype(np.float64), pairs
 
 
