@@ -8,7 +8,7 @@ from annotator import Labels, Store
 from app.annotate_assist import suggest_relations
 
 
-@pytest.mark.parametrize("relations", ["geometric", "gsaged"])
+@pytest.mark.parametrize("relations", ["geometric", "trees", "gsaged"])
 def test_suggestions_relate_the_labelled_objects_as_the_pipeline_does(relations):
     from models.pipeline import Pipeline
 
