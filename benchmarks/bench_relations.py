@@ -210,6 +210,8 @@ def time_tree_stage(trees: Path | str, scene, labels, depth, repeats: int) -> No
     from models.pipeline import Pipeline, _label_objects
     from models.relations.trees import near_pairs, pair_rows
 
+    from models.geometric import usable_instance_image
+
     pipe = Pipeline(detector=None, relations=trees)
     size = (scene.camera.height, scene.camera.width)
     for points in ("masks", "box pixels"):
@@ -217,9 +219,11 @@ def time_tree_stage(trees: Path | str, scene, labels, depth, repeats: int) -> No
         if points == "box pixels":
             objects.instance_ids = None
         boxes = objects.boxes
+        masks = usable_instance_image(scene, objects.instance_ids)  # read once, as predict does
 
         def descriptors():
-            return depth_geometry_table(scene, boxes, objects.instance_ids, None, depth)
+            return depth_geometry_table(scene, boxes, objects.instance_ids, None, depth,
+                                        instance_image=masks)
 
         table = descriptors()
         rows, pairs = pair_rows(table, boxes, size, near_pairs(table, pipe.trees.near_dm))
@@ -228,7 +232,7 @@ def time_tree_stage(trees: Path | str, scene, labels, depth, repeats: int) -> No
             return pipe.trees.pair_probabilities(rows)
 
         def stage():
-            return pipe._tree_relations(scene, depth, objects)
+            return pipe._tree_relations(scene, depth, objects, masks)
 
         d_med, d_max = time_ms(descriptors, repeats)
         h_med, h_max = time_ms(head, repeats)

@@ -191,7 +191,7 @@ class Pipeline:
             points = object_points(depth, scene.camera, boxes, masks, objects.instance_ids)
             raw = geometric_pair_probabilities(points, GeometricConfig())
         elif self.trees is not None:
-            raw = self._tree_relations(scene, depth, objects)
+            raw = self._tree_relations(scene, depth, objects, masks)
         else:
             raw = self._relations(features, image_size, scale, scene, depth, objects)
         probs = combine_converse(raw)
@@ -276,16 +276,18 @@ class Pipeline:
             return "geometric" if self.geometric else "trees"
         return self.relation_config.arch
 
-    def _tree_relations(self, scene: Scene, depth: np.ndarray, objects: Objects) -> np.ndarray:
-        """Pair probabilities from the 3D descriptors and the boxes (the objects' masks, or
-        the scene's own for labelled boxes)."""
+    def _tree_relations(self, scene: Scene, depth: np.ndarray, objects: Objects,
+                        masks: np.ndarray | None) -> np.ndarray:
+        """Pair probabilities from the 3D descriptors and the boxes; ``masks``: the objects'
+        mask image (predicted, or the scene's own for labelled boxes, read once per
+        prediction), None for box pixels."""
         n = len(objects.boxes)
         if n < 2:
             probs = np.zeros((n, n, 3))
             probs[..., 2] = 1
             return probs
         table = depth_geometry_table(scene, objects.boxes, objects.instance_ids, depth_m=depth,
-                                     instance_image=objects.instance_image)
+                                     instance_image=masks)
         return self.trees.scene_probabilities(table, objects.boxes,
                                               (scene.camera.height, scene.camera.width))
 
