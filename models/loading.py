@@ -108,7 +108,23 @@ def load_object_model(path: Path | str
 
 
 def load_relations(path: Path | str) -> tuple[RelationNet, RelationConfig, dict]:
-    ckpt = load_checkpoint(Path(path), "relations")
+    return _build_relations(load_checkpoint(Path(path), "relations"), path)
+
+
+def load_relation_stage(path: Path | str
+                        ) -> tuple[RelationNet | TreeRelations, RelationConfig | dict, dict]:
+    """The relation model of a checkpoint, a learned head or relation trees, whichever it
+    holds (the file is read once)."""
+    ckpt = load_checkpoint(Path(path))
+    if ckpt.kind == TREES_KIND:
+        return _build_trees(ckpt, path)
+    if ckpt.kind != "relations":
+        raise CheckpointError(f"{path}: kind: expected a relations or {TREES_KIND} checkpoint, "
+                              f"got {ckpt.kind!r}")
+    return _build_relations(ckpt, path)
+
+
+def _build_relations(ckpt, path: Path | str) -> tuple[RelationNet, RelationConfig, dict]:
     config = _config(RelationConfig, ckpt.config, Path(path))
     try:
         model = RelationNet(config)
@@ -120,7 +136,10 @@ def load_relations(path: Path | str) -> tuple[RelationNet, RelationConfig, dict]
 
 def load_relation_trees(path: Path | str) -> tuple[TreeRelations, dict, dict]:
     """A ``stacklens train relations --arch trees`` checkpoint: the trees, config, metadata."""
-    ckpt = load_checkpoint(Path(path), TREES_KIND)
+    return _build_trees(load_checkpoint(Path(path), TREES_KIND), path)
+
+
+def _build_trees(ckpt, path: Path | str) -> tuple[TreeRelations, dict, dict]:
     try:
         trees = TreeEnsemble.from_arrays({k: v.numpy() for k, v in ckpt.state_dict.items()})
         near_dm = ckpt.config.get("near_dm")
@@ -133,11 +152,3 @@ def load_relation_trees(path: Path | str) -> tuple[TreeRelations, dict, dict]:
         raise CheckpointError(f"{path}: {exc}") from None
     return TreeRelations(trees, near_dm), ckpt.config, ckpt.metadata
 
-
-def relations_kind(path: Path | str) -> str:
-    """"trees" for a relation-trees checkpoint, else "net" (a learned head, or an unreadable
-    file: loading it then says why)."""
-    try:
-        return "trees" if load_checkpoint(Path(path)).kind == TREES_KIND else "net"
-    except CheckpointError:
-        return "net"

@@ -25,9 +25,10 @@ from .hand_fit import HandGeometry
 from .instances import instance_image, instances_from_maps, mask_box
 from .loading import (BUNDLED_RELATIONS, DEFAULT_RELATIONS, bundled, bundled_object_model,
                       load_detector, load_named_merge_net, load_object_model,
-                      load_relation_trees, load_relations, relations_kind, training_detector)
+                      load_relation_stage, training_detector)
 from .relation_tree import combine_converse, probabilities_to_graph
 from .relations import pair_probabilities
+from .relations.trees import TreeRelations
 from .segmenter import Segmenter, height_above_table, segment
 
 SCORE_THRESHOLD = 0.5  # detections kept for relations and evaluation (reference configuration)
@@ -131,10 +132,11 @@ class Pipeline:
             self.feature_model, self.feature_config = self.detector, self.detector_config
         path = None if self.geometric else (
             bundled(str(relations)) if str(relations) in BUNDLED_RELATIONS else Path(relations))
-        if path is not None and relations_kind(path) == "trees":
-            self.trees, _, _ = load_relation_trees(path)  # no image features needed
-        elif path is not None:
-            self.relations, self.relation_config, meta = load_relations(path)
+        model, head_config, meta = load_relation_stage(path) if path else (None, None, {})
+        if isinstance(model, TreeRelations):
+            self.trees = model  # no image features needed
+        elif model is not None:
+            self.relations, self.relation_config = model, head_config
             if self.feature_model is None:
                 # Learned heads pool the box detector's feature maps: load the one they were
                 # trained with when the boxes come from the labels, segments or the segmenter.
@@ -272,9 +274,9 @@ class Pipeline:
     @property
     def relations_name(self) -> str:
         """The relation stage: "geometric", "trees" or the learned head's arch."""
-        if self.geometric or self.trees is not None:
-            return "geometric" if self.geometric else "trees"
-        return self.relation_config.arch
+        if self.geometric:
+            return "geometric"
+        return "trees" if self.trees is not None else self.relation_config.arch
 
     def _tree_relations(self, scene: Scene, depth: np.ndarray, objects: Objects,
                         masks: np.ndarray | None) -> np.ndarray:
