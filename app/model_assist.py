@@ -25,7 +25,7 @@ from annotator import FormatError
 from models.assist import accept_edge, accept_prediction
 from models.checkpoint import CheckpointError
 from models.gradcam import UNION_SIZE, PairHeatmap, pair_gradcam, union_crop, union_views
-from models.pair_evidence import PairEvidence, pair_evidence
+from models.pair_evidence import PairEvidence, pair_evidence, relation_phrase
 from models.uncertainty import mean_pair_entropy, most_uncertain_first
 
 from .editors import EditorRegistry
@@ -190,8 +190,7 @@ class ModelAssist:
         crop, overlay = union_views(r.rgb, heat)
         names = {o.id: o.name for o in r.objects}
         a, b = names[pair[0]], names[pair[1]]
-        relation = {1: f"{b} rests on {a}", 2: f"{a} rests on {b}",
-                    3: f"no relation between {a} and {b}"}[heat.relation]
+        relation = relation_phrase(heat.relation, a, b)
         with self._lock:
             self.heatmap = heat
             p = self.panel
@@ -271,14 +270,7 @@ class ModelAssist:
         crop, where a learned head shows its Grad-CAM."""
         names = {o.id: o.name for o in r.objects}
         a, b = names[pair[0]], names[pair[1]]
-        pred = r.prediction
-        ids, image = instances, None
-        if not r.gt_boxes and pred.instance_image is not None:
-            ids, image = list(pred.object_ids), pred.instance_image
-        evidence = pair_evidence(r.scene, pred.boxes, i, j, (a, b), ids, image)
-        probs = pred.pair_probs[i, j]
-        k = max(range(3), key=lambda c: probs[c])
-        relation = (f"{b} rests on {a}", f"{a} rests on {b}", f"no relation between {a} and {b}")[k]
+        evidence = pair_evidence(r.scene, r.prediction, i, j, (a, b), instances)
         crop = union_crop(r.rgb, evidence.union_box)
         with self._lock:
             self.heatmap = None
@@ -289,7 +281,8 @@ class ModelAssist:
                 p.heatmap_image.image = placeholder_image(UNION_SIZE, UNION_SIZE,
                                                           "trees: no heat map")
                 p.heatmap_text.content = (
-                    f"**{relation}** (p = {probs[k]:.2f}, {r.relations}). The trees look at no "
+                    f"**{relation_phrase(evidence.relation, a, b)}** (p = {evidence.probability:.2f}, "
+                    f"{r.relations}). The trees look at no "
                     f"pixels; what they read:\n\n" + "\n".join(f"- {line}" for line in evidence.lines))
         return None
 

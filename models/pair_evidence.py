@@ -7,9 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from annotator import Scene
+from annotator import CHILD, FATHER, NOREL, Scene
 
 from .depth_geometry import CLOSEST, depth_geometry_table
+from .pipeline import Prediction
 
 _CM = 10.0  # descriptor decimetres → centimetres
 
@@ -17,7 +18,15 @@ _CM = 10.0  # descriptor decimetres → centimetres
 @dataclass(frozen=True)
 class PairEvidence:
     union_box: tuple[int, int, int, int]  # exclusive pixel box around both objects
+    relation: int  # FATHER, CHILD or NOREL of i with respect to j, the most likely
+    probability: float  # its converse-combined probability
     lines: tuple[str, ...]  # one reading per line, subject first
+
+
+def relation_phrase(relation: int, a: str, b: str) -> str:
+    """A pair label of ``a`` with respect to ``b`` in words."""
+    return {FATHER: f"{b} rests on {a}", CHILD: f"{a} rests on {b}",
+            NOREL: f"no relation between {a} and {b}"}[relation]
 
 
 def describe_pair(d: np.ndarray, d_converse: np.ndarray, a: str, b: str) -> tuple[str, ...]:
@@ -40,18 +49,25 @@ def describe_pair(d: np.ndarray, d_converse: np.ndarray, a: str, b: str) -> tupl
     return tuple(lines)
 
 
-def pair_evidence(scene: Scene, boxes: np.ndarray, i: int, j: int, names: tuple[str, str],
-                  instance_ids: list[int | None] | None = None,
-                  instance_image: np.ndarray | None = None) -> PairEvidence:
-    """The trees' reading of boxes ``i`` and ``j`` (indices into ``boxes``): from the labelled
-    masks (``instance_ids`` of GT boxes), predicted masks (``instance_image`` whose values are
-    ``instance_ids``) or box pixels."""
+def pair_evidence(scene: Scene, prediction: Prediction, i: int, j: int,
+                  names: tuple[str, str], gt_instances: list[int | None] | None = None
+                  ) -> PairEvidence:
+    """The trees' reading of the predicted objects ``i`` and ``j`` (indices into the
+    prediction) and their most likely relation. The points come from the labelled masks
+    (``gt_instances``: the instance of each labelled box, for a prediction on GT boxes), else
+    from the predicted masks, else from the box pixels — as the pipeline took them."""
+    boxes = prediction.boxes
     n = len(boxes)
     if not (0 <= i < n and 0 <= j < n) or i == j:
         raise ValueError(f"a pair of two different objects among {n}, not ({i}, {j})")
-    table = depth_geometry_table(scene, boxes, instance_ids, [(i, j), (j, i)],
-                                 instance_image=instance_image)
+    ids, image = gt_instances, None
+    if gt_instances is None and prediction.instance_image is not None:
+        ids, image = list(prediction.object_ids), prediction.instance_image
+    table = depth_geometry_table(scene, boxes, ids, [(i, j), (j, i)], instance_image=image)
     b = np.asarray(boxes, dtype=np.float64)
     union = (int(min(b[i, 0], b[j, 0])), int(min(b[i, 1], b[j, 1])),
              int(np.ceil(max(b[i, 2], b[j, 2]))), int(np.ceil(max(b[i, 3], b[j, 3]))))
-    return PairEvidence(union, describe_pair(table[i, j], table[j, i], *names))
+    probs = prediction.pair_probs[i, j]  # over [FATHER, CHILD, NOREL]
+    k = int(np.argmax(probs))
+    return PairEvidence(union, (FATHER, CHILD, NOREL)[k], float(probs[k]),
+                        describe_pair(table[i, j], table[j, i], *names))

@@ -221,3 +221,25 @@ def test_trees_for_other_rows_are_refused(tmp_path, trained):
                                     ckpt.metadata), half=False)
     with pytest.raises(CheckpointError, match=f"{old}: config: row_dim: expected trees on {ROW_DIM}"):
         load_relation_trees(old)
+
+
+def test_pair_evidence_of_a_prediction_on_labelled_boxes():
+    from models.pair_evidence import pair_evidence, relation_phrase
+    from models.pipeline import Pipeline
+
+    store = Store(SAMPLES)
+    scene, labels = store.load(store.keys()[0])
+    pred = Pipeline(detector=None).predict(scene, labels)
+    instances = [o.instance for o in labels.objects]
+    ev = pair_evidence(scene, pred, 0, 1, ("a", "b"), instances)
+    assert ev.probability == pytest.approx(pred.pair_probs[0, 1].max())
+    assert ev.relation == (FATHER, CHILD, NOREL)[int(np.argmax(pred.pair_probs[0, 1]))]
+    x1, y1, x2, y2 = ev.union_box
+    for k in (0, 1):
+        bx = pred.boxes[k]
+        assert x1 <= bx[0] and y1 <= bx[1] and x2 >= bx[2] and y2 >= bx[3]
+    assert ev.lines[-1] == "points from the objects' masks"
+    assert relation_phrase(CHILD, "cup", "book") == "cup rests on book"
+    assert relation_phrase(FATHER, "book", "cup") == "cup rests on book"
+    with pytest.raises(ValueError, match="two different objects"):
+        pair_evidence(scene, pred, 0, 0, ("a", "a"))
