@@ -142,35 +142,32 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _train_trees(args: argparse.Namespace) -> int:
     """``train relations --arch trees``: boosted trees on the 3D pair descriptors, fitted on
     the labelled objects and on the bundled depth segments matched to them."""
-    from models.crop_classifier import CropClassifier
-    from models.loading import bundled, load_named_merge_net, load_object_model
+    from models.checkpoint import CheckpointError
+    from models.loading import bundled
     from models.train_trees import TreeConfig, train_relation_trees
 
     if args.threads:
         import torch
 
         torch.set_num_threads(args.threads)
-    segments = None
     if args.objects == "detector":
         print("stacklens train relations --arch trees: --objects: the trees learn from masks: "
               "a crop classifier checkpoint, 'bundled' or 'none' (labelled objects only)",
               file=sys.stderr)
         return 2
-    if args.objects != "none":
-        path = bundled("classifier") if args.objects in (None, "bundled") else Path(args.objects)
-        classifier, _ = load_object_model(path)
-        if not isinstance(classifier, CropClassifier):
-            print(f"stacklens train relations --arch trees: --objects: {path} is not a crop "
-                  f"classifier checkpoint", file=sys.stderr)
-            return 2
-        segments = (classifier, load_named_merge_net(args.merge or "bundled"))
+    objects = None if args.objects == "none" else (
+        bundled("classifier") if args.objects in (None, "bundled") else Path(args.objects))
     defaults = TreeConfig()
     config = TreeConfig(max_iter=args.trees or defaults.max_iter,
                         max_leaf_nodes=args.leaves or defaults.max_leaf_nodes,
                         near_dm=defaults.near_dm if args.near_dm is None else args.near_dm)
     try:
         report = train_relation_trees(args.data, args.out, config, seed=args.seed,
-                                      command=_command_line(), segments=segments)
+                                      command=_command_line(), objects_path=objects,
+                                      merge=args.merge or "bundled")
+    except CheckpointError as exc:  # --objects is not a crop classifier
+        print(f"stacklens train relations --arch trees: --objects: {exc}", file=sys.stderr)
+        return 2
     except ValueError as exc:  # no related pairs in the data
         print(f"stacklens train relations: {exc}", file=sys.stderr)
         return 1

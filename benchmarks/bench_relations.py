@@ -138,6 +138,16 @@ def time_depth_descriptors(repeats: int) -> None:
                 print(f"{name:<18}{m:>8}{len(pairs):>8}{med:>11.1f}{mx:>9.1f}")
 
 
+def print_stage_row(name: str, points: str, n_pairs: int, parts, repeats: int) -> None:
+    """One table row: wall median (max) of the descriptors, the head and the whole stage, then
+    their CPU medians."""
+    wall = [time_ms(f, repeats) for f in parts]
+    cpu = [cpu_ms(f, repeats) for f in parts]
+    print(f"{name:<8}{points:<12}{n_pairs:>6}"
+          + "".join(f"{med:>8.1f} ({mx:>4.0f})" for med, mx in wall)
+          + f"{cpu[0]:>11.1f}{cpu[1]:>7.1f}{cpu[2]:>7.1f}")
+
+
 def time_relation_stage(repeats: int, scene_dir: Path | None, n: int = 20,
                         trees: Path | str | None = "trees") -> None:
     """Descriptors, head and the whole ``Pipeline._relations`` of each bundled head, on the
@@ -183,20 +193,15 @@ def time_relation_stage(repeats: int, scene_dir: Path | None, n: int = 20,
                         scene, boxes, objects.instance_ids, pairs, depth))
 
                 tables = [descriptors()]
+
+                def stage():
+                    return pipe._relations(features, size, scale, scene, depth, objects)
+
+                def head():
+                    return pipe.relations(features, [b], [size], tables)
+
                 with torch.no_grad():
-                    d_med, d_max = time_ms(descriptors, repeats)
-                    def stage():
-                        return pipe._relations(features, size, scale, scene, depth, objects)
-
-                    def head():
-                        return pipe.relations(features, [b], [size], tables)
-
-                    h_med, h_max = time_ms(head, repeats)
-                    r_med, r_max = time_ms(stage, repeats)
-                    cpu = [cpu_ms(f, repeats) for f in (descriptors, head, stage)]
-                print(f"{arch:<8}{points:<12}{len(pairs):>6}{d_med:>8.1f} ({d_max:>4.0f})"
-                      f"{h_med:>8.1f} ({h_max:>4.0f}){r_med:>8.1f} ({r_max:>4.0f})"
-                      f"{cpu[0]:>11.1f}{cpu[1]:>7.1f}{cpu[2]:>7.1f}")
+                    print_stage_row(arch, points, len(pairs), (descriptors, head, stage), repeats)
         assert np.isfinite(tables[0].numpy()).all()
         if trees is not None:
             time_tree_stage(trees, scene, labels, depth, repeats)
@@ -207,10 +212,9 @@ def time_tree_stage(trees: Path | str, scene, labels, depth, repeats: int) -> No
     the whole ``Pipeline._tree_relations`` call."""
     import numpy as np
 
+    from models.geometric import usable_instance_image
     from models.pipeline import Pipeline, _label_objects
     from models.relations.trees import near_pairs, pair_rows
-
-    from models.geometric import usable_instance_image
 
     pipe = Pipeline(detector=None, relations=trees)
     size = (scene.camera.height, scene.camera.width)
@@ -229,18 +233,12 @@ def time_tree_stage(trees: Path | str, scene, labels, depth, repeats: int) -> No
         rows, pairs = pair_rows(table, boxes, size, near_pairs(table, pipe.trees.near_dm))
 
         def head():
-            return pipe.trees.pair_probabilities(rows)
+            return pipe.trees.trees.pair_probabilities(rows)
 
         def stage():
             return pipe._tree_relations(scene, depth, objects, masks)
 
-        d_med, d_max = time_ms(descriptors, repeats)
-        h_med, h_max = time_ms(head, repeats)
-        r_med, r_max = time_ms(stage, repeats)
-        cpu = [cpu_ms(f, repeats) for f in (descriptors, head, stage)]
-        print(f"{'trees':<8}{points:<12}{len(pairs):>6}{d_med:>8.1f} ({d_max:>4.0f})"
-              f"{h_med:>8.1f} ({h_max:>4.0f}){r_med:>8.1f} ({r_max:>4.0f})"
-              f"{cpu[0]:>11.1f}{cpu[1]:>7.1f}{cpu[2]:>7.1f}")
+        print_stage_row("trees", points, len(pairs), (descriptors, head, stage), repeats)
     assert np.isfinite(stage()).all()
 
 

@@ -18,14 +18,15 @@ from tqdm import tqdm
 from annotator import NOREL, Store
 from annotator.relation_graph import RelationGraph
 
-from .checkpoint import Checkpoint, save_checkpoint
+from .checkpoint import Checkpoint, CheckpointError, save_checkpoint
+from .crop_classifier import CropClassifier
 from .depth_geometry import depth_geometry_table
 from .metrics import match_detections
 from .pipeline import classify_segments
 from .relations.trees import ROW_DIM, TreeEnsemble, from_sklearn, near_pairs, pair_rows
 from .train import TrainReport, as_folders
 
-from .loading import TREES_KIND
+from .loading import TREES_KIND, load_named_merge_net, load_object_model
 
 
 @dataclass
@@ -121,13 +122,25 @@ def save_trees(path: Path, trees: TreeEnsemble, config: TreeConfig, metadata: di
                                      metadata), half=False)  # thresholds must stay exact
 
 
+def load_segments(objects_path: Path, merge: Path | str | None = "bundled"):
+    """(crop classifier, merge step) whose depth segments give training rows, as the pipeline
+    cuts them; a checkpoint of another kind is refused naming the file."""
+    classifier, _ = load_object_model(objects_path)
+    if not isinstance(classifier, CropClassifier):
+        raise CheckpointError(f"{objects_path}: kind: the trees' segment rows need a crop "
+                              f"classifier checkpoint ('classifier')")
+    return classifier, load_named_merge_net(merge)
+
+
 def train_relation_trees(data: Path | list[Path], out: Path, config: TreeConfig = TreeConfig(),
                          seed: int = 0, command: str = "", progress: bool = True,
-                         segments=None) -> TrainReport:
-    """Fit and save the trees. ``segments``: (crop classifier, merge step or None) whose
-    depth segments add rows with the masks the pipeline will give (None: labelled objects
-    only)."""
+                         objects_path: Path | None = None, merge: Path | str | None = "bundled"
+                         ) -> TrainReport:
+    """Fit and save the trees. ``objects_path``: a crop classifier whose depth segments (cut
+    with the ``merge`` step) add rows with the masks the pipeline will give; None: labelled
+    objects only."""
     t0 = time.time()
+    segments = load_segments(objects_path, merge) if objects_path is not None else None
     rows, targets, n_scenes = collect_rows(data, config.near_dm, progress, segments)
     trees = fit_trees(rows, targets, config, seed)
     seconds = time.time() - t0

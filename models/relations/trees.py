@@ -129,8 +129,8 @@ class TreeEnsemble:
         only the walks that have not reached a leaf are carried to the next step."""
         rows = np.asarray(rows, dtype=np.float64)
         k, n_trees = len(rows), len(self.roots)
-        feature, threshold, left, right, leaf = (self.feature, self.threshold, self.left,
-                                                 self.right, self.leaf)
+        feature, threshold, left, right, leaf = (  # locals: the loop below is the hot path
+            self.feature, self.threshold, self.left, self.right, self.leaf)
         node = np.tile(self.roots, k)  # walk w: row w // n_trees, tree w % n_trees
         start = (np.arange(k) * rows.shape[1]).repeat(n_trees)
         flat = rows.reshape(-1)
@@ -234,8 +234,5 @@ class TreeRelations:
         rows, pairs = pair_rows(descriptors, boxes, image_size,
                                 near_pairs(descriptors, self.near_dm))
         if len(rows):
-            probs[pairs[:, 0], pairs[:, 1]] = self.pair_probabilities(rows)
+            probs[pairs[:, 0], pairs[:, 1]] = self.trees.pair_probabilities(rows)
         return probs
-
-    def pair_probabilities(self, rows: np.ndarray) -> np.ndarray:
-        return self.trees.pair_probabilities(rows)
