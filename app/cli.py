@@ -160,7 +160,8 @@ def _train_trees(args: argparse.Namespace) -> int:
     defaults = TreeConfig()
     config = TreeConfig(max_iter=args.trees or defaults.max_iter,
                         max_leaf_nodes=args.leaves or defaults.max_leaf_nodes,
-                        near_dm=defaults.near_dm if args.near_dm is None else args.near_dm)
+                        near_dm=defaults.near_dm if args.near_dm is None else args.near_dm,
+                        read_categories=not args.no_categories)
     try:
         report = train_relation_trees(args.data, args.out, config, seed=args.seed,
                                       command=_command_line(), objects_path=objects,
@@ -545,6 +546,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="relation trees: boosting rounds (default 150)")
     p.add_argument("--leaves", type=int, default=None, metavar="L",
                    help="relation trees: leaves per tree (default 63)")
+    p.add_argument("--no-categories", action="store_true",
+                   help="relation trees: do not read the objects' categories (geometry only)")
     p.add_argument("--channels", type=int, default=16, help="grasps: GR-ConvNet width")
     p.add_argument("--input-size", type=int, default=160, help="grasps: network input pixels")
     p.add_argument("--grasp-pixels-only", action="store_true",

@@ -178,7 +178,7 @@ class ModelAssist:
                 by_id = {o.id: o.instance for o in r.labels.objects}
                 instances = [by_id.get(k) for k in ids]
             if pipeline.trees is not None:  # no pixels looked at: show what they read
-                return self._evidence(r, pair, i, j, instances)
+                return self._evidence(r, pair, i, j, instances, bool(pipeline.trees.vocabulary))
             heat = pair_gradcam(pipeline, r.scene, r.prediction.boxes, i, j, instances)
         except (ValueError, CheckpointError, FormatError) as exc:
             self._fail("No heat map", str(exc))
@@ -265,12 +265,13 @@ class ModelAssist:
         return self.pairs.get(self.panel.pair.value)
 
     def _evidence(self, r: RunResult, pair: tuple[int, int], i: int, j: int,
-                  instances: list[int | None] | None) -> None:
+                  instances: list[int | None] | None, read_categories: bool) -> None:
         """The relation trees' reading of the pair (their 3D descriptors) beside its union
         crop, where a learned head shows its Grad-CAM."""
         names = {o.id: o.name for o in r.objects}
         a, b = names[pair[0]], names[pair[1]]
-        evidence = pair_evidence(r.scene, r.prediction, i, j, (a, b), instances)
+        evidence = pair_evidence(r.scene, r.prediction, i, j, (a, b), instances,
+                                 read_categories)
         crop = union_crop(r.rgb, evidence.union_box)
         with self._lock:
             self.heatmap = None

@@ -230,7 +230,8 @@ def time_tree_stage(trees: Path | str, scene, labels, depth, repeats: int) -> No
                                         instance_image=masks)
 
         table = descriptors()
-        rows, pairs = pair_rows(table, boxes, size, near_pairs(table, pipe.trees.near_dm))
+        rows, pairs = pair_rows(table, boxes, size, near_pairs(table, pipe.trees.near_dm),
+                                objects.categories, pipe.trees.vocabulary)
 
         def head():
             return pipe.trees.trees.pair_probabilities(rows)

@@ -9,7 +9,7 @@ from .checkpoint import CheckpointError, load_checkpoint, load_state_strict
 from .crop_classifier import ClassifierConfig, CropClassifier, build_crop_classifier
 from .detector import DetectorConfig, build_detector
 from .relations import RelationConfig, RelationNet
-from .relations.trees import ROW_DIM, TreeEnsemble, TreeRelations
+from .relations.trees import TreeEnsemble, TreeRelations, row_width
 from .segmenter import Segmenter, SegmenterConfig, build_segmenter
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
@@ -144,11 +144,16 @@ def _build_trees(ckpt, path: Path | str) -> tuple[TreeRelations, dict, dict]:
         trees = TreeEnsemble.from_arrays({k: v.numpy() for k, v in ckpt.state_dict.items()})
         near_dm = ckpt.config.get("near_dm")
         near_dm = None if near_dm is None else float(near_dm)
-        if ckpt.config.get("row_dim") != ROW_DIM or (len(trees.feature) and
-                                                     int(trees.feature.max()) >= ROW_DIM):
-            raise ValueError(f"config: row_dim: expected trees on {ROW_DIM}-value rows "
-                             f"(this StackLens), got {ckpt.config.get('row_dim')!r}")
+        vocabulary = ckpt.config.get("categories", [])
+        if not isinstance(vocabulary, list) or not all(isinstance(c, str) for c in vocabulary):
+            raise ValueError("config: categories: expected a list of category names")
+        width = row_width(vocabulary)
+        if ckpt.config.get("row_dim") != width or (len(trees.feature) and
+                                                   int(trees.feature.max()) >= width):
+            raise ValueError(f"config: row_dim: expected trees on {width}-value rows "
+                             f"(this StackLens, {len(vocabulary)} categories), "
+                             f"got {ckpt.config.get('row_dim')!r}")
     except (ValueError, TypeError) as exc:
         raise CheckpointError(f"{path}: {exc}") from None
-    return TreeRelations(trees, near_dm), ckpt.config, ckpt.metadata
+    return TreeRelations(trees, near_dm, tuple(vocabulary)), ckpt.config, ckpt.metadata
 

@@ -1,6 +1,7 @@
 """What the relation trees read for one pair: the 3D descriptor values behind their decision,
 in centimetres and shares, as the failure inspector shows them (the trees look at no pixels,
-so there is no Grad-CAM of them; these numbers are their whole input besides the boxes)."""
+so there is no Grad-CAM of them; these numbers are their whole input besides the boxes and,
+for trees that read them, the two objects' categories)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -50,12 +51,13 @@ def describe_pair(d: np.ndarray, d_converse: np.ndarray, a: str, b: str) -> tupl
 
 
 def pair_evidence(scene: Scene, prediction: Prediction, i: int, j: int,
-                  names: tuple[str, str], gt_instances: list[int | None] | None = None
-                  ) -> PairEvidence:
+                  names: tuple[str, str], gt_instances: list[int | None] | None = None,
+                  read_categories: bool = False) -> PairEvidence:
     """The trees' reading of the predicted objects ``i`` and ``j`` (indices into the
     prediction) and their most likely relation. The points come from the labelled masks
     (``gt_instances``: the instance of each labelled box, for a prediction on GT boxes), else
-    from the predicted masks, else from the box pixels — as the pipeline took them."""
+    from the predicted masks, else from the box pixels — as the pipeline took them.
+    ``read_categories``: the trees also read the predicted categories (a last line says so)."""
     boxes = prediction.boxes
     n = len(boxes)
     if not (0 <= i < n and 0 <= j < n) or i == j:
@@ -69,5 +71,8 @@ def pair_evidence(scene: Scene, prediction: Prediction, i: int, j: int,
              int(np.ceil(max(b[i, 2], b[j, 2]))), int(np.ceil(max(b[i, 3], b[j, 3]))))
     probs = prediction.pair_probs[i, j]  # over [FATHER, CHILD, NOREL]
     k = int(np.argmax(probs))
-    return PairEvidence(union, (FATHER, CHILD, NOREL)[k], float(probs[k]),
-                        describe_pair(table[i, j], table[j, i], *names))
+    lines = describe_pair(table[i, j], table[j, i], *names)
+    if read_categories:
+        lines += (f"categories read: {names[0]} as {prediction.categories[i]}, "
+                  f"{names[1]} as {prediction.categories[j]}",)
+    return PairEvidence(union, (FATHER, CHILD, NOREL)[k], float(probs[k]), lines)

@@ -291,7 +291,8 @@ class Pipeline:
         table = depth_geometry_table(scene, objects.boxes, objects.instance_ids, depth_m=depth,
                                      instance_image=masks)
         return self.trees.scene_probabilities(table, objects.boxes,
-                                              (scene.camera.height, scene.camera.width))
+                                              (scene.camera.height, scene.camera.width),
+                                              objects.categories)
 
     def _relations(self, features: dict[str, Tensor], image_size, scale: float, scene: Scene,
                    depth: np.ndarray | None, objects: Objects) -> np.ndarray:

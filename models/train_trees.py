@@ -1,7 +1,10 @@
 """Training the relation trees (``models.relations.trees``): one input row per ordered pair of
 labelled objects (their masks give the points), the labelled pair relation as the target,
 scikit-learn's histogram gradient boosting as the fitter. No image features, no GPU: a few
-minutes on 1500 scenes on a 2-core CPU, most of it reading the scenes.
+minutes on 1500 scenes on a 2-core CPU, most of it reading the scenes. With
+``read_categories`` (the default) the rows also carry each object's category: the labelled
+one in the labelled objects' rows, the classifier's in the depth segments' rows (what the
+trees get at run time).
 
     stacklens train relations --arch trees --data data/train data/train_crowded --out trees.pt
 """
@@ -23,7 +26,8 @@ from .crop_classifier import CropClassifier
 from .depth_geometry import depth_geometry_table
 from .metrics import match_detections
 from .pipeline import classify_segments
-from .relations.trees import ROW_DIM, TreeEnsemble, from_sklearn, near_pairs, pair_rows
+from .relations.trees import (ROW_DIM, TreeEnsemble, category_columns, from_sklearn,
+                             near_pairs, pair_rows, row_width)
 from .train import TrainReport, as_folders
 
 from .loading import TREES_KIND, load_named_merge_net, load_object_model
@@ -40,36 +44,57 @@ class TreeConfig:
     # As RelationConfig.near_dm: pairs whose closest points are this far apart or more
     # (decimetres, in either direction) are no relation, neither fitted nor scored.
     near_dm: float | None = 1.0
+    # read each object's category (one-hot over the categories of the training rows)
+    read_categories: bool = True
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-_NO_ROWS = (np.zeros((0, ROW_DIM)), np.zeros(0, np.int64))
+@dataclass
+class PairRows:
+    """Training rows of the geometry (k, ROW_DIM), their pair labels (k,) and the category
+    names of each pair's two objects (k, 2), from which the one-hot columns are made once
+    the vocabulary of all the rows is known."""
+
+    rows: np.ndarray
+    targets: np.ndarray
+    categories: np.ndarray
+
+    @classmethod
+    def empty(cls) -> "PairRows":
+        return cls(np.zeros((0, ROW_DIM)), np.zeros(0, np.int64), np.zeros((0, 2), dtype=object))
+
+    @classmethod
+    def concat(cls, parts: list["PairRows"]) -> "PairRows":
+        if not parts:
+            return cls.empty()
+        return cls(*(np.concatenate([getattr(p, f) for p in parts])
+                     for f in ("rows", "targets", "categories")))
 
 
 def _labelled_rows(table: np.ndarray, boxes: np.ndarray, R: np.ndarray, image_size,
-                   near_dm: float | None) -> tuple[np.ndarray, np.ndarray]:
+                   near_dm: float | None, categories: list[str]) -> PairRows:
     rows, pairs = pair_rows(table, boxes, image_size, near_pairs(table, near_dm))
-    return rows, R[pairs[:, 0], pairs[:, 1]]
+    names = np.asarray(categories, dtype=object)[pairs].reshape(-1, 2)
+    return PairRows(rows, R[pairs[:, 0], pairs[:, 1]], names)
 
 
-def scene_rows(store: Store, key: str, near_dm: float | None, segments=None
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """Rows (k, ROW_DIM) and pair labels (k,) of a labelled scene's near ordered pairs: of
-    the labelled objects (their masks), and with ``segments`` (a crop classifier and a merge
-    step, as the pipeline cuts objects) also of the kept depth segments matched to the labels
-    at IoU > 0.5 whatever their class, with the segments' masks — the points the trees get
-    at run time."""
+def scene_rows(store: Store, key: str, near_dm: float | None, segments=None) -> PairRows:
+    """The rows of a labelled scene's near ordered pairs: of the labelled objects (their
+    masks and categories), and with ``segments`` (a crop classifier and a merge step, as the
+    pipeline cuts objects) also of the kept depth segments matched to the labels at IoU > 0.5
+    whatever their class, with the segments' masks and predicted categories — what the
+    trees get at run time."""
     scene, labels = store.load(key)
     boxes = np.array([o.bbox for o in labels.objects], dtype=np.float64).reshape(-1, 4)
     if len(boxes) < 2:
-        return _NO_ROWS
+        return PairRows.empty()
     size = (scene.camera.height, scene.camera.width)
     depth = scene.depth_m()
     R = RelationGraph.from_labels(labels).pair_labels()
     table = depth_geometry_table(scene, boxes, [o.instance for o in labels.objects], depth_m=depth)
-    parts = [_labelled_rows(table, boxes, R, size, near_dm)]
+    parts = [_labelled_rows(table, boxes, R, size, near_dm, [o.category for o in labels.objects])]
     if segments is not None:
         classifier, merge_net = segments
         objects = classify_segments(classifier, scene.rgb(), depth, scene, merge_net=merge_net)
@@ -82,20 +107,29 @@ def scene_rows(store: Store, key: str, near_dm: float | None, segments=None
                                              instance_image=objects.instance_image)
             gt = match[ok]
             parts.append(_labelled_rows(seg_table, objects.boxes[ok], R[np.ix_(gt, gt)], size,
-                                        near_dm))
-    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+                                        near_dm, [objects.categories[k] for k in ok]))
+    return PairRows.concat(parts)
 
 
 def collect_rows(data: Path | list[Path], near_dm: float | None, progress: bool = True,
-                 segments=None) -> tuple[np.ndarray, np.ndarray, int]:
-    """Every near pair of every scene of the folders: rows, labels, number of scenes."""
+                 segments=None) -> tuple[PairRows, int]:
+    """Every near pair of every scene of the folders, and the number of scenes."""
     stores = [Store(d) for d in as_folders(data)]
     keys = [(s, k) for s in stores for k in s.keys()]
     parts = [scene_rows(s, k, near_dm, segments)
              for s, k in tqdm(keys, desc="pair rows", unit="scene", disable=not progress)]
-    rows = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, ROW_DIM))
-    targets = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0, np.int64)
-    return rows, targets, len(keys)
+    return PairRows.concat(parts), len(keys)
+
+
+def with_categories(rows: PairRows, read_categories: bool
+                    ) -> tuple[np.ndarray, tuple[str, ...]]:
+    """The trees' input: the geometry rows, with the one-hot categories appended over the
+    sorted categories of the rows (the vocabulary, returned too) when ``read_categories``."""
+    if not read_categories:
+        return rows.rows, ()
+    vocabulary = tuple(sorted({str(c) for c in rows.categories.reshape(-1)}))
+    return np.concatenate([rows.rows, category_columns(rows.categories, vocabulary)], axis=1), \
+        vocabulary
 
 
 def fit_trees(rows: np.ndarray, targets: np.ndarray, config: TreeConfig, seed: int = 0
@@ -115,9 +149,11 @@ def fit_trees(rows: np.ndarray, targets: np.ndarray, config: TreeConfig, seed: i
     return from_sklearn(model)
 
 
-def save_trees(path: Path, trees: TreeEnsemble, config: TreeConfig, metadata: dict) -> None:
+def save_trees(path: Path, trees: TreeEnsemble, config: TreeConfig, metadata: dict,
+               vocabulary: tuple[str, ...] = ()) -> None:
     state = {name: torch.as_tensor(np.asarray(value)) for name, value in trees.to_arrays().items()}
-    config_dict = {"arch": "trees", "row_dim": ROW_DIM, **config.to_dict()}
+    config_dict = {"arch": "trees", "row_dim": row_width(vocabulary),
+                   "categories": list(vocabulary), **config.to_dict()}
     save_checkpoint(path, Checkpoint(TREES_KIND, config_dict, state,
                                      metadata), half=False)  # thresholds must stay exact
 
@@ -141,7 +177,9 @@ def train_relation_trees(data: Path | list[Path], out: Path, config: TreeConfig 
     objects only."""
     t0 = time.time()
     segments = load_segments(objects_path, merge) if objects_path is not None else None
-    rows, targets, n_scenes = collect_rows(data, config.near_dm, progress, segments)
+    collected, n_scenes = collect_rows(data, config.near_dm, progress, segments)
+    rows, vocabulary = with_categories(collected, config.read_categories)
+    targets = collected.targets
     trees = fit_trees(rows, targets, config, seed)
     seconds = time.time() - t0
     counts = {int(k): int(v) for k, v in zip(*np.unique(targets, return_counts=True))}
@@ -149,7 +187,8 @@ def train_relation_trees(data: Path | list[Path], out: Path, config: TreeConfig 
         "command": command, "seed": seed, "seconds": round(seconds, 1),
         "data_folders": [str(d) for d in as_folders(data)], "n_scenes": n_scenes,
         "n_pairs": int(len(rows)), "pairs_by_label": counts, "n_trees": int(len(trees.roots)),
-        "rows_from": "labelled objects" + (" and depth segments" if segments else "")})
+        "rows_from": "labelled objects" + (" and depth segments" if segments else "")},
+        vocabulary)
     loss = float(-np.log(np.clip(trees.pair_probabilities(rows)[
         np.arange(len(rows)), targets - 1], 1e-12, None)).mean()) if len(rows) else 0.0
     return TrainReport(Path(out), config.max_iter, seconds, loss)

@@ -18,9 +18,14 @@ mkdir -p "$work" "$ck/eval"
 # more training scenes for the relation trees (2–5 and 6–12 objects, new seeds)
 [ -d "$work/train_more" ] || $sl generate --out "$work/train_more" --n 1500 --seed 8 --split train --workers 2
 [ -d "$work/train_crowded_more" ] || $sl generate --out "$work/train_crowded_more" --n 300 --seed 9 --split train --objects 6 12 --workers 2
+[ -d "$work/train_extra" ] || $sl generate --out "$work/train_extra" --n 1500 --seed 10 --split train --workers 2
+[ -d "$work/train_crowded_extra" ] || $sl generate --out "$work/train_crowded_extra" --n 300 --seed 11 --split train --objects 6 12 --workers 2
 # val split (unseen objects, not the test ones): used to choose the heads' settings
 [ -d "$work/val" ] || $sl generate --out "$work/val" --n 150 --seed 4 --split val --workers 2
 [ -d "$work/val_crowded" ] || $sl generate --out "$work/val_crowded" --n 60 --seed 5 --split val --objects 6 12 --workers 2
+# a larger val set (eleventh session): chose the trees' data and categories
+[ -d "$work/val_more" ] || $sl generate --out "$work/val_more" --n 300 --seed 12 --split val --workers 2
+[ -d "$work/val_crowded_more" ] || $sl generate --out "$work/val_crowded_more" --n 120 --seed 13 --split val --objects 6 12 --workers 2
 [ -d "$work/test" ] || $sl generate --out "$work/test" --n 300 --seed 2 --split test --workers 2
 [ -d "$work/test_crowded" ] || $sl generate --out "$work/test_crowded" --n 120 --seed 3 --split test --objects 6 12 --workers 2
 
@@ -37,11 +42,12 @@ $sl train classifier --data "$work/train" "$work/train_balanced" --out "$ck/clas
 # detector's matched detections (box pixels: better on val than the segments with their masks)
 $sl train relations --data "$work/train" "$work/train_crowded" --detector "$ck/detector.pt" \
   --objects detector --near-dm 1.0 --out "$ck" --arch all --epochs 12 --seed 0 --threads 1
-# the relation trees (the default relation stage; about 5 min): boosted trees on the 3D pair
-# descriptors of the labelled objects and of the classifier's depth segments matched to them
-$sl train relations --arch trees --data "$work/train" "$work/train_more" "$work/train_crowded" \
-  "$work/train_crowded_more" --out "$ck/trees.pt" --objects "$ck/classifier.pt" --merge "$ck/merge.pt" \
-  --seed 0 --threads 1
+# the relation trees (the default relation stage; about 8 min): boosted trees on the 3D pair
+# descriptors and the categories of the labelled objects and of the classifier's depth
+# segments matched to them
+$sl train relations --arch trees --data "$work/train" "$work/train_more" "$work/train_extra" \
+  "$work/train_crowded" "$work/train_crowded_more" "$work/train_crowded_extra" --out "$ck/trees.pt" \
+  --objects "$ck/classifier.pt" --merge "$ck/merge.pt" --seed 0 --threads 1
 
 # "detected" = the bundled object model (classifier.pt); "detector" = the box detector
 for arch in trees vmrn gvmrn gsaged; do

@@ -366,7 +366,10 @@ def test_the_trees_reading_of_a_pair_from_the_button(tab, detector):
     assert "closest points" in str(text.fields) and " cm " in str(text.fields)
     assert session.assist.heatmap is None and session.assist.evidence is not None
     # labelled masks for GT boxes, the segments' own masks for the depth segments
-    assert session.assist.evidence.lines[-1] == "points from the objects' masks"
+    lines = session.assist.evidence.lines
+    assert "points from the objects' masks" in lines
+    # the bundled trees read the two objects' categories too, and say so last
+    assert lines[-1].startswith("categories read: ") and "categories read" in str(text.fields)
 
 
 def test_heatmap_of_the_geometric_baseline_says_why_not(tab):

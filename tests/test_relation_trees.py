@@ -14,7 +14,8 @@ from annotator import CHILD, FATHER, NOREL, Store
 from models.checkpoint import CheckpointError
 from models.depth_geometry import CLOSEST, DEPTH_GEOMETRY_DIM
 from models.relations.trees import (ROW_DIM, TreeEnsemble, TreeRelations, box_layout,
-                                    from_sklearn, near_pairs, pair_rows)
+                                    category_onehot, from_sklearn, near_pairs, pair_rows,
+                                    row_width)
 
 SAMPLES = Path(__file__).parent.parent / "sample_scenes"
 
@@ -38,6 +39,9 @@ def test_flattened_trees_predict_as_scikit_learn():
     np.testing.assert_allclose(probs, model.predict_proba(X), atol=1e-12)
     again = TreeEnsemble.from_arrays(trees.to_arrays())
     np.testing.assert_allclose(again.pair_probabilities(X[:50]), probs[:50], atol=0)
+    # rows narrower than the features the trees split on are refused, not read out of bounds
+    with pytest.raises(ValueError, match="rows of 2 values, the trees read"):
+        trees.pair_probabilities(X[:, :2])
 
 
 def test_bad_tree_arrays_are_refused_with_the_field_named():
@@ -111,6 +115,10 @@ def test_trees_learn_the_scenes_they_were_fitted_on(trained):
     data, out = trained
     trees, config, meta = load_relation_trees(out)
     assert config["arch"] == "trees" and config["max_iter"] == 40 and trees.near_dm == 1.0
+    # the trees read the categories of the training labels, one-hot after the geometry
+    sample_categories = {o.category for k in Store(data).keys() for o in Store(data).load(k)[1].objects}
+    assert trees.vocabulary == tuple(sorted(sample_categories))
+    assert config["row_dim"] == row_width(trees.vocabulary) == ROW_DIM + 2 * len(sample_categories)
     assert meta["rows_from"] == "labelled objects" and meta["n_scenes"] == 12
     assert len(trees.trees.roots) == 40 * 3
     pipeline = Pipeline(detector=None, relations=out)
@@ -163,12 +171,18 @@ def test_segment_rows_add_the_masks_the_pipeline_gives(trained):
     data, _ = trained
     store = Store(data)
     key = store.keys()[0]
-    gt_rows, gt_labels = scene_rows(store, key, 1.0)
+    gt = scene_rows(store, key, 1.0)
     classifier, _ = load_object_model(bundled("classifier"))
-    rows, labels = scene_rows(store, key, 1.0, (classifier, load_named_merge_net("bundled")))
-    assert len(rows) > len(gt_rows) and rows.shape[1] == ROW_DIM
-    np.testing.assert_allclose(rows[:len(gt_rows)], gt_rows)
+    seg = scene_rows(store, key, 1.0, (classifier, load_named_merge_net("bundled")))
+    rows, labels = seg.rows, seg.targets
+    assert len(rows) > len(gt.rows) and rows.shape[1] == ROW_DIM
+    np.testing.assert_allclose(rows[:len(gt.rows)], gt.rows)
     assert set(labels.tolist()) <= {FATHER, CHILD, NOREL}
+    # each row names its pair's two categories: the labels', then the classifier's
+    scene_categories = {o.category for o in store.load(key)[1].objects}
+    assert seg.categories.shape == (len(rows), 2)
+    assert set(gt.categories.reshape(-1)) <= scene_categories
+    assert set(seg.categories.reshape(-1)) <= set(classifier.config.categories)
     # the converse of a segment pair's label is the label of the converse pair
     assert (labels == FATHER).sum() == (labels == CHILD).sum()
 
@@ -219,8 +233,49 @@ def test_trees_for_other_rows_are_refused(tmp_path, trained):
     old = tmp_path / "old.pt"
     save_checkpoint(old, Checkpoint(ckpt.kind, dict(ckpt.config, row_dim=42), ckpt.state_dict,
                                     ckpt.metadata), half=False)
-    with pytest.raises(CheckpointError, match=f"{old}: config: row_dim: expected trees on {ROW_DIM}"):
+    width = row_width(ckpt.config["categories"])
+    with pytest.raises(CheckpointError, match=f"{old}: config: row_dim: expected trees on {width}"):
         load_relation_trees(old)
+    # fewer categories than the trees were fitted with: their columns would not line up
+    fewer = tmp_path / "fewer.pt"
+    save_checkpoint(fewer, Checkpoint(ckpt.kind, dict(ckpt.config, categories=ckpt.config["categories"][:-1]),
+                                      ckpt.state_dict, ckpt.metadata), half=False)
+    with pytest.raises(CheckpointError, match=f"{fewer}: config: row_dim"):
+        load_relation_trees(fewer)
+    bad = tmp_path / "bad.pt"
+    save_checkpoint(bad, Checkpoint(ckpt.kind, dict(ckpt.config, categories="box"), ckpt.state_dict,
+                                    ckpt.metadata), half=False)
+    with pytest.raises(CheckpointError, match=f"{bad}: config: categories: expected a list"):
+        load_relation_trees(bad)
+
+
+def test_geometry_only_trees_still_load(tmp_path, trained):
+    """``--no-categories`` (and checkpoints from before the categories): rows of geometry."""
+    from app.cli import main
+    from models.loading import load_relation_trees
+
+    data, _ = trained
+    out = tmp_path / "geometry.pt"
+    assert main(["train", "relations", "--arch", "trees", "--data", str(data), "--out", str(out),
+                 "--objects", "none", "--trees", "5", "--leaves", "7", "--no-categories"]) == 0
+    trees, config, _ = load_relation_trees(out)
+    assert trees.vocabulary == () and config["row_dim"] == ROW_DIM
+
+
+def test_categories_end_each_row_one_hot():
+    table = np.zeros((3, 3, DEPTH_GEOMETRY_DIM), np.float32)
+    boxes = np.array([[0, 0, 10, 10], [5, 5, 20, 20], [30, 30, 40, 40]], float)
+    vocabulary = ("ball", "box", "tray")
+    np.testing.assert_array_equal(category_onehot(["tray", "mug"], vocabulary),
+                                  [[0, 0, 1], [0, 0, 0]])  # an unknown category: all zeros
+    rows, pairs = pair_rows(table, boxes, (480, 640), np.array([[0, 1], [2, 0]]),
+                            ["box", "tray", "ball"], vocabulary)
+    assert rows.shape == (2, ROW_DIM + 6)
+    np.testing.assert_array_equal(rows[:, ROW_DIM:], [[0, 1, 0, 0, 0, 1], [1, 0, 0, 0, 1, 0]])
+    plain, _ = pair_rows(table, boxes, (480, 640), np.array([[0, 1], [2, 0]]))
+    np.testing.assert_array_equal(rows[:, :ROW_DIM], plain)
+    unknown, _ = pair_rows(table, boxes, (480, 640), np.array([[0, 1]]), None, vocabulary)
+    assert unknown.shape == (1, ROW_DIM + 6) and not unknown[:, ROW_DIM:].any()
 
 
 def test_pair_evidence_of_a_prediction_on_labelled_boxes():
@@ -239,6 +294,10 @@ def test_pair_evidence_of_a_prediction_on_labelled_boxes():
         bx = pred.boxes[k]
         assert x1 <= bx[0] and y1 <= bx[1] and x2 >= bx[2] and y2 >= bx[3]
     assert ev.lines[-1] == "points from the objects' masks"
+    read = pair_evidence(scene, pred, 0, 1, ("a", "b"), instances, read_categories=True)
+    assert read.lines[:-1] == ev.lines
+    assert read.lines[-1] == (f"categories read: a as {labels.objects[0].category}, "
+                              f"b as {labels.objects[1].category}")
     assert relation_phrase(CHILD, "cup", "book") == "cup rests on book"
     assert relation_phrase(FATHER, "book", "cup") == "cup rests on book"
     with pytest.raises(ValueError, match="two different objects"):

@@ -11,7 +11,9 @@ A pair's row: the descriptor of (s, o), that of (o, s), and the boxes' layout (l
 height ratios, centre offsets and bottom / top edge offsets over the image size, IoU, the
 intersection over each box's area, the number of objects), and each object's context among the
 others: how close its underside comes to a third object, and how many objects its underside
-touches (does something else hold it up?).
+touches (does something else hold it up?). Trees fitted with a category vocabulary also read
+each object's category, one-hot (a tray holds things up, a ball rarely does): the labelled
+category for ground-truth boxes, the classifier's for detected objects.
 """
 from __future__ import annotations
 
@@ -26,7 +28,7 @@ from ..metrics import iou
 
 LAYOUT_DIM = 10
 CONTEXT_DIM = 4
-ROW_DIM = 2 * DEPTH_GEOMETRY_DIM + LAYOUT_DIM + CONTEXT_DIM
+ROW_DIM = 2 * DEPTH_GEOMETRY_DIM + LAYOUT_DIM + CONTEXT_DIM  # without the categories
 _UNDERSIDE = 14  # descriptor column: closest distance from s's lowest quarter to o (dm)
 _TOUCH_DM = 0.05  # an underside this close (5 mm) to an object touches it
 # column of the probability table ([FATHER, CHILD, NOREL], as the other heads) of each label
@@ -71,10 +73,36 @@ def object_context(descriptors: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     return np.stack([closest_other(s, o), closest_other(o, s), touches[s], touches[o]], axis=1)
 
 
+def row_width(vocabulary: tuple[str, ...] | list[str] = ()) -> int:
+    """Values per row: the geometry, then one-hot categories of s and of o."""
+    return ROW_DIM + 2 * len(vocabulary)
+
+
+def category_onehot(categories: list[str], vocabulary: tuple[str, ...] | list[str]) -> np.ndarray:
+    """(n, len(vocabulary)) one-hot rows; a category outside the vocabulary is all zeros."""
+    index = {name: k for k, name in enumerate(vocabulary)}
+    out = np.zeros((len(categories), len(vocabulary)))
+    for row, name in enumerate(categories):
+        if name in index:
+            out[row, index[name]] = 1.0
+    return out
+
+
+def category_columns(pair_categories: np.ndarray, vocabulary: tuple[str, ...] | list[str]
+                     ) -> np.ndarray:
+    """(k, 2 len(vocabulary)): the one-hot categories of s, then of o, of k pairs' (k, 2)
+    category names — the last columns of a row."""
+    names = np.asarray(pair_categories, dtype=object).reshape(-1, 2)
+    return np.concatenate([category_onehot(list(names[:, 0]), vocabulary),
+                           category_onehot(list(names[:, 1]), vocabulary)], axis=1)
+
+
 def pair_rows(descriptors: np.ndarray, boxes: np.ndarray, image_size: tuple[int, int],
-              pairs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The trees' input rows (k, ROW_DIM) of ``pairs`` (k, 2; default every ordered pair) from
-    the (n, n, DEPTH_GEOMETRY_DIM) descriptor table, and the pairs."""
+              pairs: np.ndarray | None = None, categories: list[str] | None = None,
+              vocabulary: tuple[str, ...] | list[str] = ()) -> tuple[np.ndarray, np.ndarray]:
+    """The trees' input rows (k, row_width(vocabulary)) of ``pairs`` (k, 2; default every
+    ordered pair) from the (n, n, DEPTH_GEOMETRY_DIM) descriptor table, and the pairs; with a
+    ``vocabulary``, the objects' ``categories`` (None: unknown, all zeros) end each row."""
     n = len(descriptors)
     if pairs is None:
         ii, jj = np.nonzero(~np.eye(n, dtype=bool))
@@ -82,8 +110,11 @@ def pair_rows(descriptors: np.ndarray, boxes: np.ndarray, image_size: tuple[int,
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     s, o = pairs[:, 0], pairs[:, 1]
     layout = box_layout(boxes, image_size)
-    rows = np.concatenate([descriptors[s, o], descriptors[o, s], layout[s, o],
-                           object_context(descriptors, pairs)], axis=1)
+    parts = [descriptors[s, o], descriptors[o, s], layout[s, o], object_context(descriptors, pairs)]
+    if len(vocabulary):
+        names = np.asarray(list(categories) if categories is not None else [""] * n, dtype=object)
+        parts.append(category_columns(names[pairs], vocabulary))
+    rows = np.concatenate(parts, axis=1)
     return rows.astype(np.float64), pairs
 
 
@@ -128,6 +159,10 @@ class TreeEnsemble:
         """(k, classes) raw scores. Every (row, tree) walk advances one level per step, and
         only the walks that have not reached a leaf are carried to the next step."""
         rows = np.asarray(rows, dtype=np.float64)
+        read = int(self.feature[~self.leaf].max()) + 1 if (~self.leaf).any() else 0
+        if rows.ndim != 2 or rows.shape[1] < read:
+            raise ValueError(f"trees: rows of {rows.shape[-1] if rows.ndim else 0} values, "
+                             f"the trees read {read}")
         k, n_trees = len(rows), len(self.roots)
         feature, threshold, left, right, leaf = (  # locals: the loop below is the hot path
             self.feature, self.threshold, self.left, self.right, self.leaf)
@@ -220,19 +255,22 @@ def near_pairs(descriptors: np.ndarray, near_dm: float | None) -> np.ndarray:
 
 @dataclass
 class TreeRelations:
-    """The trees as a relation stage: descriptor table and boxes in, (n, n, 3) pair
-    probabilities out; pairs the near filter drops are no relation."""
+    """The trees as a relation stage: descriptor table, boxes (and categories, when the trees
+    read them) in, (n, n, 3) pair probabilities out; pairs the near filter drops are no
+    relation."""
 
     trees: TreeEnsemble
     near_dm: float | None
+    vocabulary: tuple[str, ...] = ()  # the categories the trees read; () = none
 
     def scene_probabilities(self, descriptors: np.ndarray, boxes: np.ndarray,
-                            image_size: tuple[int, int]) -> np.ndarray:
+                            image_size: tuple[int, int], categories: list[str] | None = None
+                            ) -> np.ndarray:
         n = len(descriptors)
         probs = np.zeros((n, n, 3))
         probs[..., _COLUMN[NOREL]] = 1.0
         rows, pairs = pair_rows(descriptors, boxes, image_size,
-                                near_pairs(descriptors, self.near_dm))
+                                near_pairs(descriptors, self.near_dm), categories, self.vocabulary)
         if len(rows):
             probs[pairs[:, 0], pairs[:, 1]] = self.trees.pair_probabilities(rows)
         return probs
