@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # Rebuilds the bundled checkpoints in models/checkpoints/ and their evaluation JSON from nothing:
 # generate the data, train the detector, the segments' merge step, the crop classifier and the
-# three relation heads and the relation trees, evaluate on held-out test-split objects. Takes about 3.5 hours on a
-# 2-core CPU. Usage: bash scripts/train_bundled.sh [WORK]
+# three relation heads and the relation trees, evaluate on held-out test-split objects. About
+# 3.2 hours on a 2-core CPU, summing the parts' times as measured (data about 30 min, detector 52,
+# classifier 71 beside other jobs, heads 16, trees 8, evaluations about 15); never timed end to
+# end in one run. Data folders that exist are kept, so a rerun after a stop resumes at the
+# first model. Usage: bash scripts/train_bundled.sh [WORK]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-data}
@@ -32,11 +35,12 @@ mkdir -p "$work" "$ck/eval"
 $sl train detector --data "$work/train" --out "$ck/detector.pt" --input rgbd --epochs 7 --seed 0 --threads 1
 # The depth segments' learned merge step (1 min): which touching pieces are one object
 $sl train merge --data "$work/train" --out "$ck/merge.pt" --epochs 60 --seed 0 --threads 1
-# The object model: depth segments + crop classifier, on the weighted and the balanced scenes,
-# cut as the pipeline cuts them (learned merge, pieces joined across occluders; 35 min with one
-# thread beside another job).
-$sl train classifier --data "$work/train" "$work/train_balanced" --out "$ck/classifier.pt" \
-  --epochs 30 --seed 0 --threads 1 --balance 0.5 --jitter 0.1 --merge "$ck/merge.pt"
+# The object model: depth segments + crop classifier, on the weighted, the balanced and the
+# second weighted scenes, cut as the pipeline cuts them (learned merge, pieces joined across
+# occluders; 71 min with one thread beside other jobs).
+$sl train classifier --data "$work/train" "$work/train_balanced" "$work/train_more" \
+  --out "$ck/classifier.pt" --epochs 30 --seed 0 --threads 1 --balance 0.5 --jitter 0.1 \
+  --merge "$ck/merge.pt"
 # the three heads on features pooled once (writes $ck/vmrn.pt, gvmrn.pt, gsaged.pt), on 2–5 and
 # 6–12 object scenes; only pairs closer than 10 cm are scored; online examples are the box
 # detector's matched detections (box pixels: better on val than the segments with their masks)
