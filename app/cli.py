@@ -146,10 +146,6 @@ def _train_trees(args: argparse.Namespace) -> int:
     from models.loading import bundled
     from models.train_trees import TreeConfig, train_relation_trees
 
-    if args.threads:
-        import torch
-
-        torch.set_num_threads(args.threads)
     if args.objects == "detector":
         print("stacklens train relations --arch trees: --objects: the trees learn from masks: "
               "a crop classifier checkpoint, 'bundled' or 'none' (labelled objects only)",

@@ -148,8 +148,7 @@ def _build_trees(ckpt, path: Path | str) -> tuple[TreeRelations, dict, dict]:
         if not isinstance(vocabulary, list) or not all(isinstance(c, str) for c in vocabulary):
             raise ValueError("config: categories: expected a list of category names")
         width = row_width(vocabulary)
-        if ckpt.config.get("row_dim") != width or (len(trees.feature) and
-                                                   int(trees.feature.max()) >= width):
+        if ckpt.config.get("row_dim") != width or trees.values_read > width:
             raise ValueError(f"config: row_dim: expected trees on {width}-value rows "
                              f"(this StackLens, {len(vocabulary)} categories), "
                              f"got {ckpt.config.get('row_dim')!r}")

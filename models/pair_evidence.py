@@ -11,6 +11,7 @@ import numpy as np
 from annotator import CHILD, FATHER, NOREL, Scene
 
 from .depth_geometry import CLOSEST, depth_geometry_table
+from .gradcam import union_of
 from .pipeline import Prediction
 
 _CM = 10.0  # descriptor decimetres → centimetres
@@ -66,9 +67,7 @@ def pair_evidence(scene: Scene, prediction: Prediction, i: int, j: int,
     if gt_instances is None and prediction.instance_image is not None:
         ids, image = list(prediction.object_ids), prediction.instance_image
     table = depth_geometry_table(scene, boxes, ids, [(i, j), (j, i)], instance_image=image)
-    b = np.asarray(boxes, dtype=np.float64)
-    union = (int(min(b[i, 0], b[j, 0])), int(min(b[i, 1], b[j, 1])),
-             int(np.ceil(max(b[i, 2], b[j, 2]))), int(np.ceil(max(b[i, 3], b[j, 3]))))
+    union = union_of(boxes[i], boxes[j], (scene.camera.height, scene.camera.width))
     probs = prediction.pair_probs[i, j]  # over [FATHER, CHILD, NOREL]
     k = int(np.argmax(probs))
     lines = describe_pair(table[i, j], table[j, i], *names)

@@ -26,7 +26,7 @@ from .instances import instance_image, instances_from_maps, mask_box
 from .loading import (BUNDLED_RELATIONS, DEFAULT_RELATIONS, bundled, bundled_object_model,
                       load_detector, load_named_merge_net, load_object_model,
                       load_relation_stage, training_detector)
-from .relation_tree import combine_converse, probabilities_to_graph
+from .relation_tree import combine_converse, no_relation_probabilities, probabilities_to_graph
 from .relations import pair_probabilities
 from .relations.trees import TreeRelations
 from .segmenter import Segmenter, height_above_table, segment
@@ -283,11 +283,8 @@ class Pipeline:
         """Pair probabilities from the 3D descriptors and the boxes; ``masks``: the objects'
         mask image (predicted, or the scene's own for labelled boxes, read once per
         prediction), None for box pixels."""
-        n = len(objects.boxes)
-        if n < 2:
-            probs = np.zeros((n, n, 3))
-            probs[..., 2] = 1
-            return probs
+        if len(objects.boxes) < 2:
+            return no_relation_probabilities(len(objects.boxes))
         table = depth_geometry_table(scene, objects.boxes, objects.instance_ids, depth_m=depth,
                                      instance_image=masks)
         return self.trees.scene_probabilities(table, objects.boxes,
@@ -301,9 +298,7 @@ class Pipeline:
         boxes = objects.boxes
         n = len(boxes)
         if n < 2:
-            probs = np.zeros((n, n, 3))
-            probs[..., 2] = 1
-            return probs
+            return no_relation_probabilities(n)
         b = torch.as_tensor(boxes * scale, dtype=torch.float32)
         tables = None
         if self.relation_config.depth_geometry:

@@ -13,6 +13,13 @@ from annotator.relation_graph import break_cycles
 _F, _C, _N = FATHER - 1, CHILD - 1, NOREL - 1
 
 
+def no_relation_probabilities(n: int) -> np.ndarray:
+    """(n, n, 3) probabilities saying "no relation" for every ordered pair."""
+    probs = np.zeros((n, n, 3))
+    probs[..., _N] = 1.0
+    return probs
+
+
 def combine_converse(probs: np.ndarray) -> np.ndarray:
     """Average each ordered pair's probabilities with its converse, as VMRN does:
     P(i FATHER j) = ½ (p[i, j, FATHER] + p[j, i, CHILD]), and so on. Result is consistent:

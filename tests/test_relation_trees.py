@@ -116,7 +116,8 @@ def test_trees_learn_the_scenes_they_were_fitted_on(trained):
     trees, config, meta = load_relation_trees(out)
     assert config["arch"] == "trees" and config["max_iter"] == 40 and trees.near_dm == 1.0
     # the trees read the categories of the training labels, one-hot after the geometry
-    sample_categories = {o.category for k in Store(data).keys() for o in Store(data).load(k)[1].objects}
+    store = Store(data)
+    sample_categories = {o.category for k in store.keys() for o in store.load(k)[1].objects}
     assert trees.vocabulary == tuple(sorted(sample_categories))
     assert config["row_dim"] == row_width(trees.vocabulary) == ROW_DIM + 2 * len(sample_categories)
     assert meta["rows_from"] == "labelled objects" and meta["n_scenes"] == 12

@@ -18,6 +18,7 @@ category for ground-truth boxes, the classifier's for detected objects.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -25,6 +26,7 @@ from annotator import CHILD, FATHER, NOREL
 
 from ..depth_geometry import CLOSEST, DEPTH_GEOMETRY_DIM
 from ..metrics import iou
+from ..relation_tree import no_relation_probabilities
 
 LAYOUT_DIM = 10
 CONTEXT_DIM = 4
@@ -155,14 +157,19 @@ class TreeEnsemble:
         if not set(int(v) for v in self.labels) <= set(_COLUMN):
             raise ValueError(f"trees: class labels must be pair labels {sorted(_COLUMN)}")
 
+    @cached_property
+    def values_read(self) -> int:
+        """How many values of a row the splits read (1 + the highest feature they split on)."""
+        inner = ~self.leaf
+        return int(self.feature[inner].max()) + 1 if inner.any() else 0
+
     def raw_scores(self, rows: np.ndarray) -> np.ndarray:
         """(k, classes) raw scores. Every (row, tree) walk advances one level per step, and
         only the walks that have not reached a leaf are carried to the next step."""
         rows = np.asarray(rows, dtype=np.float64)
-        read = int(self.feature[~self.leaf].max()) + 1 if (~self.leaf).any() else 0
-        if rows.ndim != 2 or rows.shape[1] < read:
+        if rows.ndim != 2 or rows.shape[1] < self.values_read:
             raise ValueError(f"trees: rows of {rows.shape[-1] if rows.ndim else 0} values, "
-                             f"the trees read {read}")
+                             f"the trees read {self.values_read}")
         k, n_trees = len(rows), len(self.roots)
         feature, threshold, left, right, leaf = (  # locals: the loop below is the hot path
             self.feature, self.threshold, self.left, self.right, self.leaf)
@@ -266,9 +273,7 @@ class TreeRelations:
     def scene_probabilities(self, descriptors: np.ndarray, boxes: np.ndarray,
                             image_size: tuple[int, int], categories: list[str] | None = None
                             ) -> np.ndarray:
-        n = len(descriptors)
-        probs = np.zeros((n, n, 3))
-        probs[..., _COLUMN[NOREL]] = 1.0
+        probs = no_relation_probabilities(len(descriptors))
         rows, pairs = pair_rows(descriptors, boxes, image_size,
                                 near_pairs(descriptors, self.near_dm), categories, self.vocabulary)
         if len(rows):
