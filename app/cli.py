@@ -194,17 +194,24 @@ def _train_grasps(args: argparse.Namespace) -> int:
     return 0
 
 
+def _grasp_predictor(args: argparse.Namespace):
+    """The grasp network of ``eval grasps`` with its post-processing options."""
+    from models.grasp_maps import PostprocessConfig
+    from models.grasp_predict import GraspPredictor
+
+    jaw = {} if args.jaw == "hand" else {"jaw_m": None}
+    post = PostprocessConfig(blur_angle_vectors=args.angle_blur == "vectors")
+    return GraspPredictor.load(args.model or "grconvnet", views=args.views, post=post, **jaw)
+
+
 def _eval_grasps(args: argparse.Namespace) -> int:
     from annotator import Store
     from models.grasp_eval import evaluate_grasps
-    from models.grasp_predict import GraspPredictor
 
     if args.sim:
         return _eval_grasps_sim(args)
-    jaw = {} if args.jaw == "hand" else {"jaw_m": None}
-    metrics = evaluate_grasps(Store(args.data[0]),
-                              GraspPredictor.load(args.model or "grconvnet", **jaw), limit=args.limit)
-    metrics["jaw"] = args.jaw
+    metrics = evaluate_grasps(Store(args.data[0]), _grasp_predictor(args), limit=args.limit)
+    metrics["jaw"], metrics["angle_blur"] = args.jaw, args.angle_blur
     fmt = lambda v: "—" if v is None else f"{100 * v:.1f} %"  # noqa: E731
     print(f"{metrics['arch']}: top-1 accuracy per image {fmt(metrics['accuracy_image'])}, "
           f"per object {fmt(metrics['accuracy_object'])} ({metrics['n']} images, "
@@ -219,12 +226,10 @@ def _eval_grasps(args: argparse.Namespace) -> int:
 
 def _eval_grasps_sim(args: argparse.Namespace) -> int:
     from annotator import Store
-    from models.grasp_predict import GraspPredictor
 
     from .grasp_sim_eval import simulate_top1
 
-    metrics = simulate_top1(Store(args.data[0]), GraspPredictor.load(args.model or "grconvnet"),
-                            limit=args.limit)
+    metrics = simulate_top1(Store(args.data[0]), _grasp_predictor(args), limit=args.limit)
     pct = lambda v: "—" if v is None else f"{100 * v:.1f} %"  # noqa: E731
     print(f"{metrics['arch']}: simulated top-1 grasp success {pct(metrics['sim_success'])} "
           f"({metrics['successes']}/{metrics['n']} objects in {metrics['n_scenes']} scenes; "
@@ -361,6 +366,16 @@ def _cmd_bench_sequence(args: argparse.Namespace) -> int:
         write_json_atomic(args.json, result)
         print(f"wrote {args.json}")
     return 0
+
+
+def _grasp_views(text: str) -> int:
+    from models.grasp_input import TEST_TIME_VIEWS
+
+    views = int(text) if text.strip().isdigit() else 0
+    if not 1 <= views <= len(TEST_TIME_VIEWS):
+        raise argparse.ArgumentTypeError(f"expected a whole number from 1 to "
+                                         f"{len(TEST_TIME_VIEWS)}, got {text!r}")
+    return views
 
 
 def _model_options(p: argparse.ArgumentParser) -> None:
@@ -595,6 +610,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="grasps: a predicted rectangle's jaw size is the Panda's pad width at its "
                         "depth, as the simulated labels draw it (default), or the reference "
                         "post-processing's opening / 2")
+    p.add_argument("--views", type=_grasp_views, default=None, metavar="N",
+                   help="grasps: average the network's maps over N turned and mirrored copies of "
+                        "its input, 1 to 8 (default: the network's own, GR-ConvNet 4, GG-CNN 2; "
+                        "1 = the input alone, the reference)")
+    p.add_argument("--angle-blur", choices=("vectors", "reference"), default="vectors",
+                   help="grasps: blur cos 2θ and sin 2θ before taking the angle (default), or "
+                        "the angle itself as the reference post-processing does")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("predict", help="predict objects, relations and the grasp order of a scene")

@@ -141,7 +141,8 @@ def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = N
     finally:
         p.disconnect(physicsClientId=client)
     labelled = labelled_scenes > 0
-    return {"arch": predictor.config.arch, "sim_success": _share(raw.successes, n),
+    return {"arch": predictor.config.arch, "views": predictor.views,
+            "sim_success": _share(raw.successes, n),
             "sim_success_fitted": _share(fitted.successes, n),
             "n": n, "n_scenes": n_scenes, "successes": raw.successes,
             "successes_fitted": fitted.successes,

@@ -49,4 +49,4 @@ def evaluate_grasps(store: Store, predictor: GraspPredictor, limit: int | None =
             "accuracy_object": object_hits / n_objects if n_objects else None,
             "n": n_images, "n_objects": n_objects,
             "ms_per_image": total_ms / n_images if n_images else None,
-            "arch": predictor.config.arch}
+            "arch": predictor.config.arch, "views": predictor.views}

@@ -123,3 +123,38 @@ def augment(x: np.ndarray, target: np.ndarray, k: int, flip: bool) -> tuple[np.n
         t[1][inside] = -t[1][inside]
         t[2][inside] = -t[2][inside]
     return x, t
+
+
+def unaugment_output(output: np.ndarray, k: int, flip: bool) -> np.ndarray:
+    """The inverse of :func:`augment` for a network's output maps (4, S, S): turn back by
+    ``k`` quarter turns, then undo the mirror. Unlike a target, a prediction has an angle on
+    every pixel, so the angle maps change everywhere: a quarter turn negates cos 2θ and sin 2θ,
+    a mirror negates sin 2θ."""
+    out = np.rot90(output, -k, axes=(1, 2)) if k % 4 else output
+    if flip:
+        out = out[..., ::-1]
+    out = np.ascontiguousarray(out).copy()
+    if k % 2:
+        out[1:3] = -out[1:3]
+    if flip:
+        out[2] = -out[2]
+    return out
+
+
+# test-time views, as (quarter turns, mirror): the first n of them are used for n views
+TEST_TIME_VIEWS: tuple[tuple[int, bool], ...] = (
+    (0, False), (0, True), (1, False), (1, True), (2, False), (2, True), (3, False), (3, True))
+
+
+def averaged_output(run, x: np.ndarray, views: int = 1) -> np.ndarray:
+    """The mean of ``run`` (input (C, S, S) → output (4, S, S)) over the first ``views`` of
+    :data:`TEST_TIME_VIEWS`, each output turned back into the input's frame. Averaging cos 2θ
+    and sin 2θ (not θ) keeps the angle's wrap-around right."""
+    if not 1 <= views <= len(TEST_TIME_VIEWS):
+        raise ValueError(f"views must be 1 to {len(TEST_TIME_VIEWS)}, got {views}")
+    dummy = np.zeros((4,) + x.shape[1:], np.float32)
+    total = np.zeros_like(dummy, dtype=np.float64)
+    for k, flip in TEST_TIME_VIEWS[:views]:
+        xv, _ = augment(x, dummy, k, flip)
+        total += unaugment_output(np.asarray(run(xv), dtype=np.float64), k, flip)
+    return (total / views).astype(np.float32)

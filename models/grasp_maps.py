@@ -21,8 +21,13 @@ MAX_WIDTH_PX = 150.0  # GG-CNN's width normalisation: clip(0, 150) / 150
 
 @dataclass(frozen=True)
 class PostprocessConfig:
-    """Reference post-processing: blur, then ``peak_local_max`` on the quality map."""
+    """Reference post-processing: blur, then ``peak_local_max`` on the quality map.
 
+    ``blur_angle_vectors``: blur cos 2θ and sin 2θ and take the angle after (default), not the
+    angle itself as the references do — θ wraps at ±90°, so blurring θ turns a peak whose
+    neighbours read +89° and −89° into 0°. Chosen on the val split (twelfth session)."""
+
+    blur_angle_vectors: bool = True
     quality_sigma: float = 2.0
     angle_sigma: float = 2.0
     width_sigma: float = 1.0
@@ -72,9 +77,13 @@ def postprocess(output: np.ndarray, config: PostprocessConfig = PostprocessConfi
                 max_width: float = MAX_WIDTH_PX) -> GraspMaps:
     """Network output (4, H, W) → blurred quality, angle and width maps."""
     q, cos2, sin2, w = np.asarray(output, dtype=np.float64)
-    angle = np.arctan2(sin2, cos2) / 2.0
+    if config.blur_angle_vectors:
+        blur = lambda a: gaussian_filter(a, config.angle_sigma, mode="nearest")  # noqa: E731
+        angle = np.arctan2(blur(sin2), blur(cos2)) / 2.0
+    else:
+        angle = gaussian_filter(np.arctan2(sin2, cos2) / 2.0, config.angle_sigma, mode="nearest")
     return GraspMaps(quality=gaussian_filter(q, config.quality_sigma, mode="nearest"),
-                     angle=gaussian_filter(angle, config.angle_sigma, mode="nearest"),
+                     angle=angle,
                      width=gaussian_filter(w * max_width, config.width_sigma, mode="nearest"))
 
 

@@ -18,7 +18,7 @@ import torch
 from annotator import Camera, Grasp
 
 from .checkpoint import CheckpointError, load_checkpoint, load_state_strict
-from .grasp_input import CropWindow, network_input, scene_crop
+from .grasp_input import CropWindow, averaged_output, network_input, scene_crop
 from .grasp_maps import GraspMaps, PostprocessConfig, detect_grasps, grasp_at, postprocess
 from .grasp_nets import ARCHS, GraspNetConfig, build_grasp_net
 from .grasp_pose import GraspLiftError, GripperPose, jaw_pixels, lift_grasp
@@ -26,6 +26,10 @@ from .hand_fit import TABLE_TOLERANCE_M, HandFit, HandGeometry, fit_grasp
 from .loading import CHECKPOINT_DIR
 
 GRASPS_PER_OBJECT = 3
+# test-time views per network (see averaged_output), chosen on the val split's 300 scenes of
+# data/grasps/val_more (twelfth session, model card): GR-ConvNet gains with quarter turns,
+# GG-CNN only with the mirror
+DEFAULT_VIEWS = {"grconvnet": 4, "ggcnn": 2}
 PANDA_JAW_M = HandGeometry.pad_width_m  # the finger pads' extent across the closing axis
 FIT_STRIDE = 2  # depth pixels sampled for the hand fit (every second row and column)
 
@@ -102,24 +106,33 @@ class GraspPredictor:
 
     def __init__(self, model: torch.nn.Module, config: GraspNetConfig,
                  post: PostprocessConfig = PostprocessConfig(), approach: str = "table",
-                 jaw_m: float | None = PANDA_JAW_M) -> None:
+                 jaw_m: float | None = PANDA_JAW_M, views: int = 1) -> None:
         """``jaw_m``: each rectangle's jaw size is the hand's pad width in metres at the
         grasp's depth, as the simulated labels draw it; None keeps the reference's
-        opening / 2."""
+        opening / 2. ``views``: the network's maps are averaged over this many turned and
+        mirrored copies of its input (1: the input alone; :func:`averaged_output`)."""
         self.model, self.config, self.post, self.approach = model.eval(), config, post, approach
         self.jaw_m = jaw_m
+        self.views = views
 
     @classmethod
     def load(cls, path: Path | str = "grconvnet", **kwargs) -> "GraspPredictor":
+        """The checkpoint ``path`` (or a bundled name) with its network's default test-time
+        views (:data:`DEFAULT_VIEWS`) unless ``views`` is given."""
         model, config, _ = load_grasp_net(path)
+        if kwargs.get("views") is None:
+            kwargs["views"] = DEFAULT_VIEWS.get(config.arch, 1)
         return cls(model, config, **kwargs)
 
     @torch.no_grad()
     def maps(self, rgb: np.ndarray | None, depth_m: np.ndarray, camera: Camera,
              window: CropWindow) -> GraspMaps:
         x = network_input(rgb, depth_m, camera, window, self.config.input)
-        out = self.model(torch.from_numpy(x)[None])[0].numpy()
+        out = averaged_output(self._run, x, self.views)
         return postprocess(out, self.post, self.config.max_width_px)
+
+    def _run(self, x: np.ndarray) -> np.ndarray:
+        return self.model(torch.from_numpy(x)[None])[0].numpy()
 
     def predict(self, rgb: np.ndarray | None, depth_m: np.ndarray, camera: Camera,
                 boxes: np.ndarray, object_ids: list[int], instances: np.ndarray | None = None,

@@ -3,8 +3,10 @@ import numpy as np
 import pytest
 
 from annotator import Grasp
-from models.grasp_input import CropWindow, augment, height_map, network_input, scene_crop
-from models.grasp_maps import detect_grasps, grasp_targets, peak_local_max, postprocess
+from models.grasp_input import (TEST_TIME_VIEWS, CropWindow, augment, averaged_output, height_map,
+                                network_input, scene_crop, unaugment_output)
+from models.grasp_maps import (PostprocessConfig, detect_grasps, grasp_targets, peak_local_max,
+                               postprocess)
 from models.grasp_metrics import angle_difference_deg, grasp_matches, matches_any, rectangle_iou
 from models.grasp_pose import GraspLiftError, jaw_pixels, lift_grasp, project_pose, robust_depth
 from tests.scene_factory import default_camera
@@ -110,6 +112,52 @@ def test_augmentation_moves_angles_with_the_image(k, flip):
     assert inside.sum() > 0.8 * expected[0].sum()
     assert np.allclose(ta[1:3][:, inside], expected[1:3][:, inside], atol=1e-5)
     assert (ta[1][ta[0] == 0] == 1).all()
+
+
+def test_angle_blur_keeps_a_grasp_at_the_wrap_around():
+    # a vertical grasp: the net reads +89° on the left half, −89° on the right (the same grasp)
+    out = np.zeros((4, 21, 21))
+    out[0] = 1.0
+    theta = np.where(np.arange(21)[None, :] < 10, 89.0, -89.0) * np.ones((21, 1))
+    out[1], out[2] = np.cos(np.deg2rad(2 * theta)), np.sin(np.deg2rad(2 * theta))
+    vectors = postprocess(out)
+    reference = postprocess(out, PostprocessConfig(blur_angle_vectors=False))
+    assert angle_difference_deg(np.rad2deg(vectors.angle[10, 10]), 90.0) < 2.0
+    assert angle_difference_deg(np.rad2deg(reference.angle[10, 10]), 90.0) > 60.0
+
+
+def _orientation_net(x: np.ndarray) -> np.ndarray:
+    """A stand-in network that turns with its input by construction: quality = the input,
+    angle = the local gradient orientation (structure tensor), width = the input's mean."""
+    from scipy.ndimage import gaussian_filter
+
+    gy, gx = np.gradient(x[0].astype(np.float64))
+    jxx, jyy, jxy = (gaussian_filter(a, 2.0, mode="nearest") for a in (gx * gx, gy * gy, gx * gy))
+    two_phi = np.arctan2(2 * jxy, jxx - jyy)
+    return np.stack([x[0], np.cos(two_phi), np.sin(two_phi), np.full_like(x[0], x.mean())])
+
+
+@pytest.mark.parametrize("k,flip", [(0, True), (1, False), (2, True), (3, False)])
+def test_unaugment_undoes_a_turned_prediction_everywhere(k, flip):
+    x = np.random.default_rng(k).random((1, 32, 32)).astype(np.float32)
+    xa, _ = augment(x, np.zeros((4, 32, 32), np.float32), k, flip)
+    back = unaugment_output(_orientation_net(xa), k, flip)
+    assert np.allclose(back, _orientation_net(x), atol=1e-6)
+
+
+def test_test_time_views_of_a_turning_net_agree_with_the_plain_output():
+    rng = np.random.default_rng(0)
+    x = np.zeros((1, 48, 48), np.float32)
+    x[0, 10:20, 5:40] = 1.0  # a bar: its gradients give a clear orientation
+    x[0] += 0.05 * rng.random((48, 48)).astype(np.float32)
+    plain = _orientation_net(x)
+    for views in (1, 2, 4, len(TEST_TIME_VIEWS)):
+        assert np.allclose(averaged_output(_orientation_net, x, views), plain, atol=1e-5)
+    # a net that ignores its input's turn does not survive the views: the check can fail
+    fixed_angle = lambda v: np.stack([v[0], np.ones_like(v[0]), np.zeros_like(v[0]), v[0]])  # noqa: E731
+    assert not np.allclose(averaged_output(fixed_angle, x, 4)[1], 1.0)
+    with pytest.raises(ValueError, match="views must be 1 to 8"):
+        averaged_output(_orientation_net, x, 0)
 
 
 # -- crops and inputs -----------------------------------------------------------------------

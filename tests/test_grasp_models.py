@@ -217,3 +217,22 @@ def test_cli_predict_returns_grasps_per_object(box_scene, tmp_path, capsys):
     assert all("hand_fit" in gs[0] for gs in pred["grasps"].values() if gs and gs[0]["pose"])
     text = capsys.readouterr().out
     assert "grasp " in text and ("fitted to the hand" in text or "the hand does not fit" in text)
+
+
+def test_bundled_nets_load_with_their_test_time_views(box_scene):
+    from models.grasp_predict import DEFAULT_VIEWS
+
+    assert GraspPredictor.load("grconvnet").views == DEFAULT_VIEWS["grconvnet"] == 4
+    assert GraspPredictor.load("ggcnn").views == DEFAULT_VIEWS["ggcnn"] == 2
+    assert GraspPredictor.load("ggcnn", views=1).views == 1
+    # the views average the maps: same shapes, a grasp for every object, other values
+    scene = load_scene(box_scene)
+    labels = load_labels(box_scene, scene.camera)
+    boxes = np.array([o.bbox for o in labels.objects], float)
+    plain, turned = _untrained(), _untrained()
+    turned.views = 8
+    args = (scene.rgb(), scene.depth_m(), scene.camera, boxes, labels.object_ids)
+    a, b = plain.predict(*args, lift=False), turned.predict(*args, lift=False)
+    assert a.maps.quality.shape == b.maps.quality.shape
+    assert all(b.per_object[oid] for oid in labels.object_ids)
+    assert not np.allclose(a.maps.quality, b.maps.quality)
