@@ -73,7 +73,7 @@ def _command_line() -> str:
 def _cmd_train(args: argparse.Namespace) -> int:
     import torch
 
-    if args.what not in ("relations", "shape", "areas", "classifier", "merge"):
+    if args.what not in ("relations", "shape", "areas", "classifier", "merge", "grasps"):
         if len(args.data) > 1:
             print(f"stacklens train {args.what}: --data takes one folder", file=sys.stderr)
             return 2
@@ -185,7 +185,8 @@ def _train_grasps(args: argparse.Namespace) -> int:
         report = train_grasps(args.data, args.out, arch=arch, epochs=args.epochs, seed=args.seed,
                               channels=args.channels, input_size=args.input_size,
                               command=_command_line(), limit_minutes=args.limit_minutes,
-                              grasp_pixels_only=args.grasp_pixels_only)
+                              grasp_pixels_only=args.grasp_pixels_only, init=args.init,
+                              lr=args.lr if args.lr is not None else 1e-3)
     except ValueError as exc:  # no grasp labels in the data
         print(f"stacklens train grasps: {exc}", file=sys.stderr)
         return 1
@@ -267,6 +268,12 @@ def _pipeline(args: argparse.Namespace):
     return Pipeline(detector=detector, relations=relations,
                     grasps=None if grasps in (None, "none") else grasps, shape=shape, areas=areas,
                     merge=merge)
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from .shape_cli import calibrate
+
+    return calibrate(args)
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -563,6 +570,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--input-size", type=int, default=160, help="grasps: network input pixels")
     p.add_argument("--grasp-pixels-only", action="store_true",
                    help="grasps: angle and width losses on grasp pixels only (not the reference)")
+    p.add_argument("--lr", type=float, default=None,
+                   help="grasps: Adam learning rate at the start of the cosine schedule (default "
+                        "1e-3; lower for fine-tuning with --init)")
     p.add_argument("--input", choices=("rgb", "rgbd"), default="rgb", help="detector input")
     p.add_argument("--detector", type=Path, default=None,
                    help="detector whose features the relation head pools (default: bundled)")
@@ -618,6 +628,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="grasps: blur cos 2θ and sin 2θ before taking the angle (default), or "
                         "the angle itself as the reference post-processing does")
     p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser("calibrate", help="choose a 3D net's occupancy or contact threshold on "
+                                         "validation scenes and store it in its checkpoint")
+    p.add_argument("what", choices=("shape", "areas"))
+    p.add_argument("model", type=Path, help="the checkpoint to calibrate (rewritten in place)")
+    p.add_argument("--val", type=Path, required=True, nargs="+",
+                   help="folder(s) of validation scenes (generated; areas: with grasp labels)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default 1)")
+    p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("predict", help="predict objects, relations and the grasp order of a scene")
     p.add_argument("scene_dir", type=Path)

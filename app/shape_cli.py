@@ -32,15 +32,29 @@ def train(args: argparse.Namespace, command: str) -> int:
                              pos_weight=args.pos_weight)
     print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} min, "
           f"final loss {report.final_loss:.4f}")
-    if args.val and KINDS[args.what] == "areas":
-        from models.shape_train import calibrate_areas_checkpoint
-
-        val = args.val if isinstance(args.val, list) else [args.val]
-        row = calibrate_areas_checkpoint(args.out, _examples(val, None),
-                                         ",".join(str(d) for d in val))
-        print(f"contact threshold {row['threshold']} chosen on {', '.join(map(str, val))}: "
-              f"IoU {row['iou']}, precision {row['precision']}, recall {row['recall']}")
+    if args.val:
+        _calibrate(args.out, KINDS[args.what], args.val)
     return 0
+
+
+def calibrate(args: argparse.Namespace) -> int:
+    """``stacklens calibrate shape|areas CKPT --val DIR...``: choose and store the threshold."""
+    import torch
+
+    torch.set_num_threads(args.threads or 1)
+    _calibrate(args.model, KINDS[args.what], args.val)
+    return 0
+
+
+def _calibrate(path: Path, kind: str, val: list[Path]) -> None:
+    from models.shape_train import calibrate_checkpoint
+
+    val = val if isinstance(val, list) else [val]
+    row = calibrate_checkpoint(path, kind, _examples(val, None), ",".join(str(d) for d in val))
+    what = "occupancy" if kind == "completion" else "contact"
+    scores = ", ".join(f"{k} {v}" for k, v in row.items() if k != "threshold")
+    print(f"{what} threshold {row['threshold']} chosen on {', '.join(map(str, val))} "
+          f"and stored in {path}: {scores}")
 
 
 def evaluate(args: argparse.Namespace) -> int:
@@ -56,10 +70,12 @@ def evaluate(args: argparse.Namespace) -> int:
     examples = _examples(data, args.limit)
     net, _, _ = load_shape_net(args.model or bundled(kind), kind)
     if kind == "completion":
-        metrics = evaluate_completion(net, examples)
+        metrics = evaluate_completion(net, examples, mirror=not args.no_mirror,
+                                      threshold=args.threshold)
         print(f"completion IoU {metrics['iou']} over {metrics['n']} object views "
               f"(by split: {metrics['iou_by_split']}; observed voxels alone "
-              f"{metrics['iou_observed_only']}), {metrics['ms_per_object']} ms/object")
+              f"{metrics['iou_observed_only']}; threshold {metrics['threshold']}, mirror "
+              f"{'on' if metrics['mirror'] else 'off'}), {metrics['ms_per_object']} ms/object")
     else:
         chain = None
         if args.completed:
@@ -87,14 +103,16 @@ def add_train_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, default=None, help="shape/areas: only the first N scenes")
     p.add_argument("--batch-size", type=int, default=16, help="shape/areas: grids per step")
     p.add_argument("--init", type=Path, default=None,
-                   help="shape/areas: start from this checkpoint's weights (and its widths)")
+                   help="shape/areas/grasps: start from this checkpoint's weights (and its "
+                        "widths; grasps: its architecture settings)")
     p.add_argument("--max-steps", type=int, default=None,
                    help="shape/areas: stop after this many optimiser steps in all")
     p.add_argument("--pos-weight", type=float, default=None,
                    help="shape/areas: BCE weight of positives (default 2 shape, 3 areas)")
     p.add_argument("--val", type=Path, nargs="+", default=None,
-                   help="areas: validation folder(s) on which the contact threshold is chosen "
-                        "after training (stored in the checkpoint; default 0.5)")
+                   help="shape/areas: validation folder(s) on which the occupancy or contact "
+                        "threshold is chosen after training (stored in the checkpoint; default "
+                        "0.5)")
 
 
 def add_eval_options(p: argparse.ArgumentParser) -> None:
@@ -106,8 +124,11 @@ def add_eval_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--completion", type=Path, default=None,
                    help="areas --completed: completion checkpoint (default: bundled)")
     p.add_argument("--threshold", type=float, default=None,
-                   help="areas: contact threshold (default: the checkpoint's; 0 marks every "
-                        "surface voxel, the trivial baseline)")
+                   help="shape/areas: occupancy or contact threshold (default: the checkpoint's; "
+                        "for areas 0 marks every surface voxel, the trivial baseline)")
+    p.add_argument("--no-mirror", action="store_true",
+                   help="shape: the completion's answer alone, not averaged with its answer to "
+                        "the mirrored grid")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default 1)")
 
 

@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from annotator import Camera, Grasp, Store
 
+from .checkpoint import load_checkpoint, load_state_strict
 from .grasp_input import CropWindow, augment, network_input, scene_crop
 from .grasp_maps import grasp_targets
 from .grasp_nets import GraspNetConfig, build_grasp_net, grasp_loss
@@ -62,14 +63,18 @@ def load_grasp_sample(store: Store, key: str, config: GraspNetConfig) -> GraspSa
                        [shift(g) for g in grasps])
 
 
-def load_grasp_samples(data: Path, config: GraspNetConfig) -> list[GraspSample]:
-    store = Store(data)
-    samples = [load_grasp_sample(store, k, config)
-               for k in tqdm(store.keys(), desc="load grasps", unit="scene", file=sys.stderr)]
-    samples = [s for s in samples if s is not None]
-    if not samples:
-        raise ValueError(f"{data}: no scene has grasp labels (labels.json objects[].grasps); "
-                         f"run `stacklens label-grasps {data}` first")
+def load_grasp_samples(data: Path | list[Path], config: GraspNetConfig) -> list[GraspSample]:
+    """The scenes with grasp labels of one folder or several, in order."""
+    samples: list[GraspSample] = []
+    for folder in data if isinstance(data, list) else [data]:
+        store = Store(folder)
+        found = [load_grasp_sample(store, k, config)
+                 for k in tqdm(store.keys(), desc="load grasps", unit="scene", file=sys.stderr)]
+        found = [s for s in found if s is not None]
+        if not found:
+            raise ValueError(f"{folder}: no scene has grasp labels (labels.json "
+                             f"objects[].grasps); run `stacklens label-grasps {folder}` first")
+        samples += found
     return samples
 
 
@@ -88,9 +93,13 @@ def training_pair(s: GraspSample, config: GraspNetConfig, rng: np.random.Generat
 def fit_grasp_net(samples: list[GraspSample], config: GraspNetConfig, out: Path, epochs: int,
                   seed: int = 0, lr: float = 1e-3, batch_size: int = 8, data: Path | str = "",
                   command: str = "", limit_minutes: float | None = None, augmentation: bool = True,
-                  progress: bool = True) -> TrainReport:
+                  progress: bool = True, init: Path | None = None) -> TrainReport:
+    """``init``: start from this grasp checkpoint's weights (same architecture; its config is
+    kept, the schedule starts anew at ``lr``)."""
     gen = seed_everything(seed)
     net = build_grasp_net(config)
+    if init is not None:
+        load_state_strict(net, load_checkpoint(Path(init), "grasps"), init)
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs))
     start_epoch, history = _resume(out, net, opt, sched, gen)
@@ -118,7 +127,8 @@ def fit_grasp_net(samples: list[GraspSample], config: GraspNetConfig, out: Path,
                           "scheduler": sched.state_dict(), "generator": gen.get_state(),
                           "torch_rng": torch.get_rng_state(), "epoch": epoch + 1, "history": history})
         _save_final(out, "grasps", config.to_dict(), net, Path(data), command, seed, history,
-                    time.perf_counter() - t0, epoch + 1, {"n_scenes": len(samples)})
+                    time.perf_counter() - t0, epoch + 1,
+                    {"n_scenes": len(samples), "lr": lr, "init": str(init) if init else None})
         if limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes:
             print(f"stopping after epoch {epoch + 1}: time limit of {limit_minutes} min reached",
                   file=sys.stderr)
@@ -128,12 +138,18 @@ def fit_grasp_net(samples: list[GraspSample], config: GraspNetConfig, out: Path,
                        history[-1] if history else 0.0, history)
 
 
-def train_grasps(data: Path, out: Path, arch: str = "grconvnet", epochs: int = 30, seed: int = 0,
-                 channels: int = 16, input_size: int = 160, lr: float = 1e-3, command: str = "",
-                 limit_minutes: float | None = None, grasp_pixels_only: bool = False) -> TrainReport:
+def train_grasps(data: Path | list[Path], out: Path, arch: str = "grconvnet", epochs: int = 30,
+                 seed: int = 0, channels: int = 16, input_size: int = 160, lr: float = 1e-3,
+                 command: str = "", limit_minutes: float | None = None,
+                 grasp_pixels_only: bool = False, init: Path | None = None) -> TrainReport:
+    """``init``: fine-tune this checkpoint; its architecture settings (arch, channels, input
+    size, loss) replace the arguments."""
     config = GraspNetConfig(arch=arch, channels=channels, input_size=input_size,
                             grasp_pixels_only=grasp_pixels_only)
+    if init is not None:
+        config = GraspNetConfig(**load_checkpoint(Path(init), "grasps").config)
     build_grasp_net(config)  # an unknown arch fails before the data is read
     samples = load_grasp_samples(data, config)
-    return fit_grasp_net(samples, config, out, epochs, seed, lr, data=data, command=command,
-                         limit_minutes=limit_minutes)
+    names = ",".join(str(d) for d in data) if isinstance(data, list) else str(data)
+    return fit_grasp_net(samples, config, out, epochs, seed, lr, data=names, command=command,
+                         limit_minutes=limit_minutes, init=init)

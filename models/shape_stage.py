@@ -21,6 +21,10 @@ from .pca import PrincipalAxes, height_warning, principal_axes
 from .shape_nets import ShapeNetConfig, build_shape_net
 
 THRESHOLD = 0.5  # sigmoid > 0.5 is occupied / in contact (reference metric)
+# The completion is averaged with its answer to the mirrored grid (the left–right flip of the
+# image that training augments with; the viewing ray stays): +0.8 IoU points on val for twice
+# one network pass (twelfth session, model card).
+COMPLETION_MIRROR = True
 
 
 @dataclass
@@ -36,10 +40,11 @@ class ObjectShape:
     error: str | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
     area_threshold: float = THRESHOLD  # the areas net's, chosen on a validation set
+    completion_threshold: float = THRESHOLD  # the completion net's, chosen on a validation set
 
     @property
     def completed(self) -> np.ndarray | None:
-        return None if self.completed_prob is None else self.completed_prob > THRESHOLD
+        return None if self.completed_prob is None else self.completed_prob > self.completion_threshold
 
     @property
     def area(self) -> np.ndarray | None:
@@ -80,26 +85,33 @@ def load_shape_net(path: Path | str, kind: str) -> tuple[torch.nn.Module, ShapeN
     return net.eval(), config, ckpt.metadata
 
 
-def area_threshold(net: torch.nn.Module) -> float:
-    """The contact threshold an areas net was calibrated with (0.5 when it was not)."""
+def calibrated_threshold(net: torch.nn.Module) -> float:
+    """The threshold a completion or areas net was calibrated with on a validation set
+    (occupancy or contact; 0.5 when it was not)."""
     config = getattr(net, "config", None)
     return float(getattr(config, "threshold", THRESHOLD))
 
 
 @torch.no_grad()
-def predict_logits(net: torch.nn.Module, grids: np.ndarray) -> np.ndarray:
-    """(B, 40, 40, 40) bool/float → (B, 40, 40, 40) float32 probabilities."""
+def predict_logits(net: torch.nn.Module, grids: np.ndarray, mirror: bool = False) -> np.ndarray:
+    """(B, 40, 40, 40) bool/float → (B, 40, 40, 40) float32 probabilities; with ``mirror``,
+    the mean with the net's answer to the grids flipped along their first axis, flipped back."""
     x = torch.from_numpy(np.asarray(grids, dtype=np.float32)[:, None])
-    return torch.sigmoid(net(x))[:, 0].numpy()
+    prob = torch.sigmoid(net(x))
+    if mirror:
+        prob = (prob + torch.sigmoid(net(x.flip(2))).flip(2)) / 2
+    return prob[:, 0].numpy()
 
 
 class ShapeStage:
     """``completion``/``areas``: loaded networks (areas may be None: then no grasp area, and
     the grasp point is the completed shape's centroid)."""
 
-    def __init__(self, completion: torch.nn.Module, areas: torch.nn.Module | None = None) -> None:
+    def __init__(self, completion: torch.nn.Module, areas: torch.nn.Module | None = None,
+                 mirror: bool = COMPLETION_MIRROR) -> None:
         self.completion = completion
         self.areas = areas
+        self.mirror = mirror
 
     @classmethod
     def from_checkpoints(cls, completion: Path | str, areas: Path | str | None = None
@@ -120,7 +132,8 @@ class ShapeStage:
         shape.grid, shape.partial = grid, partial
         shape.timings_ms["voxelize"] = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
-        shape.completed_prob = predict_logits(self.completion, partial[None])[0]
+        shape.completed_prob = predict_logits(self.completion, partial[None], self.mirror)[0]
+        shape.completion_threshold = calibrated_threshold(self.completion)
         completed = shape.completed
         if not completed.any():  # nothing above threshold: keep what was observed
             completed = partial
@@ -132,7 +145,7 @@ class ShapeStage:
             prob = predict_logits(self.areas, completed[None])[0]
             prob[~surface_voxels(completed)] = 0.0  # contacts live on the surface
             shape.area_prob = prob
-            shape.area_threshold = area_threshold(self.areas)
+            shape.area_threshold = calibrated_threshold(self.areas)
             area = shape.area
             if area.any():
                 shape.grasp_point = grid.voxel_centers(area).mean(axis=0)

@@ -18,7 +18,7 @@ from annotator.atomic import write_bytes_atomic
 from annotator.voxel_grid import surface_voxels
 
 from .shape_nets import ShapeNetConfig, build_shape_net, positive_weighted_bce
-from .shape_stage import THRESHOLD, area_threshold, predict_logits
+from .shape_stage import COMPLETION_MIRROR, THRESHOLD, calibrated_threshold, predict_logits
 from .train import TrainReport, _save_final, seed_everything
 
 # Completion: occupied voxels are ~5 % of the grid. Areas: the loss counts surface voxels only
@@ -27,6 +27,8 @@ from .train import TrainReport, _save_final, seed_everything
 POS_WEIGHT = {"completion": 2.0, "areas": 3.0}
 # Contact thresholds tried on the validation set (the areas net's base rate is well below 0.5).
 THRESHOLD_CANDIDATES = tuple(round(0.05 * k, 2) for k in range(1, 20))
+# Occupancy thresholds tried for the completion (its positive-weighted loss leans high).
+COMPLETION_CANDIDATES = tuple(round(0.05 * k, 2) for k in range(6, 17))
 
 
 @dataclass
@@ -164,29 +166,32 @@ def jaccard(pred: np.ndarray, truth: np.ndarray) -> float:
     return float(np.logical_and(pred, truth).sum() / union) if union else 1.0
 
 
-def _batched(net: torch.nn.Module, grids: np.ndarray, batch: int = 8
+def _batched(net: torch.nn.Module, grids: np.ndarray, mirror: bool = False
              ) -> tuple[np.ndarray, float]:
     """Probabilities of every grid and the mean milliseconds per grid (batch of one, as in the
-    pipeline)."""
+    pipeline; ``mirror`` as :func:`models.shape_stage.predict_logits`)."""
     out = np.empty(grids.shape, dtype=np.float32)
     t0 = time.perf_counter()
     for k in tqdm(range(len(grids)), desc="predict", unit="object", file=sys.stderr,
                   disable=len(grids) < 20):
-        out[k] = predict_logits(net, grids[k:k + 1])[0]
+        out[k] = predict_logits(net, grids[k:k + 1], mirror)[0]
     return out, (time.perf_counter() - t0) * 1e3 / max(1, len(grids))
 
 
-def evaluate_completion(net: torch.nn.Module, examples: ShapeExamples) -> dict:
-    """Mean Jaccard over objects, overall and by the object's catalog split."""
-    prob, ms = _batched(net.eval(), examples.partial)
-    ious = np.array([jaccard(p > THRESHOLD, t) for p, t in zip(prob, examples.full)])
+def evaluate_completion(net: torch.nn.Module, examples: ShapeExamples,
+                        mirror: bool = COMPLETION_MIRROR, threshold: float | None = None) -> dict:
+    """Mean Jaccard over objects, overall and by the object's catalog split, at ``threshold``
+    (default: the one the net was calibrated with, see :func:`choose_completion_threshold`)."""
+    threshold = calibrated_threshold(net) if threshold is None else threshold
+    prob, ms = _batched(net.eval(), examples.partial, mirror)
+    ious = np.array([jaccard(p > threshold, t) for p, t in zip(prob, examples.full)])
     by_split = {s: round(float(ious[[x == s for x in examples.split]].mean()), 4)
                 for s in sorted(set(examples.split))}
     observed = np.array([jaccard(p, t) for p, t in zip(examples.partial, examples.full)])
     return {"iou": round(float(ious.mean()), 4) if len(ious) else None,
             "iou_by_split": by_split, "n": int(len(ious)),
             "iou_observed_only": round(float(observed.mean()), 4) if len(ious) else None,
-            "ms_per_object": round(ms, 2)}
+            "threshold": threshold, "mirror": mirror, "ms_per_object": round(ms, 2)}
 
 
 def area_scores(prob: np.ndarray, shape: np.ndarray, truth: np.ndarray,
@@ -206,7 +211,8 @@ def _area_probabilities(net: torch.nn.Module, examples: ShapeExamples,
     rows = np.flatnonzero(examples.has_contacts)
     shapes = examples.full[rows]
     if completion is not None:
-        shapes = _batched(completion.eval(), examples.partial[rows])[0] > THRESHOLD
+        shapes = (_batched(completion.eval(), examples.partial[rows], COMPLETION_MIRROR)[0]
+                  > calibrated_threshold(completion))
     prob, ms = _batched(net.eval(), shapes)
     return shapes, prob, examples.contacts[rows], ms
 
@@ -230,7 +236,7 @@ def evaluate_areas(net: torch.nn.Module, examples: ShapeExamples,
     the one the net was calibrated with (see :func:`choose_area_threshold`)."""
     if not examples.has_contacts.any():
         return {"iou": None, "precision": None, "recall": None, "n": 0, "ms_per_object": None}
-    threshold = area_threshold(net) if threshold is None else threshold
+    threshold = calibrated_threshold(net) if threshold is None else threshold
     shapes, prob, truth, ms = _area_probabilities(net, examples, completion)
     scores = _summed_scores(shapes, prob, truth, threshold)
     surfaces = examples.full[examples.has_contacts]
@@ -253,17 +259,37 @@ def choose_area_threshold(net: torch.nn.Module, examples: ShapeExamples,
     return float(best["threshold"]), curve
 
 
-def calibrate_areas_checkpoint(path: Path, examples: ShapeExamples, data: str = "") -> dict:
-    """Choose the areas net's threshold on ``examples`` and store it in the checkpoint's config
-    (with the validation curve in its metadata); returns the chosen row of the curve."""
+def choose_completion_threshold(net: torch.nn.Module, examples: ShapeExamples,
+                                candidates: tuple[float, ...] = COMPLETION_CANDIDATES,
+                                mirror: bool = COMPLETION_MIRROR) -> tuple[float, list[dict]]:
+    """The occupancy threshold with the highest mean Jaccard on ``examples`` (a validation
+    set), and the mean Jaccard at every candidate."""
+    if not len(examples):
+        raise ValueError("no validation object views")
+    prob, _ = _batched(net.eval(), examples.partial, mirror)
+    curve = [{"threshold": t, "iou": round(float(np.mean([jaccard(p > t, g) for p, g in
+                                                           zip(prob, examples.full)])), 4)}
+             for t in candidates]
+    best = max(curve, key=lambda row: row["iou"])
+    return float(best["threshold"]), curve
+
+
+def calibrate_checkpoint(path: Path, kind: str, examples: ShapeExamples, data: str = "") -> dict:
+    """Choose a completion or areas net's threshold on ``examples`` (:func:`choose_completion_
+    threshold`, :func:`choose_area_threshold`) and store it in the checkpoint's config, with the
+    validation curve in its metadata; returns the chosen row of the curve."""
     from .checkpoint import load_checkpoint, save_checkpoint
     from .shape_stage import load_shape_net
 
-    net, _, _ = load_shape_net(path, "areas")
-    threshold, curve = choose_area_threshold(net, examples)
+    net, _, _ = load_shape_net(path, kind)
+    if kind == "completion":
+        threshold, curve = choose_completion_threshold(net, examples)
+        n, extra = len(examples), {"mirror": COMPLETION_MIRROR}
+    else:
+        threshold, curve = choose_area_threshold(net, examples)
+        n, extra = int(examples.has_contacts.sum()), {}
     ckpt = load_checkpoint(Path(path), "shape")
     ckpt.config["threshold"] = threshold
-    ckpt.metadata["threshold_choice"] = {"data": data, "n": int(examples.has_contacts.sum()),
-                                         "curve": curve}
+    ckpt.metadata["threshold_choice"] = {"data": data, "n": n, **extra, "curve": curve}
     save_checkpoint(Path(path), ckpt)
     return next(row for row in curve if row["threshold"] == threshold)

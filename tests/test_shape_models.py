@@ -13,7 +13,7 @@ from models.checkpoint import CheckpointError
 from models.pipeline import Pipeline
 from models.shape_nets import BNSC, ShapeNetConfig, build_shape_net, positive_weighted_bce
 from models.shape_stage import ShapeStage, load_shape_net
-from models.shape_train import (ShapeExamples, area_scores, calibrate_areas_checkpoint,
+from models.shape_train import (ShapeExamples, area_scores, calibrate_checkpoint,
                                 choose_area_threshold, evaluate_areas, evaluate_completion,
                                 jaccard, train_shape_net)
 
@@ -146,7 +146,7 @@ def test_threshold_is_chosen_where_the_iou_is_highest(examples):
 def test_calibrated_threshold_is_stored_and_used(examples, tmp_path: Path):
     out = tmp_path / "areas.pt"
     train_shape_net(examples, "areas", out, epochs=1, widths=TINY, batch_size=2, pos_weight=5.0)
-    row = calibrate_areas_checkpoint(out, examples, "val-dir")
+    row = calibrate_checkpoint(out, "areas", examples, "val-dir")
     net, config, meta = load_shape_net(out, "areas")
     assert config.threshold == row["threshold"] and meta["pos_weight"] == 5.0
     assert meta["threshold_choice"]["data"] == "val-dir" and len(meta["threshold_choice"]["curve"])
@@ -194,3 +194,72 @@ def test_pipeline_returns_shapes_per_object(stage_checkpoints, box_scene: Path):
         assert {"grid", "partial_voxels", "completed_voxels", "grasp_area_voxels", "pca",
                 "wrist_angle_deg", "axis_ill_defined", "timings_ms"} <= set(d)
     assert "shapes" in pred.to_dict()
+
+
+class Ramp(torch.nn.Module):
+    """Logit = the input plus a ramp along the grid's first axis: not mirror-symmetric."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        ramp = torch.linspace(-2, 2, x.shape[2]).view(1, 1, -1, 1, 1)
+        return x + ramp
+
+
+def test_mirror_averages_the_answer_to_the_flipped_grid():
+    from models.shape_stage import predict_logits
+
+    grids = np.zeros((1, 8, 8, 8), np.float32)
+    grids[0, 1:3, 2:5, 2:5] = 1.0
+    plain = predict_logits(Ramp(), grids)
+    mirrored = predict_logits(Ramp(), grids, mirror=True)
+    flipped = predict_logits(Ramp(), grids[:, ::-1].copy())[:, ::-1]
+    np.testing.assert_allclose(mirrored, (plain + flipped) / 2, atol=1e-6)
+    assert not np.allclose(mirrored, plain)
+    # an identity net is its own mirror image: the mirror changes nothing
+    ident = lambda x: (x - 0.5) * 4  # noqa: E731
+    np.testing.assert_allclose(predict_logits(ident, grids, mirror=True), predict_logits(ident, grids),
+                               atol=1e-6)
+
+
+class FixedCompletion(torch.nn.Module):
+    """Occupancy 0.7 on the example's true shape, 0.6 on a shell of false voxels around it,
+    0.2 elsewhere: the best threshold lies between 0.6 and 0.7."""
+
+    def __init__(self, fulls: np.ndarray) -> None:
+        super().__init__()
+        from scipy.ndimage import binary_dilation
+
+        self.fulls = [torch.from_numpy(f) for f in fulls]
+        self.shells = [torch.from_numpy(binary_dilation(f) & ~f) for f in fulls]
+        self.config = ShapeNetConfig(kind="completion", widths=TINY)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        k = next(i for i, f in enumerate(self.fulls) if bool(f[x[0, 0] > 0.5].all()))
+        p = torch.full(x.shape[2:], 0.2)
+        p[self.shells[k]] = 0.6
+        p[self.fulls[k]] = 0.7
+        return torch.log(p / (1 - p))[None, None]
+
+
+def test_completion_threshold_is_chosen_where_the_iou_is_highest(examples):
+    from models.shape_train import choose_completion_threshold
+
+    net = FixedCompletion(examples.full)
+    assert evaluate_completion(net, examples, mirror=False)["iou"] < 1.0  # 0.5 keeps the shell
+    threshold, curve = choose_completion_threshold(net, examples, mirror=False)
+    assert 0.6 <= threshold < 0.7 and max(row["iou"] for row in curve) == 1.0
+    metrics = evaluate_completion(net, examples, mirror=False, threshold=threshold)
+    assert metrics["iou"] == 1.0 and metrics["threshold"] == threshold
+
+
+def test_calibrated_completion_threshold_is_stored_and_used_by_the_stage(examples, tmp_path: Path):
+    out = tmp_path / "completion.pt"
+    train_shape_net(examples, "completion", out, epochs=1, widths=TINY, batch_size=2)
+    row = calibrate_checkpoint(out, "completion", examples, "val-dir")
+    net, config, meta = load_shape_net(out, "completion")
+    assert config.threshold == row["threshold"] and meta["threshold_choice"]["mirror"] is True
+    assert evaluate_completion(net, examples)["threshold"] == config.threshold
+    stage = ShapeStage(net)
+    points = np.random.default_rng(0).uniform([0, 0, 0], [0.05, 0.05, 0.05], (400, 3))
+    shape = stage.run(1, points, np.eye(4))
+    assert shape.completion_threshold == config.threshold
+    np.testing.assert_array_equal(shape.completed, shape.completed_prob > config.threshold)
