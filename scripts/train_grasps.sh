@@ -4,6 +4,9 @@
 # objects), train both nets with one torch thread each, evaluate on the test split.
 # Both learn from 1500 scenes (seventh session): GR-ConvNet 40 epochs, 82.5 min on one thread of
 # the shared 2-core CPU beside other jobs; GG-CNN 120 epochs, 23 min; data 16 min, one worker.
+# Twelfth session: GR-ConvNet then fine-tuned in two sittings of 12 epochs on those scenes
+# and 1500 more (18-20 min each here), each from the last; GG-CNN fine-tuned the same way was no
+# better on val and is not. The val and the larger test sets choose and report (model card).
 # Usage: bash scripts/train_grasps.sh [WORK]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,15 +19,34 @@ mkdir -p "$work" "$ck/eval"
   --objects 1 3 --grasps --per-object 20 --workers 2 --seed 13
 [ -d "$work/test" ] || $sl generate --out "$work/test" --n 60 --split test --objects 1 3 \
   --grasps --per-object 20 --workers 1 --seed 12
+[ -d "$work/train_more" ] || $sl generate --out "$work/train_more" --n 1500 --split train \
+  --objects 1 3 --grasps --per-object 20 --workers 2 --seed 16
+[ -d "$work/val_more" ] || $sl generate --out "$work/val_more" --n 300 --split val \
+  --objects 1 3 --grasps --per-object 20 --workers 1 --seed 14
+[ -d "$work/test_more" ] || $sl generate --out "$work/test_more" --n 300 --split test \
+  --objects 1 3 --grasps --per-object 20 --workers 1 --seed 15
 
 # GR-ConvNet with the reference loss; GG-CNN with angle/width losses on grasp pixels only (with
 # the reference loss it reached 10.9 % / 12.5 % on the test split, see docs/notes/graspnets.md)
-$sl train grasps --data "$work/train1500" --out "$ck/grconvnet.pt" --arch grconvnet \
+$sl train grasps --data "$work/train1500" --out "$work/grconvnet-base.pt" --arch grconvnet \
   --channels 16 --input-size 96 --epochs 40 --seed 0 --threads 1 &
 $sl train grasps --data "$work/train1500" --out "$ck/ggcnn.pt" --arch ggcnn --input-size 96 \
   --epochs 120 --seed 0 --threads 1 --grasp-pixels-only &
 wait
 
+init="$work/grconvnet-base.pt"
+for k in $(seq 1 2); do
+  $sl train grasps --data "$work/train1500" "$work/train_more" --out "$work/grconvnet-ft$k.pt" \
+    --init "$init" --epochs 12 --lr 3e-4 --seed "$k" --threads 1
+  init="$work/grconvnet-ft$k.pt"
+done
+cp "$init" "$ck/grconvnet.pt"
+
+[ -d data/graspview/iso100 ] || { $sl generate --out data/graspview/iso100 --n 100 --split test \
+  --objects 1 1 --seed 21 && $sl label-grasps data/graspview/iso100 --per-object 20; }
 for arch in grconvnet ggcnn; do
   $sl eval grasps --data "$work/test" --model "$ck/$arch.pt" --json "$ck/eval/$arch-test.json"
+  $sl eval grasps --data "$work/test_more" --model "$ck/$arch.pt" --json "$ck/eval/$arch-test-more.json"
+  $sl eval grasps --data data/graspview/iso100 --sim --model "$ck/$arch.pt" \
+    --json "$ck/eval/$arch-sim-iso100.json"
 done
