@@ -115,6 +115,8 @@ def test_run_model_then_evaluate_in_chromium(app: StackLensApp, tmp_path: Path):
             text = page.get_by_text("what they read").first
             text.wait_for(timeout=120_000)
             assert session.assist.evidence is not None and session.assist.heatmap is None
+            # the bundled trees read both objects' categories, and the reading names them
+            page.get_by_text("categories read:").first.wait_for(timeout=30_000)
             text.evaluate("e => e.scrollIntoView({block: 'start'})")
             time.sleep(1.5)
             page.screenshot(path=str(tmp_path / "reading.png"))
