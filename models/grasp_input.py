@@ -107,15 +107,21 @@ def network_input(rgb: np.ndarray | None, depth_m: np.ndarray, camera: Camera,
     return np.concatenate([c.astype(np.float32).transpose(2, 0, 1) / 255.0 - RGB_MEAN, h[None]])
 
 
+def turned(a: np.ndarray, k: int, flip: bool) -> np.ndarray:
+    """Maps (C, S, S) mirrored (optionally), then turned by ``k`` quarter turns (np.rot90);
+    a contiguous array. Only the pixels move: no channel is changed."""
+    if flip:
+        a = a[..., ::-1]
+    if k % 4:
+        a = np.rot90(a, k, axes=(1, 2))
+    return np.ascontiguousarray(a)
+
+
 def augment(x: np.ndarray, target: np.ndarray, k: int, flip: bool) -> tuple[np.ndarray, np.ndarray]:
     """Rotate input and target maps by ``k`` quarter turns and optionally mirror them. The
     angle maps follow inside the grasps: a mirror negates sin 2θ; a quarter turn adds 180° to
     2θ (negates both). The background keeps the targets' angle 0."""
-    if flip:
-        x, target = x[..., ::-1], target[..., ::-1]
-    if k % 4:
-        x, target = np.rot90(x, k, axes=(1, 2)), np.rot90(target, k, axes=(1, 2))
-    x, t = np.ascontiguousarray(x), np.ascontiguousarray(target).copy()
+    x, t = turned(x, k, flip), turned(target, k, flip).copy()
     inside = t[0] > 0
     if flip:
         t[2][inside] = -t[2][inside]
@@ -152,9 +158,7 @@ def averaged_output(run, x: np.ndarray, views: int = 1) -> np.ndarray:
     and sin 2θ (not θ) keeps the angle's wrap-around right."""
     if not 1 <= views <= len(TEST_TIME_VIEWS):
         raise ValueError(f"views must be 1 to {len(TEST_TIME_VIEWS)}, got {views}")
-    dummy = np.zeros((4,) + x.shape[1:], np.float32)
-    total = np.zeros_like(dummy, dtype=np.float64)
+    total = np.zeros((4,) + x.shape[1:], np.float64)
     for k, flip in TEST_TIME_VIEWS[:views]:
-        xv, _ = augment(x, dummy, k, flip)
-        total += unaugment_output(np.asarray(run(xv), dtype=np.float64), k, flip)
+        total += unaugment_output(np.asarray(run(turned(x, k, flip)), dtype=np.float64), k, flip)
     return (total / views).astype(np.float32)

@@ -21,7 +21,8 @@ from .checkpoint import load_checkpoint, load_state_strict
 from .grasp_input import CropWindow, augment, network_input, scene_crop
 from .grasp_maps import grasp_targets
 from .grasp_nets import GraspNetConfig, build_grasp_net, grasp_loss
-from .train import TrainReport, _finish, _resume, _save_final, _save_state, seed_everything
+from .train import (TrainReport, _finish, _resume, _save_final, _save_state, as_folders,
+                    seed_everything)
 
 JITTER_EXTENT = 1.45  # stored region around the crop: room for the largest zoom and shift
 
@@ -66,7 +67,7 @@ def load_grasp_sample(store: Store, key: str, config: GraspNetConfig) -> GraspSa
 def load_grasp_samples(data: Path | list[Path], config: GraspNetConfig) -> list[GraspSample]:
     """The scenes with grasp labels of one folder or several, in order."""
     samples: list[GraspSample] = []
-    for folder in data if isinstance(data, list) else [data]:
+    for folder in as_folders(data):
         store = Store(folder)
         found = [load_grasp_sample(store, k, config)
                  for k in tqdm(store.keys(), desc="load grasps", unit="scene", file=sys.stderr)]
@@ -91,7 +92,8 @@ def training_pair(s: GraspSample, config: GraspNetConfig, rng: np.random.Generat
 
 
 def fit_grasp_net(samples: list[GraspSample], config: GraspNetConfig, out: Path, epochs: int,
-                  seed: int = 0, lr: float = 1e-3, batch_size: int = 8, data: Path | str = "",
+                  seed: int = 0, lr: float = 1e-3, batch_size: int = 8,
+                  data: Path | list[Path] | str = "",
                   command: str = "", limit_minutes: float | None = None, augmentation: bool = True,
                   progress: bool = True, init: Path | None = None) -> TrainReport:
     """``init``: start from this grasp checkpoint's weights (same architecture; its config is
@@ -126,7 +128,7 @@ def fit_grasp_net(samples: list[GraspSample], config: GraspNetConfig, out: Path,
         _save_state(out, {"model": net.state_dict(), "optimizer": opt.state_dict(),
                           "scheduler": sched.state_dict(), "generator": gen.get_state(),
                           "torch_rng": torch.get_rng_state(), "epoch": epoch + 1, "history": history})
-        _save_final(out, "grasps", config.to_dict(), net, Path(data), command, seed, history,
+        _save_final(out, "grasps", config.to_dict(), net, data, command, seed, history,
                     time.perf_counter() - t0, epoch + 1,
                     {"n_scenes": len(samples), "lr": lr, "init": str(init) if init else None})
         if limit_minutes is not None and (time.perf_counter() - t0) / 60 >= limit_minutes:
@@ -147,9 +149,10 @@ def train_grasps(data: Path | list[Path], out: Path, arch: str = "grconvnet", ep
     config = GraspNetConfig(arch=arch, channels=channels, input_size=input_size,
                             grasp_pixels_only=grasp_pixels_only)
     if init is not None:
-        config = GraspNetConfig(**load_checkpoint(Path(init), "grasps").config)
+        from .grasp_predict import load_grasp_net
+
+        config = load_grasp_net(init)[1]  # a bad init fails here, before the data is read
     build_grasp_net(config)  # an unknown arch fails before the data is read
     samples = load_grasp_samples(data, config)
-    names = ",".join(str(d) for d in data) if isinstance(data, list) else str(data)
-    return fit_grasp_net(samples, config, out, epochs, seed, lr, data=names, command=command,
+    return fit_grasp_net(samples, config, out, epochs, seed, lr, data=data, command=command,
                          limit_minutes=limit_minutes, init=init)

@@ -112,6 +112,9 @@ class ShapeStage:
         self.completion = completion
         self.areas = areas
         self.mirror = mirror
+        # each net's threshold, as calibrated on validation scenes (read once, not per object)
+        self.completion_threshold = calibrated_threshold(completion)
+        self.area_threshold = calibrated_threshold(areas) if areas is not None else THRESHOLD
 
     @classmethod
     def from_checkpoints(cls, completion: Path | str, areas: Path | str | None = None
@@ -133,7 +136,7 @@ class ShapeStage:
         shape.timings_ms["voxelize"] = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
         shape.completed_prob = predict_logits(self.completion, partial[None], self.mirror)[0]
-        shape.completion_threshold = calibrated_threshold(self.completion)
+        shape.completion_threshold = self.completion_threshold
         completed = shape.completed
         if not completed.any():  # nothing above threshold: keep what was observed
             completed = partial
@@ -145,7 +148,7 @@ class ShapeStage:
             prob = predict_logits(self.areas, completed[None])[0]
             prob[~surface_voxels(completed)] = 0.0  # contacts live on the surface
             shape.area_prob = prob
-            shape.area_threshold = calibrated_threshold(self.areas)
+            shape.area_threshold = self.area_threshold
             area = shape.area
             if area.any():
                 shape.grasp_point = grid.voxel_centers(area).mean(axis=0)
