@@ -5,8 +5,12 @@ the parked hand in it), so the scene is the same for every trial (to the last bi
 warm-start caches survive ``restoreState``) and a scene's results depend only on its
 candidates, tried in order. Success follows the public simulated benchmarks
 (seed 003's environment, VGN): after lifting, both fingers touch the target and nothing else,
-the fingers are still more than 10 % open, the target came up with the hand, and no other
-object came along with it.
+the fingers have not closed on each other, the target came up with the hand, and no other
+object came along with it. VGN judges by the opening alone (held = still more than 10 % open,
+8 mm here) because it does not look at contacts; this judge does, so the opening only has to
+rule out fingers closed onto each other. The 10 % rule counted rim pinches of bowls and trays
+(their walls are 6–9 mm across horizontally) as drops while both fingers held the object well
+clear of the table (docs/notes/session-13.md).
 """
 from __future__ import annotations
 
@@ -27,7 +31,7 @@ LIFT_M = 0.12
 APPROACH_STEPS, CLOSE_STEPS, LIFT_STEPS, HOLD_STEPS = 24, 40, 60, 18  # at 240 Hz: 0.6 s
 SOLVER_ITERATIONS = 20  # the generator's 50 keep stacks still for seconds; a trial is 0.6 s
 NEIGHBOUR_M = 0.12  # bodies farther than this from the target cannot meet the hand
-MIN_OPENING = 0.1 * MAX_OPENING_M
+MIN_OPENING = 0.003  # fingers closer than this have closed on each other, not on an object
 DISTURB_M = 0.02  # another object moved this far while grasping: the grasp disturbs the scene
 
 HELD, COLLISION, MISSED, DISTURBED, DROPPED, OTHER_CONTACT, OTHER_LIFTED = (

@@ -18,7 +18,7 @@ from sim.catalog import ObjectSpec
 from sim.grasp_candidates import Candidate, antipodal_mask, sample_candidates
 from sim.grasp_labels import rectangle
 from sim.grasp_trials import COLLISION, run_trial
-from sim.panda_hand import load_hand
+from sim.panda_hand import MAX_OPENING_M, load_hand
 
 CAMERA = np.array([0.6, 0.0, 0.7])
 
@@ -79,6 +79,21 @@ def test_floating_hand_lifts_an_isolated_box(box_world):
     # the saved world is untouched for the next trial
     p.restoreState(state, physicsClientId=client)
     assert world.body_pose(client, body).position == pytest.approx((0.0, 0.0, 0.03), abs=1e-6)
+
+
+def test_floating_hand_holds_a_wall_thinner_than_a_tenth_of_its_opening():
+    # a bowl's or tray's wall pinched at the rim: the fingers stop about 6 mm apart (the wall
+    # and the contact margins), under VGN's 10 % (8 mm) rule, but both touch it and it comes
+    # up: held
+    client, table, body, hand, state = _box_world(0.004, 0.06, 0.05, mass=0.05)
+    try:
+        cand = Candidate(np.array([-0.002, 0.0, 0.035]), np.array([0.002, 0.0, 0.035]),
+                         np.array([0.0, 0.0, -1.0]))
+        result = run_trial(client, hand, state, body, [table], cand)
+        assert result.success, result.reason
+        assert 0.004 < result.opening < 0.1 * MAX_OPENING_M
+    finally:
+        p.disconnect(physicsClientId=client)
 
 
 def test_floating_hand_fails_on_an_object_wider_than_the_gripper():
