@@ -62,10 +62,14 @@ def _save_state(out: Path, state: dict) -> None:
 
 
 def _resume(out: Path, model, opt, sched, gen: torch.Generator) -> tuple[int, list[float]]:
-    """Restore an interrupted run's state (if any): the epoch to start from and the history."""
+    """Restore an interrupted run's state (if any): the epoch to start from and the history.
+    Says so on stderr: the state file holds no record of the data it was trained on, so a run
+    whose data changed since (e.g. relabelled in place) would otherwise continue unnoticed."""
     state = _load_state(out)
     if state is None:
         return 0, []
+    print(f"resuming from {_state_path(out)} after epoch {state['epoch']} (delete it to start "
+          f"over)", file=sys.stderr)
     model.load_state_dict(state["model"])
     opt.load_state_dict(state["optimizer"])
     sched.load_state_dict(state["scheduler"])

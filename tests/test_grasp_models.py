@@ -71,13 +71,16 @@ def test_each_network_overfits_a_tiny_set(tiny_set, arch, lr):
     assert m["accuracy_image"] == 1.0 and m["accuracy_object"] >= 6 / 7, (step, m)
 
 
-def test_training_resumes_to_the_same_weights(tiny_set, tmp_path):
+def test_training_resumes_to_the_same_weights(tiny_set, tmp_path, capsys):
     config = GraspNetConfig(arch="ggcnn", input_size=48)
     samples = load_grasp_samples(tiny_set, config)
     fit_grasp_net(samples, config, tmp_path / "a.pt", epochs=2, progress=False)
+    assert "resuming" not in capsys.readouterr().err
     fit_grasp_net(samples, config, tmp_path / "b.pt", epochs=2, progress=False, limit_minutes=0)
     assert (tmp_path / "b.pt.train-state").exists()
     fit_grasp_net(samples, config, tmp_path / "b.pt", epochs=2, progress=False)
+    # a resumed run says so: its state keeps no record of the data it saw
+    assert f"resuming from {tmp_path / 'b.pt.train-state'} after epoch 1" in capsys.readouterr().err
     assert not (tmp_path / "b.pt.train-state").exists()
     a, b = load_grasp_net(tmp_path / "a.pt")[0], load_grasp_net(tmp_path / "b.pt")[0]
     for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
