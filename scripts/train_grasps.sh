@@ -7,6 +7,9 @@
 # Twelfth session: GR-ConvNet then fine-tuned in two sittings of 12 epochs on those scenes
 # and 1500 more (18-20 min each here), each from the last; GG-CNN fine-tuned the same way was no
 # better on val and is not. The val and the larger test sets choose and report (model card).
+# Thirteenth session: the trial judge changed (fingers apart, not 10 % open), so this script's
+# data now carry the new labels from the start; the bundled weights learned from the old
+# judge's labels (a sitting on the new ones was no better on val; model card).
 # Usage: bash scripts/train_grasps.sh [WORK]
 set -euo pipefail
 cd "$(dirname "$0")/.."
