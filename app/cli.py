@@ -217,6 +217,8 @@ def _eval_grasps(args: argparse.Namespace) -> int:
     print(f"{metrics['arch']}: top-1 accuracy per image {fmt(metrics['accuracy_image'])}, "
           f"per object {fmt(metrics['accuracy_object'])} ({metrics['n']} images, "
           f"{metrics['n_objects']} objects, {metrics['ms_per_image'] or 0:.1f} ms/image)")
+    print("per object by category: " + ", ".join(
+        f"{name} {row['correct']}/{row['n']}" for name, row in metrics["by_category"].items()))
     if args.json:
         from annotator.atomic import write_json_atomic
 

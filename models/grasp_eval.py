@@ -2,7 +2,8 @@
 
 Image level: the best rectangle of the image matches any ground-truth rectangle of the image.
 Object level: each object with ground-truth grasps is scored on its own top-1 (the grasps whose
-centre lies on its instance mask, or its best pixel), against its own rectangles.
+centre lies on its instance mask, or its best pixel), against its own rectangles; also per
+category (``by_category``), which is where the misses show (rim grasps on bowls, trays, mugs).
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ def evaluate_grasps(store: Store, predictor: GraspPredictor, limit: int | None =
                     progress: bool = True) -> dict:
     keys = store.keys()[:limit] if limit else store.keys()
     image_hits = object_hits = n_images = n_objects = 0
+    by_category: dict[str, dict[str, int]] = {}
     total_ms = 0.0
     for key in tqdm(keys, desc="eval grasps", unit="scene", file=sys.stderr, disable=not progress):
         scene, labels = store.load(key)
@@ -44,9 +46,15 @@ def evaluate_grasps(store: Store, predictor: GraspPredictor, limit: int | None =
         for o in labelled:
             n_objects += 1
             mine = pred.top1_of(o.id)
-            object_hits += matches_any(mine.rect if mine else None, o.grasps)
+            hit = matches_any(mine.rect if mine else None, o.grasps)
+            object_hits += hit
+            row = by_category.setdefault(o.category, {"n": 0, "correct": 0})
+            row["n"] += 1
+            row["correct"] += hit
     return {"accuracy_image": image_hits / n_images if n_images else None,
             "accuracy_object": object_hits / n_objects if n_objects else None,
             "n": n_images, "n_objects": n_objects,
             "ms_per_image": total_ms / n_images if n_images else None,
-            "arch": predictor.config.arch, "views": predictor.views}
+            "arch": predictor.config.arch, "views": predictor.views,
+            "by_category": {name: {**row, "accuracy": row["correct"] / row["n"]}
+                            for name, row in sorted(by_category.items())}}

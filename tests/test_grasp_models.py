@@ -69,6 +69,11 @@ def test_each_network_overfits_a_tiny_set(tiny_set, arch, lr):
     m = score()
     assert m["n"] == 2 and m["n_objects"] == 7
     assert m["accuracy_image"] == 1.0 and m["accuracy_object"] >= 6 / 7, (step, m)
+    # the per-category rows split the object score exactly
+    rows = m["by_category"].values()
+    assert sum(r["n"] for r in rows) == 7
+    assert sum(r["correct"] for r in rows) / 7 == pytest.approx(m["accuracy_object"])
+    assert all(r["accuracy"] == r["correct"] / r["n"] for r in rows)
 
 
 def test_training_resumes_to_the_same_weights(tiny_set, tmp_path, capsys):
@@ -199,7 +204,9 @@ def test_cli_train_and_eval_grasps(tiny_set, tmp_path, capsys):
     for key in ("accuracy_image", "accuracy_object", "n", "ms_per_image"):
         assert key in metrics
     assert metrics["n"] == 2
-    assert "accuracy" in capsys.readouterr().out
+    assert sum(r["n"] for r in metrics["by_category"].values()) == metrics["n_objects"]
+    out_text = capsys.readouterr().out
+    assert "accuracy" in out_text and "per object by category: " in out_text
 
 
 def test_pipeline_grasp_stage(box_scene, tmp_path):
