@@ -142,3 +142,43 @@ def surface_voxels(occupancy: np.ndarray) -> np.ndarray:
         for shift in (-1, 1):
             interior &= np.roll(padded, shift, axis=axis)[1:-1, 1:-1, 1:-1]
     return occ & ~interior
+
+
+def seen_free_voxels(grid: VoxelGrid, depth_m: np.ndarray, K: np.ndarray,
+                     T_world_camera: np.ndarray, observed: np.ndarray | None = None
+                     ) -> np.ndarray:
+    """(size,)³ bool: the voxels the camera saw through. A voxel is seen free when its centre
+    projects into the image onto a depth reading at least one voxel farther than the centre.
+    Everything else is unknown: behind a seen surface (the object's own back, or another
+    object in front of it) or outside the image.
+
+    The occupancy grid alone cannot tell a true silhouette from an edge where another object
+    hides this one; this channel can, so the completion knows where the object cannot be and
+    where it may go on out of sight. ``depth_m`` is the whole planar z-depth image (metres,
+    0 or NaN = no reading); ``observed`` (the partial occupancy) is never free."""
+    size = grid.size
+    # camera coordinates of voxel centre (i, j, k) = origin + (i, j, k) · steps: an affine map,
+    # summed by broadcasting (cheaper than a (size³, 3) matrix product, and single-threaded)
+    camera_from_grid = np.linalg.inv(np.asarray(T_world_camera, dtype=np.float64)) @ \
+        grid.world_from_grid
+    steps = camera_from_grid[:3, :3].T.astype(np.float32)  # row a: one voxel along grid axis a
+    origin = (camera_from_grid[:3, :3] @ np.full(3, 0.5) + camera_from_grid[:3, 3]
+              ).astype(np.float32)
+    n = np.arange(size, dtype=np.float32)
+    cam = (origin + n[:, None, None, None] * steps[0] + n[None, :, None, None] * steps[1]
+           + n[None, None, :, None] * steps[2])  # (size, size, size, 3)
+    z = cam[..., 2]
+    ahead = z > 1e-6
+    safe_z = np.where(ahead, z, np.float32(1.0))
+    u = np.rint(K[0, 0] * cam[..., 0] / safe_z + K[0, 2])
+    v = np.rint(K[1, 1] * cam[..., 1] / safe_z + K[1, 2])
+    depth = np.asarray(depth_m, dtype=np.float32)
+    height, width = depth.shape[:2]
+    inside = ahead & (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    seen = np.full(z.shape, np.nan, dtype=np.float32)
+    seen[inside] = depth[v[inside].astype(np.int64), u[inside].astype(np.int64)]
+    with np.errstate(invalid="ignore"):
+        free = inside & (seen > 0) & (z < seen - np.float32(grid.pitch))
+    if observed is not None:  # an observed voxel is occupied, even where its centre projects
+        free &= ~np.asarray(observed, dtype=bool)  # just past the silhouette
+    return free

@@ -157,7 +157,8 @@ def _train_trees(args: argparse.Namespace) -> int:
     config = TreeConfig(max_iter=args.trees or defaults.max_iter,
                         max_leaf_nodes=args.leaves or defaults.max_leaf_nodes,
                         near_dm=defaults.near_dm if args.near_dm is None else args.near_dm,
-                        read_categories=not args.no_categories)
+                        read_categories=not args.no_categories,
+                        second_pass=args.second_pass)
     try:
         report = train_relation_trees(args.data, args.out, config, seed=args.seed,
                                       command=_command_line(), objects_path=objects,
@@ -568,6 +569,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="relation trees: leaves per tree (default 63)")
     p.add_argument("--no-categories", action="store_true",
                    help="relation trees: do not read the objects' categories (geometry only)")
+    p.add_argument("--second-pass", action="store_true",
+                   help="relation trees: a second pass of trees reads each pair again with the "
+                        "first pass's answers for the rest of the scene (does either object "
+                        "rest on or hold up a third?)")
     p.add_argument("--channels", type=int, default=16, help="grasps: GR-ConvNet width")
     p.add_argument("--input-size", type=int, default=160, help="grasps: network input pixels")
     p.add_argument("--grasp-pixels-only", action="store_true",

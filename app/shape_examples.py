@@ -14,7 +14,8 @@ import numpy as np
 from tqdm import tqdm
 
 from annotator import Labels, Scene, Store, depth_to_points_world, object_points
-from annotator.voxel_grid import VoxelGrid, VoxelGridError, partial_view_voxels, surface_voxels
+from annotator.voxel_grid import (VoxelGrid, VoxelGridError, partial_view_voxels,
+                                  seen_free_voxels, surface_voxels)
 from models.shape_train import ShapeExamples
 
 CACHE_NAME = ".shape-examples.npz"
@@ -45,7 +46,8 @@ def contact_region(full: np.ndarray, grid: VoxelGrid, contacts: np.ndarray,
 
 
 def scene_examples(scene: Scene, labels: Labels) -> list[tuple]:
-    """(partial, full, contacts, split, scene id, object id, variant) per object with a grid."""
+    """(partial, full, contacts, split, scene id, object id, variant, seen free) per object
+    with a grid."""
     from sim.shape_truth import object_occupancy, scene_object_entry
 
     if not scene.objects:
@@ -54,7 +56,8 @@ def scene_examples(scene: Scene, labels: Labels) -> list[tuple]:
     instances = scene.instances()
     if instances is None:
         return []
-    pts, flat = depth_to_points_world(scene.depth_m(), scene.camera)
+    depth = scene.depth_m()
+    pts, flat = depth_to_points_world(depth, scene.camera)
     by_instance = object_points(pts, flat, instances)
     out = []
     for obj in labels.objects:
@@ -68,7 +71,10 @@ def scene_examples(scene: Scene, labels: Labels) -> list[tuple]:
             continue
         full = object_occupancy(entry, grid) | partial
         contacts = contact_region(full, grid, grasp_contacts(labels, obj.id))
-        out.append((partial, full, contacts, split, scene.id, obj.id, entry.get("variant", "")))
+        free = seen_free_voxels(grid, depth, scene.camera.K, scene.camera.T_world_camera,
+                                partial)
+        out.append((partial, full, contacts, split, scene.id, obj.id, entry.get("variant", ""),
+                    free))
     return out
 
 
@@ -84,7 +90,8 @@ def build_examples(data: Path, limit: int | None = None) -> ShapeExamples:
                          "scenes from stacklens generate: their scene.json records the meshes)")
     cols = list(zip(*rows))
     return ShapeExamples(np.stack(cols[0]), np.stack(cols[1]), np.stack(cols[2]), list(cols[3]),
-                         list(cols[4]), [int(i) for i in cols[5]], list(cols[6]))
+                         list(cols[4]), [int(i) for i in cols[5]], list(cols[6]),
+                         np.stack(cols[7]))
 
 
 def load_examples(data: Path, limit: int | None = None, rebuild: bool = False) -> ShapeExamples:
@@ -94,8 +101,10 @@ def load_examples(data: Path, limit: int | None = None, rebuild: bool = False) -
     keys = set(Store(data).keys()[:limit])
     if limit is None and cache.exists() and not rebuild:
         cached = ShapeExamples.load(cache)
-        # reuse only while the grasp labels and scenes are what the cache was built from
-        if set(cached.scene) <= keys and cache.stat().st_mtime >= _newest_labels(data, keys):
+        # reuse only while the grasp labels and scenes are what the cache was built from (and
+        # the cache has the seen-free voxels, which caches before them lack)
+        if (set(cached.scene) <= keys and cache.stat().st_mtime >= _newest_labels(data, keys)
+                and cached.free is not None):
             return cached
     examples = build_examples(data, limit)
     if limit is None:

@@ -128,12 +128,13 @@ def _prediction_view(scene: Scene, labels: Labels, by_instance: dict[int, np.nda
                      stage) -> tuple[list[ObjectShapeView], str]:
     if stage is None:
         return [], "no shape model (train one: stacklens train shape)"
+    depth_m = scene.depth_m()
     out = []
     for obj in labels.objects:
         points = by_instance.get(obj.instance) if obj.instance is not None else None
         if points is None:
             points = np.zeros((0, 3))
-        s = stage.run(obj.id, points, scene.camera.T_world_camera)
+        s = stage.run(obj.id, points, scene.camera.T_world_camera, depth_m, scene.camera.K)
         view = ObjectShapeView(obj.id, notes=[s.error] if s.error else list(s.warnings))
         out.append(view)
         if s.error:

@@ -31,24 +31,28 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--limit", type=int, default=None, help="only the first N scenes")
+    ap.add_argument("--completion", type=Path, default=None,
+                    help="completion checkpoint (default: the bundled one)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     areas = bundled("areas")
-    stage = ShapeStage.from_checkpoints(bundled("completion"), areas if areas.exists() else None)
+    stage = ShapeStage.from_checkpoints(args.completion or bundled("completion"),
+                                        areas if areas.exists() else None)
     store = Store(args.scenes)
     objects = []
     for key in store.keys()[:args.limit]:
         scene, labels = store.load(key)
         pts, flat = depth_to_points_world(scene.depth_m(), scene.camera)
         by_instance = object_points(pts, flat, scene.instances())
-        objects += [(o.id, by_instance.get(o.instance, np.zeros((0, 3))), scene.camera.T_world_camera)
-                    for o in labels.objects]
+        depth = scene.depth_m()  # the seen-free voxels of a net that reads them come from it
+        objects += [(o.id, by_instance.get(o.instance, np.zeros((0, 3))), scene.camera.T_world_camera,
+                     depth, scene.camera.K) for o in labels.objects]
     stage.run(*objects[0])  # warm-up
     per_step: dict[str, list[float]] = {}
     cpu0 = time.process_time()  # the process's own CPU time: robust to a shared machine's load
     for _ in range(args.repeats):
-        for object_id, points, T in objects:
-            shape = stage.run(object_id, points, T)
+        for obj in objects:
+            shape = stage.run(*obj)
             for k, v in shape.timings_ms.items():
                 per_step.setdefault(k, []).append(v)
     cpu_ms = (time.process_time() - cpu0) * 1e3 / (len(objects) * args.repeats)

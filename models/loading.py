@@ -9,7 +9,8 @@ from .checkpoint import CheckpointError, load_checkpoint, load_state_strict
 from .crop_classifier import ClassifierConfig, CropClassifier, build_crop_classifier
 from .detector import DetectorConfig, build_detector
 from .relations import RelationConfig, RelationNet
-from .relations.trees import TreeEnsemble, TreeRelations, row_width
+from .relations.trees import (SCENE_CONTEXT_DIM, SECOND_PREFIX, TreeEnsemble, TreeRelations,
+                             row_width)
 from .segmenter import Segmenter, SegmenterConfig, build_segmenter
 
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
@@ -141,7 +142,12 @@ def load_relation_trees(path: Path | str) -> tuple[TreeRelations, dict, dict]:
 
 def _build_trees(ckpt, path: Path | str) -> tuple[TreeRelations, dict, dict]:
     try:
-        trees = TreeEnsemble.from_arrays({k: v.numpy() for k, v in ckpt.state_dict.items()})
+        arrays = {k: v.numpy() for k, v in ckpt.state_dict.items()}
+        trees = TreeEnsemble.from_arrays({k: v for k, v in arrays.items()
+                                          if not k.startswith(SECOND_PREFIX)})
+        second = {k[len(SECOND_PREFIX):]: v for k, v in arrays.items()
+                  if k.startswith(SECOND_PREFIX)}
+        second = TreeEnsemble.from_arrays(second) if second else None
         near_dm = ckpt.config.get("near_dm")
         near_dm = None if near_dm is None else float(near_dm)
         vocabulary = ckpt.config.get("categories", [])
@@ -152,7 +158,10 @@ def _build_trees(ckpt, path: Path | str) -> tuple[TreeRelations, dict, dict]:
             raise ValueError(f"config: row_dim: expected trees on {width}-value rows "
                              f"(this StackLens, {len(vocabulary)} categories), "
                              f"got {ckpt.config.get('row_dim')!r}")
+        if second is not None and second.values_read > width + SCENE_CONTEXT_DIM:
+            raise ValueError(f"second pass: reads {second.values_read} values, rows have "
+                             f"{width + SCENE_CONTEXT_DIM}")
     except (ValueError, TypeError) as exc:
         raise CheckpointError(f"{path}: {exc}") from None
-    return TreeRelations(trees, near_dm, tuple(vocabulary)), ckpt.config, ckpt.metadata
+    return TreeRelations(trees, near_dm, tuple(vocabulary), second), ckpt.config, ckpt.metadata
 

@@ -226,9 +226,10 @@ class Pipeline:
         if self.shape_stage is None:
             return []
         t = time.perf_counter()
-        points = object_points(depth if depth is not None else scene.depth_m(), scene.camera,
-                               objects.boxes, masks, objects.instance_ids, stride=1)
-        shapes = [self.shape_stage.run(i, p, scene.camera.T_world_camera)
+        depth = depth if depth is not None else scene.depth_m()
+        points = object_points(depth, scene.camera, objects.boxes, masks, objects.instance_ids,
+                               stride=1)
+        shapes = [self.shape_stage.run(i, p, scene.camera.T_world_camera, depth, scene.camera.K)
                   for i, p in zip(objects.object_ids, points)]
         timings["shape"] = (time.perf_counter() - t) * 1e3
         return shapes

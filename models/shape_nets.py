@@ -17,7 +17,7 @@ on one core of this machine, the whole paper-width net seconds (as the paper rep
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -54,7 +54,9 @@ class BNSC(nn.Module):
 @dataclass(frozen=True)
 class ShapeNetConfig:
     """``kind``: "completion" (BNSC U-Net) or "areas" (OGAG). ``widths``: channels at the
-    full and the half resolution. ``in_channels``: 1 (occupancy). ``threshold``: probability
+    full and the half resolution. ``in_channels``: 1 (occupancy) or, for the completion, 2
+    (occupancy and the voxels the camera saw through, ``annotator.voxel_grid.seen_free_voxels``).
+    ``threshold``: probability
     above which a voxel counts as occupied / in contact (0.5, the reference metric's; the areas
     net's is chosen on a validation set after training, see models.shape_train)."""
 
@@ -140,6 +142,24 @@ class GraspAreaNet(nn.Module):
         y = self.middle(F.max_pool3d(s, 2))
         y = self.up(torch.cat([F.interpolate(y, size=s.shape[2:]), s], dim=1))
         return self.head(y, x)
+
+
+def with_seen_free_input(net: nn.Module) -> nn.Module:
+    """A copy of a one-channel net that also reads the seen-free channel, answering exactly as
+    the original at first: the new channel's weights in the stem and the head start at zero,
+    so training from here only adds what that channel tells."""
+    if net.config.in_channels != 1:
+        raise ValueError(f"expected a one-channel net, got {net.config.in_channels} channels")
+    config = replace(net.config, in_channels=2)
+    wide = build_shape_net(config)
+    state = net.state_dict()
+    for name in ("stem.0.weight", "head.out.weight"):
+        old = state[name]  # (out, in, k, k, k); the input grid is the last input channel
+        new = torch.zeros(old.shape[0], old.shape[1] + 1, *old.shape[2:], dtype=old.dtype)
+        new[:, :old.shape[1]] = old
+        state[name] = new
+    wide.load_state_dict(state)
+    return wide.train(net.training)
 
 
 def build_shape_net(config: ShapeNetConfig) -> nn.Module:

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from annotator.voxel_grid import (VoxelGrid, VoxelGridError, finite_points, partial_view_voxels,
-                                  surface_voxels)
+                                  seen_free_voxels, surface_voxels)
 
 from .checkpoint import CheckpointError, load_checkpoint, load_state_strict
 from .pca import PrincipalAxes, height_warning, principal_axes
@@ -93,10 +93,30 @@ def calibrated_threshold(net: torch.nn.Module) -> float:
 
 
 @torch.no_grad()
+def reads_seen_free(net: torch.nn.Module) -> bool:
+    """Whether a completion net reads the seen-free channel besides the occupancy."""
+    return int(getattr(getattr(net, "config", None), "in_channels", 1)) == 2
+
+
+def completion_input(partial: np.ndarray, free: np.ndarray | None, net: torch.nn.Module
+                     ) -> np.ndarray:
+    """The completion net's input of (B, 40, 40, 40) grids: the occupancy alone, or stacked
+    with the seen-free voxels (B, 2, 40, 40, 40) for a net that reads them."""
+    if not reads_seen_free(net):
+        return np.asarray(partial)
+    if free is None:
+        raise ValueError("this completion net reads the voxels the camera saw through; "
+                         "it needs the scene's depth image")
+    return np.stack([np.asarray(partial), np.asarray(free)], axis=1)
+
+
+@torch.no_grad()
 def predict_logits(net: torch.nn.Module, grids: np.ndarray, mirror: bool = False) -> np.ndarray:
-    """(B, 40, 40, 40) bool/float → (B, 40, 40, 40) float32 probabilities; with ``mirror``,
-    the mean with the net's answer to the grids flipped along their first axis, flipped back."""
-    x = torch.from_numpy(np.asarray(grids, dtype=np.float32)[:, None])
+    """(B, 40, 40, 40) or (B, C, 40, 40, 40) bool/float → (B, 40, 40, 40) float32
+    probabilities; with ``mirror``, the mean with the net's answer to the grids flipped along
+    their first spatial axis, flipped back."""
+    x = np.asarray(grids, dtype=np.float32)
+    x = torch.from_numpy(x[:, None] if x.ndim == 4 else x)
     prob = torch.sigmoid(net(x))
     if mirror:
         prob = (prob + torch.sigmoid(net(x.flip(2))).flip(2)) / 2
@@ -123,8 +143,10 @@ class ShapeStage:
         area_net = load_shape_net(areas, "areas")[0] if areas is not None else None
         return cls(net, area_net)
 
-    def run(self, object_id: int, points_world: np.ndarray, T_world_camera: np.ndarray
-            ) -> ObjectShape:
+    def run(self, object_id: int, points_world: np.ndarray, T_world_camera: np.ndarray,
+            depth_m: np.ndarray | None = None, K: np.ndarray | None = None) -> ObjectShape:
+        """``depth_m`` (the whole depth image) and ``K``: needed by a completion net that reads
+        the seen-free voxels; without them such a net gives an ObjectShape with ``error``."""
         shape = ObjectShape(object_id)
         t = time.perf_counter()
         try:
@@ -132,10 +154,19 @@ class ShapeStage:
         except VoxelGridError as exc:
             shape.error = str(exc)
             return shape
+        free = None
+        if reads_seen_free(self.completion):
+            if depth_m is None or K is None:
+                shape.error = ("the completion net reads the voxels the camera saw through, "
+                               "which needs the scene's depth image and camera")
+                return shape
+            free = seen_free_voxels(grid, depth_m, K, T_world_camera, partial)
         shape.grid, shape.partial = grid, partial
         shape.timings_ms["voxelize"] = (time.perf_counter() - t) * 1e3
         t = time.perf_counter()
-        shape.completed_prob = predict_logits(self.completion, partial[None], self.mirror)[0]
+        inputs = completion_input(partial[None], None if free is None else free[None],
+                                  self.completion)
+        shape.completed_prob = predict_logits(self.completion, inputs, self.mirror)[0]
         shape.completion_threshold = self.completion_threshold
         completed = shape.completed
         if not completed.any():  # nothing above threshold: keep what was observed

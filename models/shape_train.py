@@ -17,8 +17,10 @@ from tqdm import tqdm
 from annotator.atomic import write_bytes_atomic
 from annotator.voxel_grid import surface_voxels
 
-from .shape_nets import ShapeNetConfig, build_shape_net, positive_weighted_bce
-from .shape_stage import COMPLETION_MIRROR, THRESHOLD, calibrated_threshold, predict_logits
+from .shape_nets import (ShapeNetConfig, build_shape_net, positive_weighted_bce,
+                         with_seen_free_input)
+from .shape_stage import (COMPLETION_MIRROR, THRESHOLD, calibrated_threshold, completion_input,
+                          predict_logits)
 from .train import TrainReport, _save_final, seed_everything
 
 # Completion: occupied voxels are ~5 % of the grid. Areas: the loss counts surface voxels only
@@ -42,6 +44,8 @@ class ShapeExamples:
     scene: list[str]
     object_id: list[int]
     variant: list[str] = field(default_factory=list)
+    # (N, 40, 40, 40) bool, the voxels the camera saw through (None in caches from before)
+    free: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.partial)
@@ -57,7 +61,9 @@ class ShapeExamples:
                             contacts=np.packbits(self.contacts.reshape(len(self), -1), axis=1),
                             split=np.array(self.split), scene=np.array(self.scene),
                             object_id=np.array(self.object_id, dtype=np.int64),
-                            variant=np.array(self.variant))
+                            variant=np.array(self.variant),
+                            **({} if self.free is None else
+                               {"free": np.packbits(self.free.reshape(len(self), -1), axis=1)}))
         write_bytes_atomic(Path(path), buf.getvalue())
 
     @classmethod
@@ -71,20 +77,30 @@ class ShapeExamples:
 
             return cls(unpack("partial"), unpack("full"), unpack("contacts"),
                        z["split"].tolist(), z["scene"].tolist(), z["object_id"].tolist(),
-                       z["variant"].tolist())
+                       z["variant"].tolist(), unpack("free") if "free" in z.files else None)
 
     @classmethod
     def concatenate(cls, parts: list["ShapeExamples"]) -> "ShapeExamples":
+        free = (np.concatenate([p.free for p in parts])
+                if all(p.free is not None for p in parts) else None)
         return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in
                      ("partial", "full", "contacts")),
                    *([x for p in parts for x in getattr(p, f)] for f in
-                     ("split", "scene", "object_id", "variant")))
+                     ("split", "scene", "object_id", "variant")), free)
+
+    def completion_input(self, net: torch.nn.Module, rows: np.ndarray | None = None
+                         ) -> np.ndarray:
+        """What the completion ``net`` reads of these views (all, or ``rows``)."""
+        rows = np.arange(len(self)) if rows is None else rows
+        free = None if self.free is None else self.free[rows]
+        return completion_input(self.partial[rows], free, net)
 
 
-def _inputs_targets(ex: ShapeExamples, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(inputs, targets, rows) of the examples a ``kind`` net learns from."""
-    if kind == "completion":
-        return ex.partial, ex.full, np.arange(len(ex))
+def _inputs_targets(ex: ShapeExamples, net: torch.nn.Module
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(inputs, targets, rows) of the examples a completion or areas ``net`` learns from."""
+    if net.config.kind == "completion":
+        return ex.completion_input(net), ex.full, np.arange(len(ex))
     rows = np.flatnonzero(ex.has_contacts)
     return ex.full[rows], ex.contacts[rows], rows
 
@@ -94,18 +110,29 @@ def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int =
                     widths: tuple[int, int] = (8, 16), data: Path | str = "",
                     command: str = "", limit_minutes: float | None = None,
                     augment: bool = True, max_steps: int | None = None,
-                    init: Path | None = None, pos_weight: float | None = None) -> TrainReport:
+                    init: Path | None = None, pos_weight: float | None = None,
+                    seen_free: bool = False) -> TrainReport:
     """Adam + cosine decay, positive-weighted BCE; mirror flips of the grid's x axis
     (left–right in the image, which keeps the viewing ray) as augmentation. ``pos_weight``:
-    the BCE weight of positives (default POS_WEIGHT[kind])."""
+    the BCE weight of positives (default POS_WEIGHT[kind]). ``seen_free``: the completion
+    also reads the voxels the camera saw through (a one-channel ``init`` is widened with
+    :func:`models.shape_nets.with_seen_free_input`; a two-channel one keeps reading them)."""
     gen = seed_everything(seed)
-    config = ShapeNetConfig(kind=kind, widths=tuple(widths))
+    if seen_free and kind != "completion":
+        raise ValueError("only the completion net reads the seen-free voxels")
+    config = ShapeNetConfig(kind=kind, widths=tuple(widths), in_channels=2 if seen_free else 1)
     net = build_shape_net(config)
     if init is not None:  # continue from a checkpoint (a run split into several sittings)
         from .shape_stage import load_shape_net
 
         net, config, _ = load_shape_net(init, kind)
-    x_all, y_all, _ = _inputs_targets(examples, kind)
+        if seen_free and config.in_channels == 1:
+            net = with_seen_free_input(net)
+            config = net.config
+    if config.in_channels == 2 and examples.free is None:
+        raise ValueError("the examples lack the seen-free voxels (a cache from before: "
+                         "delete DATA/.shape-examples.npz to rebuild it)")
+    x_all, y_all, _ = _inputs_targets(examples, net)
     if not len(x_all):
         raise ValueError(f"no training examples for the {kind} network"
                          + (" (no object has grasp contacts: label grasps first)"
@@ -127,7 +154,8 @@ def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int =
         bar = tqdm(range(steps), desc=f"{kind} epoch {epoch + 1}/{epochs}", file=sys.stderr)
         for step in bar:
             idx = np.sort(order[step * batch_size:(step + 1) * batch_size])
-            x = torch.from_numpy(x_all[idx].astype(np.float32))[:, None]
+            x = torch.from_numpy(x_all[idx].astype(np.float32))
+            x = x[:, None] if x.ndim == 4 else x
             y = torch.from_numpy(y_all[idx].astype(np.float32))[:, None]
             if augment and bool(torch.rand(1, generator=gen) < 0.5):
                 x, y = x.flip(2), y.flip(2)
@@ -170,7 +198,7 @@ def _batched(net: torch.nn.Module, grids: np.ndarray, mirror: bool = False
              ) -> tuple[np.ndarray, float]:
     """Probabilities of every grid and the mean milliseconds per grid (batch of one, as in the
     pipeline; ``mirror`` as :func:`models.shape_stage.predict_logits`)."""
-    out = np.empty(grids.shape, dtype=np.float32)
+    out = np.empty((len(grids),) + grids.shape[-3:], dtype=np.float32)
     t0 = time.perf_counter()
     for k in tqdm(range(len(grids)), desc="predict", unit="object", file=sys.stderr,
                   disable=len(grids) < 20):
@@ -183,7 +211,7 @@ def evaluate_completion(net: torch.nn.Module, examples: ShapeExamples,
     """Mean Jaccard over objects, overall and by the object's catalog split, at ``threshold``
     (default: the one the net was calibrated with, see :func:`choose_completion_threshold`)."""
     threshold = calibrated_threshold(net) if threshold is None else threshold
-    prob, ms = _batched(net.eval(), examples.partial, mirror)
+    prob, ms = _batched(net.eval(), examples.completion_input(net), mirror)
     ious = np.array([jaccard(p > threshold, t) for p, t in zip(prob, examples.full)])
     by_split = {s: round(float(ious[[x == s for x in examples.split]].mean()), 4)
                 for s in sorted(set(examples.split))}
@@ -211,7 +239,8 @@ def _area_probabilities(net: torch.nn.Module, examples: ShapeExamples,
     rows = np.flatnonzero(examples.has_contacts)
     shapes = examples.full[rows]
     if completion is not None:
-        shapes = (_batched(completion.eval(), examples.partial[rows], COMPLETION_MIRROR)[0]
+        shapes = (_batched(completion.eval(), examples.completion_input(completion, rows),
+                           COMPLETION_MIRROR)[0]
                   > calibrated_threshold(completion))
     prob, ms = _batched(net.eval(), shapes)
     return shapes, prob, examples.contacts[rows], ms
@@ -266,7 +295,7 @@ def choose_completion_threshold(net: torch.nn.Module, examples: ShapeExamples,
     set), and the mean Jaccard at every candidate."""
     if not len(examples):
         raise ValueError("no validation object views")
-    prob, _ = _batched(net.eval(), examples.partial, mirror)
+    prob, _ = _batched(net.eval(), examples.completion_input(net), mirror)
     curve = [{"threshold": t, "iou": round(float(np.mean([jaccard(p > t, g) for p, g in
                                                            zip(prob, examples.full)])), 4)}
              for t in candidates]

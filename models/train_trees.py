@@ -26,8 +26,9 @@ from .crop_classifier import CropClassifier
 from .depth_geometry import depth_geometry_table
 from .metrics import match_detections
 from .pipeline import classify_segments
-from .relations.trees import (ROW_DIM, TreeEnsemble, category_columns, from_sklearn,
-                             near_pairs, pair_rows, row_width)
+from .relations.trees import (ROW_DIM, SCENE_CONTEXT_DIM, SECOND_PREFIX, TreeEnsemble,
+                             category_columns, from_sklearn, near_pairs, pair_rows, row_width,
+                             scene_context, scene_table)
 from .train import TrainReport, as_folders
 
 from .loading import TREES_KIND, load_named_merge_net, load_object_model
@@ -46,6 +47,9 @@ class TreeConfig:
     near_dm: float | None = 1.0
     # read each object's category (one-hot over the categories of the training rows)
     read_categories: bool = True
+    # a second pass of trees that reads each row with the first pass's view of the scene
+    # (models.relations.trees.scene_context), fitted on out-of-fold first-pass answers
+    second_pass: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -55,32 +59,59 @@ class TreeConfig:
 class PairRows:
     """Training rows of the geometry (k, ROW_DIM), their pair labels (k,) and the category
     names of each pair's two objects (k, 2), from which the one-hot columns are made once
-    the vocabulary of all the rows is known."""
+    the vocabulary of all the rows is known. Each row also records its pair (k, 2) within
+    its object set (``group``: the labelled objects or the segments of one scene; ``size``:
+    that set's number of objects) and its ``scene``, so a scene's rows can be put back in a
+    table (the second pass reads them so) and kept in one fold."""
 
     rows: np.ndarray
     targets: np.ndarray
     categories: np.ndarray
+    pairs: np.ndarray
+    group: np.ndarray
+    size: np.ndarray
+    scene: np.ndarray
+
+    _FIELDS = ("rows", "targets", "categories", "pairs", "group", "size", "scene")
 
     @classmethod
     def empty(cls) -> "PairRows":
-        return cls(np.zeros((0, ROW_DIM)), np.zeros(0, np.int64), np.zeros((0, 2), dtype=object))
+        return cls(np.zeros((0, ROW_DIM)), np.zeros(0, np.int64), np.zeros((0, 2), dtype=object),
+                   np.zeros((0, 2), np.int64), *(np.zeros(0, np.int64) for _ in range(3)))
 
     @classmethod
     def concat(cls, parts: list["PairRows"]) -> "PairRows":
+        """The rows of ``parts`` in order, each part its own group."""
         if not parts:
             return cls.empty()
-        return cls(*(np.concatenate([getattr(p, f) for p in parts])
-                     for f in ("rows", "targets", "categories")))
+        out = cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in cls._FIELDS))
+        out.group = np.concatenate([np.full(len(p.rows), k) for k, p in enumerate(parts)]
+                                   ).astype(np.int64)
+        return out
+
+    def group_context(self, pair_probs: np.ndarray) -> np.ndarray:
+        """(k, SCENE_CONTEXT_DIM): each row's scene context from the first-pass answers
+        ``pair_probs`` (k, 3) of its group's rows."""
+        out = np.zeros((len(self.rows), SCENE_CONTEXT_DIM))
+        order = np.argsort(self.group, kind="stable")
+        starts = np.flatnonzero(np.r_[True, np.diff(self.group[order]) != 0])
+        for rows in np.split(order, starts[1:]):
+            if len(rows):
+                table = scene_table(int(self.size[rows[0]]), self.pairs[rows], pair_probs[rows])
+                out[rows] = scene_context(table, self.pairs[rows])
+        return out
 
 
 def _labelled_rows(table: np.ndarray, boxes: np.ndarray, R: np.ndarray, image_size,
                    near_dm: float | None, categories: list[str]) -> PairRows:
     rows, pairs = pair_rows(table, boxes, image_size, near_pairs(table, near_dm))
     names = np.asarray(categories, dtype=object)[pairs].reshape(-1, 2)
-    return PairRows(rows, R[pairs[:, 0], pairs[:, 1]], names)
+    k = len(rows)
+    return PairRows(rows, R[pairs[:, 0], pairs[:, 1]], names, pairs, np.zeros(k, np.int64),
+                    np.full(k, len(boxes), np.int64), np.zeros(k, np.int64))
 
 
-def scene_rows(store: Store, key: str, near_dm: float | None, segments=None) -> PairRows:
+def scene_rows(store: Store, key: str, near_dm: float | None, segments=None) -> list[PairRows]:
     """The rows of a labelled scene's near ordered pairs: of the labelled objects (their
     masks and categories), and with ``segments`` (a crop classifier and a merge step, as the
     pipeline cuts objects) also of the kept depth segments matched to the labels at IoU > 0.5
@@ -89,7 +120,7 @@ def scene_rows(store: Store, key: str, near_dm: float | None, segments=None) -> 
     scene, labels = store.load(key)
     boxes = np.array([o.bbox for o in labels.objects], dtype=np.float64).reshape(-1, 4)
     if len(boxes) < 2:
-        return PairRows.empty()
+        return []
     size = (scene.camera.height, scene.camera.width)
     depth = scene.depth_m()
     R = RelationGraph.from_labels(labels).pair_labels()
@@ -108,7 +139,7 @@ def scene_rows(store: Store, key: str, near_dm: float | None, segments=None) -> 
             gt = match[ok]
             parts.append(_labelled_rows(seg_table, objects.boxes[ok], R[np.ix_(gt, gt)], size,
                                         near_dm, [objects.categories[k] for k in ok]))
-    return PairRows.concat(parts)
+    return parts
 
 
 def collect_rows(data: Path | list[Path], near_dm: float | None, progress: bool = True,
@@ -116,8 +147,12 @@ def collect_rows(data: Path | list[Path], near_dm: float | None, progress: bool 
     """Every near pair of every scene of the folders, and the number of scenes."""
     stores = [Store(d) for d in as_folders(data)]
     keys = [(s, k) for s in stores for k in s.keys()]
-    parts = [scene_rows(s, k, near_dm, segments)
-             for s, k in tqdm(keys, desc="pair rows", unit="scene", disable=not progress)]
+    parts = []
+    for index, (s, k) in enumerate(tqdm(keys, desc="pair rows", unit="scene",
+                                        disable=not progress)):
+        for part in scene_rows(s, k, near_dm, segments):
+            part.scene[:] = index
+            parts.append(part)
     return PairRows.concat(parts), len(keys)
 
 
@@ -149,11 +184,37 @@ def fit_trees(rows: np.ndarray, targets: np.ndarray, config: TreeConfig, seed: i
     return from_sklearn(model)
 
 
+def fit_second_pass(collected: PairRows, rows: np.ndarray, config: TreeConfig, seed: int = 0,
+                    folds: int = 2) -> tuple[TreeEnsemble, float]:
+    """The second pass, fitted on every row with the scene context of first passes that did
+    not see the row's scene (each fitted on the other folds' scenes; the trees at run time
+    never saw the scene either), and its log-loss on those rows."""
+    fold = collected.scene % folds
+    first = np.zeros((len(rows), 3))
+    for f in tqdm(range(folds), desc="second pass: first passes per fold", unit="fold"):
+        trees = fit_trees(rows[fold != f], collected.targets[fold != f], config, seed)
+        first[fold == f] = trees.pair_probabilities(rows[fold == f])
+    wide = np.concatenate([rows, collected.group_context(first)], axis=1)
+    second = fit_trees(wide, collected.targets, config, seed)
+    return second, _log_loss(second, wide, collected.targets)
+
+
+def _log_loss(trees: TreeEnsemble, rows: np.ndarray, targets: np.ndarray) -> float:
+    if not len(rows):
+        return 0.0
+    p = trees.pair_probabilities(rows)[np.arange(len(rows)), targets - 1]
+    return float(-np.log(np.clip(p, 1e-12, None)).mean())
+
+
 def save_trees(path: Path, trees: TreeEnsemble, config: TreeConfig, metadata: dict,
-               vocabulary: tuple[str, ...] = ()) -> None:
+               vocabulary: tuple[str, ...] = (), second: TreeEnsemble | None = None) -> None:
     state = {name: torch.as_tensor(np.asarray(value)) for name, value in trees.to_arrays().items()}
+    if second is not None:
+        state.update({f"{SECOND_PREFIX}{name}": torch.as_tensor(np.asarray(value))
+                      for name, value in second.to_arrays().items()})
     config_dict = {"arch": "trees", "row_dim": row_width(vocabulary),
-                   "categories": list(vocabulary), **config.to_dict()}
+                   "categories": list(vocabulary), **config.to_dict(),
+                   "second_pass": second is not None}
     save_checkpoint(path, Checkpoint(TREES_KIND, config_dict, state,
                                      metadata), half=False)  # thresholds must stay exact
 
@@ -181,14 +242,16 @@ def train_relation_trees(data: Path | list[Path], out: Path, config: TreeConfig 
     rows, vocabulary = with_categories(collected, config.read_categories)
     targets = collected.targets
     trees = fit_trees(rows, targets, config, seed)
+    second, second_loss = (fit_second_pass(collected, rows, config, seed)
+                           if config.second_pass else (None, None))
     seconds = time.time() - t0
     counts = {int(k): int(v) for k, v in zip(*np.unique(targets, return_counts=True))}
     save_trees(out, trees, config, {
         "command": command, "seed": seed, "seconds": round(seconds, 1),
         "data_folders": [str(d) for d in as_folders(data)], "n_scenes": n_scenes,
         "n_pairs": int(len(rows)), "pairs_by_label": counts, "n_trees": int(len(trees.roots)),
-        "rows_from": "labelled objects" + (" and depth segments" if segments else "")},
-        vocabulary)
-    loss = float(-np.log(np.clip(trees.pair_probabilities(rows)[
-        np.arange(len(rows)), targets - 1], 1e-12, None)).mean()) if len(rows) else 0.0
-    return TrainReport(Path(out), config.max_iter, seconds, loss)
+        "rows_from": "labelled objects" + (" and depth segments" if segments else ""),
+        **({} if second is None else {"second_pass_loss_out_of_fold": round(second_loss, 5)})},
+        vocabulary, second)
+    return TrainReport(Path(out), config.max_iter, seconds,
+                       _log_loss(trees, rows, targets) if second is None else second_loss)

@@ -172,9 +172,15 @@ def test_segment_rows_add_the_masks_the_pipeline_gives(trained):
     data, _ = trained
     store = Store(data)
     key = store.keys()[0]
-    gt = scene_rows(store, key, 1.0)
+    from models.train_trees import PairRows
+
+    gt = PairRows.concat(scene_rows(store, key, 1.0))
     classifier, _ = load_object_model(bundled("classifier"))
-    seg = scene_rows(store, key, 1.0, (classifier, load_named_merge_net("bundled")))
+    parts = scene_rows(store, key, 1.0, (classifier, load_named_merge_net("bundled")))
+    assert len(parts) == 2  # the labelled objects, then the matched segments
+    seg = PairRows.concat(parts)
+    assert set(seg.group.tolist()) == {0, 1} and (seg.size[seg.group == 0] == len(
+        store.load(key)[1].objects)).all()
     rows, labels = seg.rows, seg.targets
     assert len(rows) > len(gt.rows) and rows.shape[1] == ROW_DIM
     np.testing.assert_allclose(rows[:len(gt.rows)], gt.rows)
@@ -303,3 +309,43 @@ def test_pair_evidence_of_a_prediction_on_labelled_boxes():
     assert relation_phrase(FATHER, "book", "cup") == "cup rests on book"
     with pytest.raises(ValueError, match="two different objects"):
         pair_evidence(scene, pred, 0, 0, ("a", "a"))
+
+
+def test_scene_context_reads_the_first_pass_for_the_other_objects():
+    from models.relations.trees import SCENE_CONTEXT_DIM, scene_context, scene_table
+
+    # three objects: 0 rests on 1 (0.8) and on 2 (0.6); nothing else
+    pairs = np.array([[0, 1], [1, 0], [0, 2], [2, 0], [1, 2]])
+    first = np.array([[0.0, 0.8, 0.2], [0.8, 0.0, 0.2], [0.0, 0.6, 0.4], [0.6, 0.0, 0.4],
+                      [0.0, 0.0, 1.0]])  # [FATHER, CHILD, NOREL]; (1, 0) is its converse
+    table = scene_table(3, pairs, first)
+    np.testing.assert_array_equal(table[2, 1], [0, 0, 1])  # an unscored pair: no relation
+    ctx = scene_context(table, pairs)
+    assert ctx.shape == (5, SCENE_CONTEXT_DIM)
+    # (0, 1): its own answer; 0 also rests on 2 (0.6) and holds nothing; 1 rests on nothing
+    # but the pair and holds up no third object
+    np.testing.assert_allclose(ctx[0], [0.0, 0.8, 0.2, 0.6, 0.6, 0.0, 0.0, 0.0, 0.0])
+    # (1, 2): 1 holds up 0 (0.8), 2 holds up 0 (0.6)
+    np.testing.assert_allclose(ctx[4], [0.0, 0.0, 1.0, 0.0, 0.0, 0.8, 0.0, 0.0, 0.6])
+    assert scene_context(table, np.zeros((0, 2), np.int64)).shape == (0, SCENE_CONTEXT_DIM)
+
+
+def test_second_pass_trees_train_load_and_learn_the_scenes(trained, tmp_path):
+    from app.cli import main
+    from models.evaluate import evaluate_relations
+    from models.loading import load_relation_trees
+    from models.pipeline import Pipeline
+
+    data, _ = trained
+    out = tmp_path / "trees2.pt"
+    assert main(["train", "relations", "--arch", "trees", "--data", str(data), "--out", str(out),
+                 "--objects", "none", "--trees", "40", "--leaves", "15", "--second-pass"]) == 0
+    trees, config, meta = load_relation_trees(out)
+    assert config["second_pass"] is True and trees.second is not None
+    assert trees.second.values_read > config["row_dim"]  # it reads the scene context
+    assert meta["second_pass_loss_out_of_fold"] > 0
+    result = evaluate_relations(Store(data), Pipeline(detector=None, relations=out), boxes="gt",
+                                progress=False)
+    assert result.metrics["IA"] >= 0.9, result.metrics["IA"]
+    # a first-pass-only checkpoint has no second pass
+    assert load_relation_trees(trained[1])[0].second is None

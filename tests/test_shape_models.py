@@ -263,3 +263,59 @@ def test_calibrated_completion_threshold_is_stored_and_used_by_the_stage(example
     shape = stage.run(1, points, np.eye(4))
     assert shape.completion_threshold == config.threshold
     np.testing.assert_array_equal(shape.completed, shape.completed_prob > config.threshold)
+
+
+# -- the seen-free input channel ---------------------------------------------------------------
+def with_free(examples: ShapeExamples) -> ShapeExamples:
+    """The examples with a seen-free channel: everything in front of the observed face."""
+    free = np.zeros_like(examples.partial)
+    for k, p in enumerate(examples.partial):
+        first = np.argmax(p.any(axis=(0, 1)))
+        free[k, :, :, :first] = True
+    return ShapeExamples(examples.partial, examples.full, examples.contacts, examples.split,
+                         examples.scene, examples.object_id, examples.variant, free)
+
+
+def test_widened_net_answers_as_the_one_channel_net_until_trained(examples):
+    from models.shape_nets import with_seen_free_input
+    from models.shape_stage import predict_logits
+
+    net = build_shape_net(ShapeNetConfig(widths=TINY)).eval()
+    wide = with_seen_free_input(net).eval()
+    assert wide.config.in_channels == 2 and net.config.in_channels == 1
+    ex = with_free(examples)
+    np.testing.assert_allclose(predict_logits(wide, ex.completion_input(wide), mirror=True),
+                               predict_logits(net, ex.completion_input(net), mirror=True), atol=1e-6)
+    with pytest.raises(ValueError, match="one-channel"):
+        with_seen_free_input(wide)
+
+
+def test_seen_free_training_stage_and_cache(examples, stage_checkpoints, box_scene: Path,
+                                            tmp_path: Path):
+    with pytest.raises(ValueError, match="lack the seen-free voxels"):
+        train_shape_net(examples, "completion", tmp_path / "x.pt", epochs=1, seen_free=True,
+                        widths=TINY)
+    ex = with_free(examples)
+    out = tmp_path / "free.pt"
+    train_shape_net(ex, "completion", out, epochs=1, batch_size=2, seen_free=True,
+                    init=stage_checkpoints[0])
+    net, config, _ = load_shape_net(out, "completion")
+    assert config.in_channels == 2 and config.widths == TINY
+    assert evaluate_completion(net, ex)["n"] == 2
+    # the cache keeps the channel; a cache from before has none (and is rebuilt on load)
+    ex.save(tmp_path / "ex.npz")
+    np.testing.assert_array_equal(ShapeExamples.load(tmp_path / "ex.npz").free, ex.free)
+    examples.save(tmp_path / "old.npz")
+    assert ShapeExamples.load(tmp_path / "old.npz").free is None
+    # the stage needs the depth image for such a net, and says so instead of failing
+    stage = ShapeStage(net)
+    points = np.random.default_rng(0).uniform([0, 0, 0.4], [0.05, 0.05, 0.45], (400, 3))
+    shape = stage.run(1, points, np.eye(4))
+    assert shape.error and "depth image" in shape.error
+    K = np.array([[100.0, 0, 32], [0, 100.0, 32], [0, 0, 1]])
+    shape = stage.run(1, points, np.eye(4), np.ones((64, 64)), K)
+    assert shape.error is None and shape.completed_prob.shape == (40, 40, 40)
+    # and the pipeline gives it the scene's depth
+    scene, labels = Store(box_scene.parent).load("box-scene")
+    pred = Pipeline(detector=None, relations="geometric", shape=out, areas=None).predict(scene, labels)
+    assert pred.shapes and all(s.error is None for s in pred.shapes)

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from annotator.voxel_grid import (ANCHOR, FILL, GRID_SIZE, VoxelGrid, VoxelGridError,
-                                  partial_view_grid, partial_view_voxels, surface_voxels)
+                                  partial_view_grid, partial_view_voxels, seen_free_voxels,
+                                  surface_voxels)
 from sim.camera import look_at
 
 
@@ -79,3 +80,34 @@ def test_surface_voxels_of_a_solid_cube():
     surf = surface_voxels(occ)
     assert surf.sum() == 6 ** 3 - 4 ** 3
     assert not surf[3:7, 3:7, 3:7].any()
+
+
+def test_seen_free_voxels_are_those_the_camera_saw_through():
+    """Camera at the origin looking along +z at a 4 cm patch 0.5 m away, a wall at 1 m behind
+    it and an occluder 0.45 m away covering the image's left columns."""
+    K = np.array([[100.0, 0, 32], [0, 100.0, 32], [0, 0, 1]])
+    u = np.arange(64)
+    x_at = (u - 32) / 100.0  # x / z of each column (and y / z of each row)
+    depth = np.ones((64, 64))
+    on_patch = np.abs(x_at * 0.5) <= 0.02
+    depth[np.ix_(on_patch, on_patch)] = 0.5
+    depth[:, :29] = 0.45  # the occluder
+    depth[40:, 40:] = np.nan  # no reading
+    g = np.linspace(-0.02, 0.02, 30)
+    points = np.stack(np.meshgrid(g, g, [0.5]), axis=-1).reshape(-1, 3)
+    grid, partial = partial_view_voxels(points, np.eye(4))
+    free = seen_free_voxels(grid, depth, K, np.eye(4), observed=partial)
+
+    centres = grid.grid_to_world(np.indices(free.shape).reshape(3, -1).T + 0.5)
+    cu = np.rint(100 * centres[:, 0] / centres[:, 2] + 32)
+    cv = np.rint(100 * centres[:, 1] / centres[:, 2] + 32)
+    flat = free.reshape(-1)
+    mid = (np.abs(centres[:, 0]) < 0.015) & (np.abs(centres[:, 1]) < 0.015) & (cu >= 30)
+    p = grid.pitch
+    assert not (free & partial).any()  # what was seen is occupied
+    assert flat[mid & (centres[:, 2] < 0.5 - 2 * p)].all()  # in front of the patch
+    assert not flat[mid & (centres[:, 2] > 0.5 + 2 * p)].any()  # hidden behind it
+    assert not flat[cu <= 28].any()  # hidden by the occluder
+    beside = ((np.abs(cu - 32) > 4) | (np.abs(cv - 32) > 4)) & (cu >= 29) & ((cu < 40) | (cv < 40))
+    assert beside.any() and flat[beside].all()  # the wall at 1 m was seen past them
+    assert not flat[(cu >= 41) & (cv >= 41)].any()  # no depth reading: unknown

@@ -26,7 +26,7 @@ from annotator import CHILD, FATHER, NOREL
 
 from ..depth_geometry import CLOSEST, DEPTH_GEOMETRY_DIM
 from ..metrics import iou
-from ..relation_tree import no_relation_probabilities
+from ..relation_tree import combine_converse, no_relation_probabilities
 
 LAYOUT_DIM = 10
 CONTEXT_DIM = 4
@@ -35,6 +35,9 @@ _UNDERSIDE = 14  # descriptor column: closest distance from s's lowest quarter t
 _TOUCH_DM = 0.05  # an underside this close (5 mm) to an object touches it
 # column of the probability table ([FATHER, CHILD, NOREL], as the other heads) of each label
 _COLUMN = {FATHER: 0, CHILD: 1, NOREL: 2}
+_FATHER_COL, _CHILD_COL = _COLUMN[FATHER], _COLUMN[CHILD]  # (s, o, FATHER): o rests on s
+SCENE_CONTEXT_DIM = 9  # the second pass's extra columns (scene_context)
+SECOND_PREFIX = "second."  # the second pass's arrays in a checkpoint's state
 
 
 def box_layout(boxes: np.ndarray, image_size: tuple[int, int]) -> np.ndarray:
@@ -260,22 +263,61 @@ def near_pairs(descriptors: np.ndarray, near_dm: float | None) -> np.ndarray:
     return np.stack([ii, jj], axis=1)
 
 
+def scene_table(n: int, pairs: np.ndarray, pair_probs: np.ndarray) -> np.ndarray:
+    """(n, n, 3) probabilities of a scene whose scored ``pairs`` (k, 2) got ``pair_probs``
+    (k, 3); every other pair is no relation."""
+    probs = no_relation_probabilities(n)
+    if len(pairs):
+        probs[pairs[:, 0], pairs[:, 1]] = pair_probs
+    return probs
+
+
+def scene_context(probs: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """(k, SCENE_CONTEXT_DIM) what a first pass says about the rest of the scene, per pair
+    (s, o) of ``pairs``, from its (n, n, 3) probabilities averaged with their converses: its
+    answer for (s, o); and for s, then o, the strongest and the summed chance of resting on an
+    object other than the pair's, and the strongest chance of holding one up.
+
+    Whether s has another support decides between "both hold it" and "a neighbour it only
+    touches"; one object's rows alone cannot see that."""
+    p = combine_converse(probs)
+    n = len(p)
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    s, o = pairs[:, 0], pairs[:, 1]
+    others = ~np.eye(n, dtype=bool)[s] & ~np.eye(n, dtype=bool)[o]  # (k, n): neither s nor o
+
+    def side(x: np.ndarray) -> list[np.ndarray]:
+        rests = np.where(others, p[x, :, _CHILD_COL], 0.0)  # x rests on a third object
+        holds = np.where(others, p[x, :, _FATHER_COL], 0.0)  # a third object rests on x
+        return [rests.max(axis=1, initial=0.0), rests.sum(axis=1), holds.max(axis=1, initial=0.0)]
+
+    return np.column_stack([p[s, o], *side(s), *side(o)]) if len(pairs) else \
+        np.zeros((0, SCENE_CONTEXT_DIM))
+
+
 @dataclass
 class TreeRelations:
     """The trees as a relation stage: descriptor table, boxes (and categories, when the trees
     read them) in, (n, n, 3) pair probabilities out; pairs the near filter drops are no
-    relation."""
+    relation. With ``second``, a second pass of trees reads each row again with the first
+    pass's view of the scene (:func:`scene_context`) and gives the answer."""
 
     trees: TreeEnsemble
     near_dm: float | None
     vocabulary: tuple[str, ...] = ()  # the categories the trees read; () = none
+    second: TreeEnsemble | None = None
 
     def scene_probabilities(self, descriptors: np.ndarray, boxes: np.ndarray,
                             image_size: tuple[int, int], categories: list[str] | None = None
                             ) -> np.ndarray:
-        probs = no_relation_probabilities(len(descriptors))
+        n = len(descriptors)
         rows, pairs = pair_rows(descriptors, boxes, image_size,
                                 near_pairs(descriptors, self.near_dm), categories, self.vocabulary)
-        if len(rows):
-            probs[pairs[:, 0], pairs[:, 1]] = self.trees.pair_probabilities(rows)
-        return probs
+        if not len(rows):
+            return no_relation_probabilities(n)
+        first = self.trees.pair_probabilities(rows)
+        if self.second is None:
+            return scene_table(n, pairs, first)
+        context = scene_context(scene_table(n, pairs, first), pairs)
+        return scene_table(n, pairs, self.second.pair_probabilities(
+            np.concatenate([rows, context], axis=1)))
