@@ -158,7 +158,8 @@ def _train_trees(args: argparse.Namespace) -> int:
                         max_leaf_nodes=args.leaves or defaults.max_leaf_nodes,
                         near_dm=defaults.near_dm if args.near_dm is None else args.near_dm,
                         read_categories=not args.no_categories,
-                        second_pass=args.second_pass)
+                        second_pass=args.second_pass or args.second_rounds is not None,
+                        second_max_iter=args.second_rounds)
     try:
         report = train_relation_trees(args.data, args.out, config, seed=args.seed,
                                       command=_command_line(), objects_path=objects,
@@ -573,6 +574,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="relation trees: a second pass of trees reads each pair again with the "
                         "first pass's answers for the rest of the scene (does either object "
                         "rest on or hold up a third?)")
+    p.add_argument("--second-rounds", type=int, default=None, metavar="N",
+                   help="relation trees: the second pass's boosting rounds (default: --trees)")
     p.add_argument("--channels", type=int, default=16, help="grasps: GR-ConvNet width")
     p.add_argument("--input-size", type=int, default=160, help="grasps: network input pixels")
     p.add_argument("--grasp-pixels-only", action="store_true",

@@ -11,7 +11,7 @@ trees get at run time).
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +50,8 @@ class TreeConfig:
     # a second pass of trees that reads each row with the first pass's view of the scene
     # (models.relations.trees.scene_context), fitted on out-of-fold first-pass answers
     second_pass: bool = False
+    # the second pass's boosting rounds (None: max_iter); fewer keep the relation stage fast
+    second_max_iter: int | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -195,7 +197,8 @@ def fit_second_pass(collected: PairRows, rows: np.ndarray, config: TreeConfig, s
         trees = fit_trees(rows[fold != f], collected.targets[fold != f], config, seed)
         first[fold == f] = trees.pair_probabilities(rows[fold == f])
     wide = np.concatenate([rows, collected.group_context(first)], axis=1)
-    second = fit_trees(wide, collected.targets, config, seed)
+    second = fit_trees(wide, collected.targets,
+                       replace(config, max_iter=config.second_max_iter or config.max_iter), seed)
     return second, _log_loss(second, wide, collected.targets)
 
 

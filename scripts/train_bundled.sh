@@ -46,12 +46,14 @@ $sl train classifier --data "$work/train" "$work/train_balanced" "$work/train_mo
 # detector's matched detections (box pixels: better on val than the segments with their masks)
 $sl train relations --data "$work/train" "$work/train_crowded" --detector "$ck/detector.pt" \
   --objects detector --near-dm 1.0 --out "$ck" --arch all --epochs 12 --seed 0 --threads 1
-# the relation trees (the default relation stage; about 8 min): boosted trees on the 3D pair
+# the relation trees (the default relation stage; about 10 min): boosted trees on the 3D pair
 # descriptors and the categories of the labelled objects and of the classifier's depth
-# segments matched to them
+# segments matched to them, and a second pass of 50 rounds that reads the first pass's
+# answers for the rest of the scene
 $sl train relations --arch trees --data "$work/train" "$work/train_more" "$work/train_extra" \
   "$work/train_crowded" "$work/train_crowded_more" "$work/train_crowded_extra" --out "$ck/trees.pt" \
-  --objects "$ck/classifier.pt" --merge "$ck/merge.pt" --seed 0 --threads 1
+  --objects "$ck/classifier.pt" --merge "$ck/merge.pt" --seed 0 --threads 1 \
+  --second-pass --second-rounds 50
 
 # "detected" = the bundled object model (classifier.pt); "detector" = the box detector
 for arch in trees vmrn gvmrn gsaged; do
