@@ -339,9 +339,10 @@ def test_second_pass_trees_train_load_and_learn_the_scenes(trained, tmp_path):
     data, _ = trained
     out = tmp_path / "trees2.pt"
     assert main(["train", "relations", "--arch", "trees", "--data", str(data), "--out", str(out),
-                 "--objects", "none", "--trees", "40", "--leaves", "15", "--second-pass"]) == 0
+                 "--objects", "none", "--trees", "40", "--leaves", "15", "--second-rounds", "20"]) == 0
     trees, config, meta = load_relation_trees(out)
     assert config["second_pass"] is True and trees.second is not None
+    assert len(trees.second.roots) == 20 * 3 and len(trees.trees.roots) == 40 * 3
     assert trees.second.values_read > config["row_dim"]  # it reads the scene context
     assert meta["second_pass_loss_out_of_fold"] > 0
     result = evaluate_relations(Store(data), Pipeline(detector=None, relations=out), boxes="gt",
