@@ -125,10 +125,11 @@ def _labels_view(scene: Scene, labels: Labels, by_instance: dict[int, np.ndarray
 
 
 def _prediction_view(scene: Scene, labels: Labels, by_instance: dict[int, np.ndarray],
-                     stage) -> tuple[list[ObjectShapeView], str]:
+                     stage, depth_m: np.ndarray) -> tuple[list[ObjectShapeView], str]:
+    """``depth_m``: the scene's depth image (a completion that reads the seen-free voxels
+    needs it)."""
     if stage is None:
         return [], "no shape model (train one: stacklens train shape)"
-    depth_m = scene.depth_m()
     out = []
     for obj in labels.objects:
         points = by_instance.get(obj.instance) if obj.instance is not None else None
@@ -191,11 +192,12 @@ def build_shape_view(key: str, scene: Scene, labels: Labels, stage=None,
     if instances is None:
         msg = "the scene has no instance masks: no per-object depth points"
         return ShapeViewData(key, {s: () for s in SOURCES}, {s: msg for s in SOURCES}, **extra)
-    pts, flat = depth_to_points_world(scene.depth_m(), scene.camera)
+    depth = scene.depth_m()
+    pts, flat = depth_to_points_world(depth, scene.camera)
     by_instance = object_points(pts, flat, instances)
     objects, messages = {}, {}
     for source, build in (("labels", _labels_view), ("prediction", _prediction_view)):
-        args = (scene, labels, by_instance) + ((stage,) if source == "prediction" else ())
+        args = (scene, labels, by_instance) + ((stage, depth) if source == "prediction" else ())
         try:
             views, message = build(*args)
         except Exception as exc:  # a bug in one source must not hide the other
