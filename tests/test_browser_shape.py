@@ -104,8 +104,14 @@ def _check_voxels_drawn(shot: Path, keep_as: str) -> None:
 
 def test_completed_voxels_and_axes_in_chromium(server_url: str, tmp_path: Path):
     shot = tmp_path / "shape.png"
+    from models.loading import bundled
+    from models.shape_stage import load_shape_net, reads_seen_free
+
+    # the default source is the prediction: the bundled completion, which reads the voxels
+    # the camera saw through and so needs the scene's depth image from the app
+    assert reads_seen_free(load_shape_net(bundled("completion"), "completion")[0])
     body = _shape_layers_screenshot(server_url, shot, "Completed voxels")
-    assert "Traceback" not in body
+    assert "Traceback" not in body and "needs the scene's depth image" not in body
     assert "wrist" in body or "ill-defined" in body
     _check_voxels_drawn(shot, "STACKLENS_SHAPE_SCREENSHOT")
 
