@@ -92,7 +92,6 @@ def calibrated_threshold(net: torch.nn.Module) -> float:
     return float(getattr(config, "threshold", THRESHOLD))
 
 
-@torch.no_grad()
 def reads_seen_free(net: torch.nn.Module) -> bool:
     """Whether a completion net reads the seen-free channel besides the occupancy."""
     return int(getattr(getattr(net, "config", None), "in_channels", 1)) == 2
