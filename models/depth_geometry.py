@@ -19,6 +19,7 @@ decimetres so that they are of order one:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -40,22 +41,27 @@ class ObjectCloud:
     """What the pair descriptor needs of one object's points."""
 
     points: np.ndarray  # (m, 3) world points, at most ``max_points``
-    tree: cKDTree | None
     footprint: Footprint  # 1 cm cells
     z: np.ndarray  # (3,) 2 / 50 / 98 % z-quantiles (zeros without points)
     centre: np.ndarray  # (2,) xy mean
     low: np.ndarray  # points of ``points`` in the lowest quarter of the object's height
 
+    @cached_property
+    def tree(self) -> cKDTree | None:
+        """A KD-tree of ``points`` (None without points); the pair descriptors query one tree
+        of all objects instead, so it is only built when asked for."""
+        return cKDTree(self.points) if len(self.points) else None
+
 
 def object_cloud(points: np.ndarray, max_points: int = 300) -> ObjectCloud:
     feet = footprint(points, _CELL_M)
     if len(points) == 0:
-        return ObjectCloud(points, None, feet, np.zeros(3), np.zeros(2), points)
+        return ObjectCloud(points, feet, np.zeros(3), np.zeros(2), points)
     step = max(1, len(points) // max_points)
     sub = points[::step]
     z = np.quantile(points[:, 2], [0.02, 0.5, 0.98])
     low = sub[sub[:, 2] <= z[0] + 0.25 * (z[2] - z[0])]
-    return ObjectCloud(sub, cKDTree(sub), feet, z, points[:, :2].mean(axis=0), low)
+    return ObjectCloud(sub, feet, z, points[:, :2].mean(axis=0), low)
 
 
 @dataclass(frozen=True)
@@ -105,26 +111,39 @@ def _footprint_grid(clouds: list[ObjectCloud]) -> tuple[np.ndarray, np.ndarray]:
     return covered, top
 
 
-def _query_near(tree: cKDTree, query: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                bound: float) -> tuple[np.ndarray, np.ndarray]:
-    """``tree.query(query, distance_upper_bound=bound)``, asking the tree only about points
-    within ``bound`` of its bounding box [lo, hi] (the others are farther from every point
-    of the tree: their answer is inf and index ``tree.n``, as the tree would give)."""
-    outside = np.maximum(0.0, np.maximum(lo - query, query - hi))
+# Objects' points are kept apart in one KD-tree by a fourth coordinate, the object's index times
+# this (metres): a query tagged with object o then only ever reaches o's points, since every
+# other object is at least this far away and queries are bounded at 10 cm.
+_APART_M = 1000.0
+
+
+def _tagged(points: np.ndarray, tag: np.ndarray) -> np.ndarray:
+    return np.column_stack([points, tag * _APART_M])
+
+
+def _query_objects(tree: cKDTree, query: np.ndarray, target: np.ndarray, lo: np.ndarray,
+                   hi: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest point of object ``target[i]`` to each ``query[i]`` within ``bound``: (distance,
+    row in the tree), inf and ``tree.n`` when there is none. Only queries within ``bound`` of
+    their target's bounding box [lo, hi] are asked (the others are farther from every point)."""
+    outside = np.maximum(0.0, np.maximum(lo[target] - query, query - hi[target]))
     ask = np.flatnonzero(np.sqrt((outside * outside).sum(axis=1)) <= bound * (1 + 1e-9))
     dist = np.full(len(query), np.inf)
     nearest = np.full(len(query), tree.n, dtype=np.intp)
     if len(ask):
-        dist[ask], nearest[ask] = tree.query(query[ask], k=1, distance_upper_bound=bound)
+        dist[ask], nearest[ask] = tree.query(_tagged(query[ask], target[ask]), k=1,
+                                             distance_upper_bound=bound)
     return dist, nearest
 
 
 def _closest(clouds: list[ObjectCloud], s_idx: np.ndarray, o_idx: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per pair: closest distance s → o, height of s over o there, closest distance from s's
-    lowest quarter to o (dm; pairs not within 10 cm get the far value and 0). One KD-tree
-    query per object o, with every subject of o at once; a pair whose bounding boxes are
-    more than 10 cm apart is far without a query."""
+    lowest quarter to o (dm; pairs not within 10 cm get the far value and 0). One query of one
+    KD-tree over every object's points answers all pairs (see ``_APART_M``); a pair whose
+    bounding boxes are more than 10 cm apart is far without a query. The closest points of s
+    and o are those of o and s, so each unordered pair is asked once, from its object with
+    fewer points."""
     bound = _FAR_DM / _DM
     closest = np.full(len(s_idx), _FAR_DM)
     contact = np.zeros(len(s_idx))
@@ -135,24 +154,32 @@ def _closest(clouds: list[ObjectCloud], s_idx: np.ndarray, o_idx: np.ndarray
     hi = np.array([c.points.max(axis=0) if len(c.points) else np.zeros(3) for c in clouds])
     box_gap = np.linalg.norm(np.maximum(0.0, np.maximum(lo[s_idx] - hi[o_idx],
                                                         lo[o_idx] - hi[s_idx])), axis=1)
-    near = box_gap <= bound
-    for o in np.unique(o_idx[near]):
-        pairs = np.flatnonzero(near & (o_idx == o))
-        subjects = s_idx[pairs]
-        tree = clouds[o].tree
-        rows, runs = points.rows(subjects)
-        dist, nearest = _query_near(tree, points.points[rows], lo[o], hi[o], bound)
-        k = _first_min(dist, runs)
-        closest[pairs] = np.minimum(dist[k] * _DM, _FAR_DM)
-        found = np.isfinite(dist[k])
-        dz = (points.points[rows[k], 2] - clouds[o].points[np.where(found, nearest[k], 0), 2]) * _DM
-        contact[pairs] = np.where(found, dz, 0.0)
-        with_low = lows.count[subjects] > 0
-        if with_low.any():
-            rows, runs = lows.rows(subjects[with_low])
-            low_dist, _ = _query_near(tree, lows.points[rows], lo[o], hi[o], bound)
-            low_closest[pairs[with_low]] = np.minimum(np.minimum.reduceat(low_dist, runs) * _DM,
-                                                      _FAR_DM)
+    pairs = np.flatnonzero(box_gap <= bound)
+    if not len(pairs):
+        return closest, contact, low_closest
+    s, o = s_idx[pairs], o_idx[pairs]
+    tree = cKDTree(_tagged(points.points, np.repeat(np.arange(len(clouds)), points.count)))
+    # one query per unordered pair: from the side with fewer points (ties: the lower index)
+    s_asks = (points.count[s] < points.count[o]) | ((points.count[s] == points.count[o]) & (s < o))
+    ask, tree_side = np.where(s_asks, s, o), np.where(s_asks, o, s)
+    keys, which = np.unique(ask * len(clouds) + tree_side, return_inverse=True)
+    q, t = keys // len(clouds), keys % len(clouds)
+    rows, runs = points.rows(q)
+    dist, nearest = _query_objects(tree, points.points[rows],
+                                   np.repeat(t, points.count[q]), lo, hi, bound)
+    k = _first_min(dist, runs)
+    found = np.isfinite(dist[k])
+    dz = np.where(found, (points.points[rows[k], 2]
+                          - points.points[np.where(found, nearest[k], 0), 2]) * _DM, 0.0)
+    closest[pairs] = np.minimum(dist[k] * _DM, _FAR_DM)[which]
+    contact[pairs] = np.where(s_asks, dz[which], -dz[which])
+    with_low = lows.count[s] > 0
+    if with_low.any():
+        rows, runs = lows.rows(s[with_low])
+        low_dist, _ = _query_objects(tree, lows.points[rows],
+                                     np.repeat(o[with_low], lows.count[s[with_low]]), lo, hi, bound)
+        low_closest[pairs[with_low]] = np.minimum(np.minimum.reduceat(low_dist, runs) * _DM,
+                                                  _FAR_DM)
     return closest, contact, low_closest
 
 
@@ -160,8 +187,8 @@ def pair_depth_geometry(clouds: list[ObjectCloud], pairs: np.ndarray | None = No
                         from_masks: bool = False) -> np.ndarray:
     """(n, n, DEPTH_GEOMETRY_DIM) float32 descriptors of every ordered pair, or only of
     ``pairs`` (k, 2) when given (e.g. those GVMRN's filter keeps); other entries stay zero.
-    All pairs are computed together (array operations over pairs, one KD-tree query per
-    object) instead of pair by pair in Python."""
+    All pairs are computed together (array operations over pairs, one query of one KD-tree
+    over all objects) instead of pair by pair in Python."""
     n = len(clouds)
     table = np.zeros((n, n, DEPTH_GEOMETRY_DIM), dtype=np.float32)
     if pairs is None:
@@ -175,7 +202,7 @@ def pair_depth_geometry(clouds: list[ObjectCloud], pairs: np.ndarray | None = No
     rows[:, 0:3], rows[:, 3:6] = z[s_idx], z[o_idx]
     # pairs with an object without points keep the far descriptor
     rows[:, CLOSEST], rows[:, 14] = _FAR_DM, _FAR_DM
-    has = np.array([c.tree is not None for c in clouds])
+    has = np.array([len(c.points) > 0 for c in clouds])
     full = np.flatnonzero(has[s_idx] & has[o_idx])
     if len(full):
         s, o = s_idx[full], o_idx[full]
