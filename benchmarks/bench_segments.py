@@ -7,9 +7,11 @@ per image of ``models.depth_segments.segment_objects``; then why the others are 
 (no segment holds 70 %), and by category.
 
     .venv/bin/python benchmarks/bench_segments.py [--scenes DIR] [--limit N] [--merge CKPT|none]
+        [--max-hidden-gap PX]
 
 ``--merge``: the learned merge step (default: the bundled ``models/checkpoints/merge.pt``);
-``none`` measures the rule merge.
+``none`` measures the rule merge. ``--max-hidden-gap``: step 4's limit for pieces joined across
+a gap that is all occluder (``SegmentConfig.max_hidden_gap_px``; 0 turns that part off).
 """
 from __future__ import annotations
 
@@ -27,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from annotator import Store  # noqa: E402
 from benchmarks.machine import describe  # noqa: E402
-from models.depth_segments import segment_objects  # noqa: E402
+from models.depth_segments import SegmentConfig, segment_objects  # noqa: E402
 from models.loading import load_named_merge_net  # noqa: E402
 import sample_scenes  # noqa: E402
 
@@ -59,10 +61,13 @@ def main() -> None:
     ap.add_argument("--scenes", type=Path, default=sample_scenes.path())
     ap.add_argument("--limit", type=int, default=None)
     ap.add_argument("--merge", default="bundled")
+    ap.add_argument("--max-hidden-gap", type=int, default=SegmentConfig.max_hidden_gap_px)
     args = ap.parse_args()
+    config = SegmentConfig(max_hidden_gap_px=args.max_hidden_gap)
     print(describe())
     merge_net = load_named_merge_net(args.merge)
-    print("merge:", "rule" if merge_net is None else args.merge)
+    print("merge:", "rule" if merge_net is None else args.merge,
+          f"· max hidden gap {config.max_hidden_gap_px} px")
     store = Store(args.scenes)
     keys = store.keys()[:args.limit]
     ious, times, n_segments = [], [], 0
@@ -73,7 +78,7 @@ def main() -> None:
         instances = scene.instances()
         rgb, depth = scene.rgb(), scene.depth_m()
         t = time.perf_counter()
-        segments = segment_objects(rgb, depth, scene.camera, None, merge_net)
+        segments = segment_objects(rgb, depth, scene.camera, config, merge_net)
         times.append((time.perf_counter() - t) * 1e3)
         n_segments += int(segments.max())
         objects = [o for o in labels.objects

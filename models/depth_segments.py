@@ -15,7 +15,10 @@ one object ends and the next begins is found in four steps:
 4. **join across an occluder** two segments that do not touch but have the same colour and
    both lie behind the same nearer segment, within ``max_gap_px``: an object partly hidden by
    another one in front of it is seen as two pieces (val: IA 0.560 → 0.600, objects found
-   0.965 → 0.981, spurious detections 43 → 24; ``docs/notes/session-9.md``).
+   0.965 → 0.981, spurious detections 43 → 24; ``docs/notes/session-9.md``). Pieces farther
+   apart, up to ``max_hidden_gap_px``, are joined when the straight line between them is all
+   nearer than the object (a wide occluder; val_more found 0.958 → 0.962, 6–12 objects 0.933
+   → 0.943; ``docs/notes/session-15.md``).
 
 The cut thresholds were chosen on the val split (``docs/notes/segments.md``): a low colour step
 over-segments on purpose, and the merge joins what shading split.
@@ -47,6 +50,9 @@ class SegmentConfig:
     min_area_px: int = 40  # segments smaller than this after merging are dropped
     join_occluded: bool = True  # step 4: join same-colour segments seen on both sides of an occluder
     max_gap_px: int = 40  # step 4: the two parts are at most this far apart in the image
+    # step 4, farther apart: up to this far when every pixel on the line between the parts'
+    # closest pixels is nearer than both (the gap is all occluder); 0 = only max_gap_px
+    max_hidden_gap_px: int = 80
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -215,20 +221,50 @@ def join_across_occluders(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray
                 key = (min(a, b), max(a, b))
                 if key in touching or np.abs(mean[a] - mean[b]).sum() >= cfg.chroma_step:
                     continue
-                if _gap_px(labels, a, b, cfg.max_gap_px) <= cfg.max_gap_px:
+                limit = max(cfg.max_gap_px, cfg.max_hidden_gap_px)
+                gap, pa, pb = _closest_pixels(labels, a, b, limit)
+                if gap <= cfg.max_gap_px or (
+                        gap <= cfg.max_hidden_gap_px
+                        and _hidden_between(depth, pa, pb)):
                     joined.append(key)
     return join_pairs(labels, joined, [True] * len(joined)) if joined else labels
 
 
-def _gap_px(labels: np.ndarray, a: int, b: int, limit: int) -> float:
-    """Pixel distance between segments ``a`` and ``b``, or inf when it is over ``limit`` (the
-    distance transform runs on a's box grown by ``limit`` only)."""
+def _closest_pixels(labels: np.ndarray, a: int, b: int, limit: int
+                    ) -> tuple[float, tuple[int, int], tuple[int, int]]:
+    """Pixel distance between segments ``a`` and ``b`` and a closest (row, col) pixel of each,
+    or inf when it is over ``limit`` (the distance transform runs on a's box grown by ``limit``
+    only)."""
     ys, xs = np.nonzero(labels == a)
     y1, x1 = max(ys.min() - limit, 0), max(xs.min() - limit, 0)
     win = labels[y1:ys.max() + limit + 1, x1:xs.max() + limit + 1]
-    if not (win == b).any():
-        return float("inf")
-    return float(ndimage.distance_transform_edt(win != a)[win == b].min())
+    on_b = win == b
+    if not on_b.any():
+        return float("inf"), (0, 0), (0, 0)
+    dist, (iy, ix) = ndimage.distance_transform_edt(win != a, return_indices=True)
+    by, bx = np.nonzero(on_b)
+    k = int(np.argmin(dist[by, bx]))
+    pb = (int(by[k]) + y1, int(bx[k]) + x1)
+    pa = (int(iy[by[k], bx[k]]) + y1, int(ix[by[k], bx[k]]) + x1)
+    return float(dist[by[k], bx[k]]), pa, pb
+
+
+def _hidden_between(depth: np.ndarray, pa: tuple[int, int], pb: tuple[int, int],
+                    margin: float = 0.005, skip_px: int = 2) -> bool:
+    """Whether every pixel between ``pa`` and ``pb`` on the straight line has a depth reading
+    nearer (by ``margin``, relative) than the line from ``pa``'s depth to ``pb``'s: the object
+    may go on behind what is in front of it there. Table, or any surface as far as the object,
+    in the gap says it does not. ``skip_px`` pixels next to each end are not read: a cut pixel
+    grown into the wrong side has the other side's depth."""
+    n = int(max(abs(pb[0] - pa[0]), abs(pb[1] - pa[1])))
+    t = np.arange(1 + skip_px, n - skip_px) / max(n, 1)
+    if not len(t):
+        return True
+    rows = np.rint(pa[0] + t * (pb[0] - pa[0])).astype(int)
+    cols = np.rint(pa[1] + t * (pb[1] - pa[1])).astype(int)
+    z = depth[rows, cols]
+    behind = depth[pa] + t * (depth[pb] - depth[pa])
+    return bool(np.all((z > 0) & (z < behind * (1 - margin))))
 
 
 def join_pairs(labels: np.ndarray, pairs, join) -> np.ndarray:

@@ -90,11 +90,21 @@ def test_an_object_seen_on_both_sides_of_an_occluder_is_one_segment():
     assert segment_objects(rgb, depth, _flat_camera()).max() == 3  # another colour: two objects
 
 
-def test_pieces_further_apart_than_max_gap_are_not_joined():
+def test_pieces_further_apart_than_max_gap_are_joined_only_across_a_hidden_gap():
     rgb, depth = _slab_behind_a_bar(120, slice(30, 90))  # 60 px between the pieces
     cam = _flat_camera(120, 30)
-    assert segment_objects(rgb, depth, cam).max() == 3
-    assert segment_objects(rgb, depth, cam, SegmentConfig(max_gap_px=70)).max() == 2
+    assert segment_objects(rgb, depth, cam).max() == 2  # the gap is all bar: hidden, joined
+    assert segment_objects(rgb, depth, cam, SegmentConfig(max_hidden_gap_px=0)).max() == 3
+    assert segment_objects(rgb, depth, cam,
+                           SegmentConfig(max_gap_px=70, max_hidden_gap_px=0)).max() == 2
+    # a window in the bar shows the table behind the gap: the slab cannot go on there
+    depth[4:26, 50:70] = 1.0
+    rgb[4:26, 50:70] = 0
+    seg = segment_objects(rgb, depth, cam)
+    assert seg.max() == 3 and seg[15, 20] != seg[15, 100]
+    # wider than max_hidden_gap_px: not joined even behind one occluder
+    rgb, depth = _slab_behind_a_bar(200, slice(30, 170))  # 140 px
+    assert segment_objects(rgb, depth, _flat_camera(200, 30)).max() == 3
 
 
 def test_empty_nan_and_tiny_inputs_give_no_segments():
