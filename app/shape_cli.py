@@ -76,6 +76,8 @@ def evaluate(args: argparse.Namespace) -> int:
               f"(by split: {metrics['iou_by_split']}; observed voxels alone "
               f"{metrics['iou_observed_only']}; threshold {metrics['threshold']}, mirror "
               f"{'on' if metrics['mirror'] else 'off'}), {metrics['ms_per_object']} ms/object")
+        worst_first = sorted(metrics["iou_by_category"].items(), key=lambda kv: kv[1])
+        print("by category, lowest first: " + ", ".join(f"{c} {v:.3f}" for c, v in worst_first))
     else:
         chain = None
         if args.completed:

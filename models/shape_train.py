@@ -206,18 +206,31 @@ def _batched(net: torch.nn.Module, grids: np.ndarray, mirror: bool = False
     return out, (time.perf_counter() - t0) * 1e3 / max(1, len(grids))
 
 
+def variant_category(variant: str) -> str:
+    """The category of a catalog variant name ("bowl-val-0" → "bowl"; the catalog names every
+    variant after its category)."""
+    return variant.split("-", 1)[0]
+
+
+def _mean_by(values: np.ndarray, keys: list[str]) -> dict[str, float]:
+    """Mean of ``values`` per key, keys sorted."""
+    keys_arr = np.array(keys)
+    return {k: round(float(values[keys_arr == k].mean()), 4) for k in sorted(set(keys))}
+
+
 def evaluate_completion(net: torch.nn.Module, examples: ShapeExamples,
                         mirror: bool = COMPLETION_MIRROR, threshold: float | None = None) -> dict:
-    """Mean Jaccard over objects, overall and by the object's catalog split, at ``threshold``
-    (default: the one the net was calibrated with, see :func:`choose_completion_threshold`)."""
+    """Mean Jaccard over objects, overall, by the object's catalog split and by category, at
+    ``threshold`` (default: the one the net was calibrated with, see
+    :func:`choose_completion_threshold`)."""
     threshold = calibrated_threshold(net) if threshold is None else threshold
     prob, ms = _batched(net.eval(), examples.completion_input(net), mirror)
     ious = np.array([jaccard(p > threshold, t) for p, t in zip(prob, examples.full)])
-    by_split = {s: round(float(ious[[x == s for x in examples.split]].mean()), 4)
-                for s in sorted(set(examples.split))}
     observed = np.array([jaccard(p, t) for p, t in zip(examples.partial, examples.full)])
     return {"iou": round(float(ious.mean()), 4) if len(ious) else None,
-            "iou_by_split": by_split, "n": int(len(ious)),
+            "iou_by_split": _mean_by(ious, examples.split),
+            "iou_by_category": _mean_by(ious, [variant_category(v) for v in examples.variant]),
+            "n": int(len(ious)),
             "iou_observed_only": round(float(observed.mean()), 4) if len(ious) else None,
             "threshold": threshold, "mirror": mirror, "ms_per_object": round(ms, 2)}
 

@@ -93,6 +93,7 @@ def test_train_save_load_and_evaluate(examples, tmp_path: Path):
     assert config.widths == TINY and meta["n_examples"] == 2
     metrics = evaluate_completion(net, examples)
     assert set(metrics["iou_by_split"]) == {"train", "test"} and metrics["n"] == 2
+    assert set(metrics["iou_by_category"]) == {"a", "b"}  # the variants' names before a "-"
     assert 0.0 <= metrics["iou"] <= 1.0
     with pytest.raises(CheckpointError, match="expected a areas network"):
         load_shape_net(out, "areas")

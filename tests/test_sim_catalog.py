@@ -81,3 +81,12 @@ def test_every_variant_builds_and_rests_on_the_table():
                 assert 0.0 < z < 0.15, f"{cat.name}: body did not land on the table"
     finally:
         p.disconnect(client)
+
+
+def test_every_variant_is_named_after_its_category():
+    """``eval shape`` reports IoU by category from the variant names alone."""
+    from models.shape_train import variant_category
+
+    for c in CATEGORIES:
+        for v in c.variants:
+            assert variant_category(v.name) == c.name, v.name
