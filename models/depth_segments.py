@@ -51,7 +51,7 @@ class SegmentConfig:
     join_occluded: bool = True  # step 4: join same-colour segments seen on both sides of an occluder
     max_gap_px: int = 40  # step 4: the two parts are at most this far apart in the image
     # step 4, farther apart: up to this far when every pixel on the line between the parts'
-    # closest pixels is nearer than both (the gap is all occluder); 0 = only max_gap_px
+    # closest pixels is nearer than the parts (the gap is all occluder); 0 = only max_gap_px
     max_hidden_gap_px: int = 80
 
     def to_dict(self) -> dict:
@@ -204,7 +204,8 @@ def join_across_occluders(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray
     """Step 4: an object partly hidden by a nearer one is often seen as two pieces, one on each
     side of it. Join two segments that do not touch, have the same mean chromaticity, lie
     behind the same occluder along a border of at least ``min_border_px`` each, and come within
-    ``max_gap_px`` of each other."""
+    ``max_gap_px`` of each other, or within ``max_hidden_gap_px`` with only nearer surface
+    between them."""
     behind = _behind_counts(labels, depth, cfg.depth_step)
     by_front: dict[int, list[int]] = {}
     for (b, f), n in behind.items():
@@ -214,6 +215,7 @@ def join_across_occluders(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray
         return labels
     touching = {(int(a), int(b)) for a, b, _ in _border_pairs(labels, depth, cfg.depth_step)}
     mean = _mean_chromaticity(labels, rgb)
+    limit = max(cfg.max_gap_px, cfg.max_hidden_gap_px)
     joined = []
     for parts in by_front.values():
         for i, a in enumerate(parts):
@@ -221,7 +223,6 @@ def join_across_occluders(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray
                 key = (min(a, b), max(a, b))
                 if key in touching or np.abs(mean[a] - mean[b]).sum() >= cfg.chroma_step:
                     continue
-                limit = max(cfg.max_gap_px, cfg.max_hidden_gap_px)
                 gap, pa, pb = _closest_pixels(labels, a, b, limit)
                 if gap <= cfg.max_gap_px or (
                         gap <= cfg.max_hidden_gap_px
