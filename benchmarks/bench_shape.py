@@ -42,9 +42,9 @@ def main() -> None:
     objects = []
     for key in store.keys()[:args.limit]:
         scene, labels = store.load(key)
-        pts, flat = depth_to_points_world(scene.depth_m(), scene.camera)
+        depth = scene.depth_m()  # also for the seen-free voxels of a net that reads them
+        pts, flat = depth_to_points_world(depth, scene.camera)
         by_instance = object_points(pts, flat, scene.instances())
-        depth = scene.depth_m()  # the seen-free voxels of a net that reads them come from it
         objects += [(o.id, by_instance.get(o.instance, np.zeros((0, 3))), scene.camera.T_world_camera,
                      depth, scene.camera.K) for o in labels.objects]
     stage.run(*objects[0])  # warm-up

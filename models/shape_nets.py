@@ -56,9 +56,9 @@ class ShapeNetConfig:
     """``kind``: "completion" (BNSC U-Net) or "areas" (OGAG). ``widths``: channels at the
     full and the half resolution. ``in_channels``: 1 (occupancy) or, for the completion, 2
     (occupancy and the voxels the camera saw through, ``annotator.voxel_grid.seen_free_voxels``).
-    ``threshold``: probability
-    above which a voxel counts as occupied / in contact (0.5, the reference metric's; the areas
-    net's is chosen on a validation set after training, see models.shape_train)."""
+    ``threshold``: probability above which a voxel counts as occupied / in contact (0.5, the
+    reference metric's; the areas net's is chosen on a validation set after training, see
+    models.shape_train)."""
 
     kind: str = "completion"
     widths: tuple[int, int] = (16, 32)

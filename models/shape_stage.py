@@ -109,13 +109,19 @@ def completion_input(partial: np.ndarray, free: np.ndarray | None, net: torch.nn
     return np.stack([np.asarray(partial), np.asarray(free)], axis=1)
 
 
+def as_net_input(grids: np.ndarray) -> torch.Tensor:
+    """(B, 40, 40, 40) or (B, C, 40, 40, 40) bool/float grids → a (B, C, 40, 40, 40) float32
+    tensor (one channel when the grids have none)."""
+    x = torch.from_numpy(np.asarray(grids, dtype=np.float32))
+    return x[:, None] if x.ndim == 4 else x
+
+
 @torch.no_grad()
 def predict_logits(net: torch.nn.Module, grids: np.ndarray, mirror: bool = False) -> np.ndarray:
     """(B, 40, 40, 40) or (B, C, 40, 40, 40) bool/float → (B, 40, 40, 40) float32
     probabilities; with ``mirror``, the mean with the net's answer to the grids flipped along
     their first spatial axis, flipped back."""
-    x = np.asarray(grids, dtype=np.float32)
-    x = torch.from_numpy(x[:, None] if x.ndim == 4 else x)
+    x = as_net_input(grids)
     prob = torch.sigmoid(net(x))
     if mirror:
         prob = (prob + torch.sigmoid(net(x.flip(2))).flip(2)) / 2

@@ -19,8 +19,8 @@ from annotator.voxel_grid import surface_voxels
 
 from .shape_nets import (ShapeNetConfig, build_shape_net, positive_weighted_bce,
                          with_seen_free_input)
-from .shape_stage import (COMPLETION_MIRROR, THRESHOLD, calibrated_threshold, completion_input,
-                          predict_logits)
+from .shape_stage import (COMPLETION_MIRROR, THRESHOLD, as_net_input, calibrated_threshold,
+                          completion_input, predict_logits)
 from .train import TrainReport, _save_final, seed_everything
 
 # Completion: occupied voxels are ~5 % of the grid. Areas: the loss counts surface voxels only
@@ -154,8 +154,7 @@ def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int =
         bar = tqdm(range(steps), desc=f"{kind} epoch {epoch + 1}/{epochs}", file=sys.stderr)
         for step in bar:
             idx = np.sort(order[step * batch_size:(step + 1) * batch_size])
-            x = torch.from_numpy(x_all[idx].astype(np.float32))
-            x = x[:, None] if x.ndim == 4 else x
+            x = as_net_input(x_all[idx])
             y = torch.from_numpy(y_all[idx].astype(np.float32))[:, None]
             if augment and bool(torch.rand(1, generator=gen) < 0.5):
                 x, y = x.flip(2), y.flip(2)

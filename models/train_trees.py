@@ -97,10 +97,9 @@ class PairRows:
         out = np.zeros((len(self.rows), SCENE_CONTEXT_DIM))
         order = np.argsort(self.group, kind="stable")
         starts = np.flatnonzero(np.r_[True, np.diff(self.group[order]) != 0])
-        for rows in np.split(order, starts[1:]):
-            if len(rows):
-                table = scene_table(int(self.size[rows[0]]), self.pairs[rows], pair_probs[rows])
-                out[rows] = scene_context(table, self.pairs[rows])
+        for rows in np.split(order, starts[1:]) if len(order) else []:
+            table = scene_table(int(self.size[rows[0]]), self.pairs[rows], pair_probs[rows])
+            out[rows] = scene_context(table, self.pairs[rows])
         return out
 
 
