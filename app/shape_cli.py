@@ -29,7 +29,8 @@ def train(args: argparse.Namespace, command: str) -> int:
                              data=",".join(str(d) for d in data), command=command,
                              limit_minutes=args.limit_minutes, batch_size=args.batch_size,
                              max_steps=args.max_steps, init=args.init,
-                             pos_weight=args.pos_weight, seen_free=args.seen_free)
+                             pos_weight=args.pos_weight, seen_free=args.seen_free,
+                             widen=args.widen)
     print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} min, "
           f"final loss {report.final_loss:.4f}")
     if args.val:
@@ -113,6 +114,9 @@ def add_train_options(p: argparse.ArgumentParser) -> None:
                    help="shape: the completion also reads the voxels the camera saw through "
                         "(a second input channel; a one-channel --init is widened, answering "
                         "as before until trained)")
+    p.add_argument("--widen", type=int, nargs=2, default=None, metavar=("C1", "C2"),
+                   help="shape/areas, with --init: widen its net to these channels, answering "
+                        "exactly as before until trained (models.shape_nets.widen_shape_net)")
     p.add_argument("--pos-weight", type=float, default=None,
                    help="shape/areas: BCE weight of positives (default 2 shape, 3 areas)")
     p.add_argument("--val", type=Path, nargs="+", default=None,

@@ -162,6 +162,64 @@ def with_seen_free_input(net: nn.Module) -> nn.Module:
     return wide.train(net.training)
 
 
+# The blocks whose input is a concatenation (U-Net skips), per kind: the widths (1st or 2nd)
+# of its parts, in order.
+_CONCATENATED = {"completion": {"up1": (2, 2), "up2": (2, 1)}, "areas": {"up.0": (2, 1)}}
+
+
+def widen_shape_net(net: nn.Module, widths: tuple[int, int]) -> nn.Module:
+    """A copy of ``net`` with more channels (``widths`` ≥ its own), answering exactly as the
+    original at first: each old weight is copied, every new channel gets a fresh initial
+    weight for what it reads, and every old channel reads nothing from a new one. Training
+    from here adds capacity to a trained net instead of starting a wider one from scratch."""
+    old = net.config
+    widths = (int(widths[0]), int(widths[1]))
+    if widths[0] < old.widths[0] or widths[1] < old.widths[1]:
+        raise ValueError(f"cannot narrow a net: widths {old.widths} → {widths}")
+    wide = build_shape_net(replace(old, widths=widths))
+    state = wide.state_dict()
+    size = {1: (old.widths[0], widths[0]), 2: (old.widths[1], widths[1])}
+    for name, value in net.state_dict().items():
+        target = state[name].clone()
+        if value.shape == target.shape:
+            state[name] = value.clone()
+            continue
+        if value.dim() <= 1:  # batch norm: new channels keep their fresh statistics
+            target[:len(value)] = value
+            state[name] = target
+            continue
+        # conv weights are (out, in, k³); the transposed conv's are (in, out, k³)
+        flip = isinstance(_module_of(wide, name), nn.ConvTranspose3d)
+        w, v = (target.transpose(0, 1), value.transpose(0, 1)) if flip else (target, value)
+        groups = _CONCATENATED[old.kind].get(_block_reading_input(name))
+        if groups is None:  # one input group: the old channels come first
+            index = torch.arange(v.shape[1])
+        else:
+            parts, start = [], 0
+            for g in groups:
+                parts.append(torch.arange(size[g][0]) + start)
+                start += size[g][1]
+            index = torch.cat(parts)
+        rows = torch.zeros((v.shape[0], w.shape[1]) + tuple(w.shape[2:]), dtype=w.dtype)
+        rows[:, index] = v
+        w[:v.shape[0]] = rows  # writes through the transposed view into target
+        state[name] = target
+    wide.load_state_dict(state)
+    return wide.train(net.training)
+
+
+def _module_of(net: nn.Module, parameter: str) -> nn.Module:
+    return net.get_submodule(parameter.rsplit(".", 1)[0])
+
+
+def _block_reading_input(parameter: str) -> str | None:
+    """The BNSC block whose input ``parameter`` reads (its first conv or its skip), else None."""
+    for suffix in (".body.0.0.weight", ".skip.0.weight"):
+        if parameter.endswith(suffix):
+            return parameter[:-len(suffix)]
+    return None
+
+
 def build_shape_net(config: ShapeNetConfig) -> nn.Module:
     if config.kind == "completion":
         return ShapeCompletionNet(config)

@@ -18,7 +18,7 @@ from annotator.atomic import write_bytes_atomic
 from annotator.voxel_grid import surface_voxels
 
 from .shape_nets import (ShapeNetConfig, build_shape_net, positive_weighted_bce,
-                         with_seen_free_input)
+                         with_seen_free_input, widen_shape_net)
 from .shape_stage import (COMPLETION_MIRROR, THRESHOLD, as_net_input, calibrated_threshold,
                           completion_input, predict_logits)
 from .train import TrainReport, _save_final, seed_everything
@@ -111,12 +111,15 @@ def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int =
                     command: str = "", limit_minutes: float | None = None,
                     augment: bool = True, max_steps: int | None = None,
                     init: Path | None = None, pos_weight: float | None = None,
-                    seen_free: bool = False) -> TrainReport:
+                    seen_free: bool = False, widen: tuple[int, int] | None = None
+                    ) -> TrainReport:
     """Adam + cosine decay, positive-weighted BCE; mirror flips of the grid's x axis
     (left–right in the image, which keeps the viewing ray) as augmentation. ``pos_weight``:
     the BCE weight of positives (default POS_WEIGHT[kind]). ``seen_free``: the completion
     also reads the voxels the camera saw through (a one-channel ``init`` is widened with
-    :func:`models.shape_nets.with_seen_free_input`; a two-channel one keeps reading them)."""
+    :func:`models.shape_nets.with_seen_free_input`; a two-channel one keeps reading them).
+    ``widen``: the ``init`` net is first widened to these channels
+    (:func:`models.shape_nets.widen_shape_net`)."""
     gen = seed_everything(seed)
     if seen_free and kind != "completion":
         raise ValueError("only the completion net reads the seen-free voxels")
@@ -129,6 +132,11 @@ def train_shape_net(examples: ShapeExamples, kind: str, out: Path, epochs: int =
         if seen_free and config.in_channels == 1:
             net = with_seen_free_input(net)
             config = net.config
+        if widen is not None and tuple(widen) != config.widths:
+            net = widen_shape_net(net, widen)
+            config = net.config
+    elif widen is not None:
+        raise ValueError("--widen widens the --init checkpoint's net: give --init")
     if config.in_channels == 2 and examples.free is None:
         raise ValueError("the examples lack the seen-free voxels (a cache from before: "
                          "delete DATA/.shape-examples.npz to rebuild it)")

@@ -320,3 +320,36 @@ def test_seen_free_training_stage_and_cache(examples, stage_checkpoints, box_sce
     scene, labels = Store(box_scene.parent).load("box-scene")
     pred = Pipeline(detector=None, relations="geometric", shape=out, areas=None).predict(scene, labels)
     assert pred.shapes and all(s.error is None for s in pred.shapes)
+
+
+@pytest.mark.parametrize("kind, in_channels", [("completion", 2), ("areas", 1)])
+def test_wider_net_answers_as_the_narrow_one_until_trained(kind, in_channels):
+    from models.shape_nets import widen_shape_net
+
+    torch.manual_seed(0)
+    net = build_shape_net(ShapeNetConfig(kind=kind, widths=TINY, in_channels=in_channels))
+    with torch.no_grad():  # running statistics that are not the initial ones
+        for _ in range(2):
+            net(torch.rand(2, in_channels, 40, 40, 40))
+    net.eval()
+    wide = widen_shape_net(net, (8, 12)).eval()
+    assert wide.config.widths == (8, 12) and wide.config.kind == kind
+    assert sum(p.numel() for p in wide.parameters()) > sum(p.numel() for p in net.parameters())
+    x = (torch.rand(2, in_channels, 40, 40, 40) > 0.7).float()
+    with torch.no_grad():
+        torch.testing.assert_close(wide(x), net(x), atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match="cannot narrow"):
+        widen_shape_net(wide, TINY)
+
+
+def test_training_widens_the_init_net(examples, stage_checkpoints, tmp_path: Path):
+    out = tmp_path / "wide.pt"
+    with pytest.raises(ValueError, match="give --init"):
+        train_shape_net(examples, "completion", out, epochs=1, widths=TINY, widen=(8, 12))
+    train_shape_net(examples, "completion", out, epochs=2, batch_size=2,
+                    init=stage_checkpoints[0], widen=(8, 12))
+    net, config, _ = load_shape_net(out, "completion")
+    assert config.widths == (8, 12)
+    # the new channels learned something: the old ones read them through non-zero weights
+    assert net.down1.body[0][0].weight[:TINY[0], TINY[0]:].abs().sum() > 0
+    assert evaluate_completion(net, examples)["n"] == 2
