@@ -200,11 +200,11 @@ def _train_grasps(args: argparse.Namespace) -> int:
 def _grasp_predictor(args: argparse.Namespace):
     """The grasp network of ``eval grasps`` with its post-processing options."""
     from models.grasp_maps import PostprocessConfig
-    from models.grasp_predict import GraspPredictor
+    from models.grasp_predict import DEFAULT_GRASPS, GraspPredictor
 
     jaw = {} if args.jaw == "hand" else {"jaw_m": None}
     post = PostprocessConfig(blur_angle_vectors=args.angle_blur == "vectors")
-    return GraspPredictor.load(args.model or "grconvnet", views=args.views, post=post, **jaw)
+    return GraspPredictor.load(args.model or DEFAULT_GRASPS, views=args.views, post=post, **jaw)
 
 
 def _eval_grasps(args: argparse.Namespace) -> int:
@@ -651,8 +651,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("predict", help="predict objects, relations and the grasp order of a scene")
     p.add_argument("scene_dir", type=Path)
     _model_options(p)
-    p.add_argument("--grasps", default="grconvnet",
-                   help="grasp network: bundled grconvnet (default) or ggcnn, a checkpoint, or none")
+    p.add_argument("--grasps", default="ensemble",
+                   help="grasp network: the bundled ensemble (default: GR-ConvNet and GG-CNN "
+                        "averaged), grconvnet or ggcnn, a checkpoint, or none")
     p.add_argument("--json", type=Path, default=None, help="write the prediction here")
     shape_cli.add_predict_options(p)
     p.set_defaults(func=_cmd_predict)

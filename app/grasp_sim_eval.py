@@ -104,7 +104,7 @@ def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = N
             boxes = np.array([o.bbox for o in labels.objects], np.float64).reshape(-1, 4)
             instance_ids = [o.instance for o in labels.objects]
             instances = usable_instance_image(scene, instance_ids)
-            rgb = scene.rgb() if predictor.config.input == "rgbd" else None
+            rgb = scene.rgb() if predictor.reads_rgb else None
             t = time.perf_counter()
             pred = predictor.predict(rgb, scene.depth_m(), scene.camera, boxes, labels.object_ids,
                                      instances, instance_ids, hand=hand)
@@ -141,7 +141,7 @@ def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = N
     finally:
         p.disconnect(physicsClientId=client)
     labelled = labelled_scenes > 0
-    return {"arch": predictor.config.arch, "views": predictor.views,
+    return {"arch": predictor.name, "views": predictor.views,
             "sim_success": _share(raw.successes, n),
             "sim_success_fitted": _share(fitted.successes, n),
             "n": n, "n_scenes": n_scenes, "successes": raw.successes,

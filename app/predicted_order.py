@@ -117,10 +117,11 @@ def predicted_plans(data, limit: int | None = None, grasps: bool = False,
                     ) -> tuple[dict[str, list[int]], dict[str, dict]]:
     """(scene key → predicted order, scene key → predicted grasps) for a folder, with the
     bundled models and, with ``grasps``, the bundled grasp network
-    (``models.Pipeline(grasps="grconvnet")``)."""
+    (``models.Pipeline(grasps=DEFAULT_GRASPS)``)."""
+    from models.grasp_predict import DEFAULT_GRASPS
     from models.pipeline import Pipeline
 
-    pipeline = Pipeline(grasps="grconvnet") if grasps else Pipeline()
+    pipeline = Pipeline(grasps=DEFAULT_GRASPS) if grasps else Pipeline()
     orders: dict[str, list[int]] = {}
     grasp_sets: dict[str, dict] = {}
 
@@ -178,9 +179,10 @@ def _loaded_pipeline():
     """The shared pipeline (call with ``_PIPELINE_LOCK`` held)."""
     global _PIPELINE
     if _PIPELINE is None:
+        from models.grasp_predict import DEFAULT_GRASPS
         from models.pipeline import Pipeline
 
-        _PIPELINE = Pipeline(grasps="grconvnet")
+        _PIPELINE = Pipeline(grasps=DEFAULT_GRASPS)
     return _PIPELINE
 
 

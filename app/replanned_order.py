@@ -111,9 +111,10 @@ def bench_replanner(scene: Scene, labels: Labels, grasps: bool = False,
     call this; one torch thread each, so workers do not fight over the cores)."""
     import torch
 
+    from models.grasp_predict import DEFAULT_GRASPS
     from models.pipeline import Pipeline
 
     if grasps not in _PIPELINES:
         torch.set_num_threads(1)
-        _PIPELINES[grasps] = Pipeline(grasps="grconvnet") if grasps else Pipeline()
+        _PIPELINES[grasps] = Pipeline(grasps=DEFAULT_GRASPS) if grasps else Pipeline()
     return Replanner(scene, _PIPELINES[grasps].predict, grasps, max_opening)

@@ -32,7 +32,7 @@ ORDER_LABELS = {"Labelled relations": "labels", "Model prediction": "predicted",
                 "Model, re-planned after each pick": "replanned",
                 "Random": "random", "Reverse": "reverse"}
 GRASP_LABELS = {"Analytic (top grasp on points)": "analytic", "Labelled rectangles": "labels",
-                "Grasp network (GR-ConvNet)": "predicted"}
+                "Grasp networks (GR-ConvNet + GG-CNN)": "predicted"}
 PLAY, PAUSE, STEP, RESET = "▶ Play", "Pause", "Step", "↺ Reset"  # glyphs every font has
 MAX_DRAW_FPS = 30.0
 

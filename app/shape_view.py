@@ -168,7 +168,7 @@ def _grasp_views(scene: Scene, labels: Labels, predictor) -> tuple[dict, dict]:
         return views, messages
     boxes = np.array([o.bbox for o in labels.objects], np.float64).reshape(-1, 4)
     instance_ids = [o.instance for o in labels.objects]
-    rgb = scene.rgb() if predictor.config.input == "rgbd" else None
+    rgb = scene.rgb() if predictor.reads_rgb else None
     pred = predictor.predict(rgb, depth, scene.camera, boxes, labels.object_ids,
                              usable_instance_image(scene, instance_ids), instance_ids,
                              hand=HandGeometry())
@@ -224,10 +224,14 @@ def bundled_stage():
 
 
 def bundled_grasp_predictor():
-    """The bundled GR-ConvNet, or None when it is not there."""
-    from models.grasp_predict import GraspPredictor, bundled_grasp_net
+    """The bundled grasp predictor (both networks' maps averaged), or None when a network is
+    not there."""
+    from models.grasp_predict import DEFAULT_GRASPS, GraspPredictor, bundled_grasp_net
+    from models.grasp_nets import ARCHS
 
-    return GraspPredictor.load("grconvnet") if bundled_grasp_net("grconvnet").exists() else None
+    if not all(bundled_grasp_net(arch).exists() for arch in ARCHS):
+        return None
+    return GraspPredictor.load(DEFAULT_GRASPS)
 
 
 def shape_cache(store: Store, stage_factory=bundled_stage, capacity: int = 8,

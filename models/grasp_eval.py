@@ -34,7 +34,7 @@ def evaluate_grasps(store: Store, predictor: GraspPredictor, limit: int | None =
         boxes = np.array([o.bbox for o in labels.objects], dtype=np.float64).reshape(-1, 4)
         instance_ids = [o.instance for o in labels.objects]
         instances = usable_instance_image(scene, instance_ids)
-        rgb = scene.rgb() if predictor.config.input == "rgbd" else None
+        rgb = scene.rgb() if predictor.reads_rgb else None
         depth = scene.depth_m()
         t = time.perf_counter()
         pred = predictor.predict(rgb, depth, scene.camera, boxes, labels.object_ids, instances,
@@ -55,6 +55,6 @@ def evaluate_grasps(store: Store, predictor: GraspPredictor, limit: int | None =
             "accuracy_object": object_hits / n_objects if n_objects else None,
             "n": n_images, "n_objects": n_objects,
             "ms_per_image": total_ms / n_images if n_images else None,
-            "arch": predictor.config.arch, "views": predictor.views,
+            "arch": predictor.name, "views": predictor.views,
             "by_category": {name: {**row, "accuracy": row["correct"] / row["n"]}
                             for name, row in sorted(by_category.items())}}

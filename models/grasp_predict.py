@@ -30,6 +30,11 @@ GRASPS_PER_OBJECT = 3
 # data/grasps/val_more (twelfth session, model card): GR-ConvNet gains with quarter turns,
 # GG-CNN only with the mirror
 DEFAULT_VIEWS = {"grconvnet": 4, "ggcnn": 2}
+# the bundled name of both bundled networks together, their maps averaged (GraspEnsemble);
+# the default grasp predictor of the app, `predict` and `eval grasps`: chosen on val_more
+# (sixteenth session, model card), where it scores 7.6 points more per object than GR-ConvNet
+ENSEMBLE = "ensemble"
+DEFAULT_GRASPS = ENSEMBLE
 PANDA_JAW_M = HandGeometry.pad_width_m  # the finger pads' extent across the closing axis
 FIT_STRIDE = 2  # depth pixels sampled for the hand fit (every second row and column)
 
@@ -39,7 +44,8 @@ def bundled_grasp_net(name: str) -> Path:
 
 
 def load_grasp_net(path: Path | str) -> tuple[torch.nn.Module, GraspNetConfig, dict]:
-    """A grasp checkpoint by path, or a bundled one by arch name ("grconvnet", "ggcnn")."""
+    """A grasp checkpoint by path, or a bundled one by arch name ("grconvnet", "ggcnn"); the
+    ensemble of both is :meth:`GraspPredictor.load`'s."""
     path = bundled_grasp_net(str(path)) if str(path) in ARCHS else Path(path)
     ckpt = load_checkpoint(path, "grasps")
     try:
@@ -116,20 +122,38 @@ class GraspPredictor:
         self.views = views
 
     @classmethod
-    def load(cls, path: Path | str = "grconvnet", **kwargs) -> "GraspPredictor":
-        """The checkpoint ``path`` (or a bundled name) with its network's default test-time
-        views (:data:`DEFAULT_VIEWS`) unless ``views`` is given."""
+    def load(cls, path: Path | str = DEFAULT_GRASPS, **kwargs) -> "GraspPredictor":
+        """The checkpoint ``path`` (or a bundled name: "grconvnet", "ggcnn", or "ensemble"
+        for both, see :class:`GraspEnsemble`) with its network's default test-time views
+        (:data:`DEFAULT_VIEWS`) unless ``views`` is given."""
+        if str(path) == ENSEMBLE:
+            return GraspEnsemble.load_bundled(**kwargs)
         model, config, _ = load_grasp_net(path)
         if kwargs.get("views") is None:
             kwargs["views"] = DEFAULT_VIEWS.get(config.arch, 1)
         return cls(model, config, **kwargs)
 
+    @property
+    def name(self) -> str:
+        return self.config.arch
+
+    @property
+    def reads_rgb(self) -> bool:
+        """Whether :meth:`predict` needs the colour image (else ``rgb`` may be None)."""
+        return self.config.input == "rgbd"
+
     @torch.no_grad()
     def maps(self, rgb: np.ndarray | None, depth_m: np.ndarray, camera: Camera,
              window: CropWindow) -> GraspMaps:
+        return postprocess(self.raw_output(rgb, depth_m, camera, window), self.post,
+                           self.config.max_width_px)
+
+    @torch.no_grad()
+    def raw_output(self, rgb: np.ndarray | None, depth_m: np.ndarray, camera: Camera,
+                   window: CropWindow) -> np.ndarray:
+        """The network's (4, S, S) maps on the crop, averaged over its test-time views."""
         x = network_input(rgb, depth_m, camera, window, self.config.input)
-        out = averaged_output(self._run, x, self.views)
-        return postprocess(out, self.post, self.config.max_width_px)
+        return averaged_output(self._run, x, self.views)
 
     def _run(self, x: np.ndarray) -> np.ndarray:
         return self.model(torch.from_numpy(x)[None])[0].numpy()
@@ -181,6 +205,46 @@ class GraspPredictor:
         t1 = time.perf_counter()
         return GraspPrediction(found, per_object, window, maps,
                                {"network": (t_net - t0) * 1e3, "grasps": (t1 - t0) * 1e3})
+
+
+class GraspEnsemble(GraspPredictor):
+    """Several grasp networks on the same crop, their maps averaged before the post-processing
+    (each over its own test-time views; cos 2θ and sin 2θ are averaged, so the angle stays
+    right). The bundled GR-ConvNet and GG-CNN together score better per object than either
+    alone (model card, thirteenth session onwards). The members must share the crop: the same
+    input size, crop margin and width normalisation."""
+
+    def __init__(self, members: list[GraspPredictor], post: PostprocessConfig = PostprocessConfig(),
+                 approach: str = "table", jaw_m: float | None = PANDA_JAW_M) -> None:
+        if not members:
+            raise ValueError("an ensemble needs at least one grasp network")
+        crop = {(m.config.input_size, m.config.crop_margin, m.config.max_width_px) for m in members}
+        if len(crop) > 1:
+            raise ValueError("the ensemble's networks must share input size, crop margin and "
+                             f"width normalisation, got {sorted(crop)}")
+        first = members[0]
+        super().__init__(first.model, first.config, post, approach, jaw_m, first.views)
+        self.members = members
+        self.views = [m.views for m in members]  # reported; each member runs its own
+
+    @classmethod
+    def load_bundled(cls, views: int | None = None, **kwargs) -> "GraspEnsemble":
+        """The bundled networks (:data:`ARCHS`), each with ``views`` test-time views or its
+        default ones."""
+        return cls([GraspPredictor.load(arch, views=views) for arch in ARCHS], **kwargs)
+
+    @property
+    def name(self) -> str:
+        return "+".join(m.name for m in self.members)
+
+    @property
+    def reads_rgb(self) -> bool:
+        return any(m.reads_rgb for m in self.members)
+
+    @torch.no_grad()
+    def raw_output(self, rgb: np.ndarray | None, depth_m: np.ndarray, camera: Camera,
+                   window: CropWindow) -> np.ndarray:
+        return np.mean([m.raw_output(rgb, depth_m, camera, window) for m in self.members], axis=0)
 
 
 def _with_jaw(rect: Grasp, depth_m: np.ndarray, camera: Camera, jaw_m: float) -> Grasp:

@@ -104,8 +104,9 @@ class Pipeline:
                  ) -> None:
         """``merge``: the learned merge step of the depth segments ("bundled" when there is
         one, a checkpoint, or None for the rule merge); used with a crop classifier.
-        ``grasps``: a grasp network checkpoint or bundled "grconvnet" / "ggcnn" for the
-        optional grasp stage (2D rectangles and 3D gripper poses per object); None skips it.
+        ``grasps``: a grasp network checkpoint, a bundled "grconvnet" / "ggcnn", or "ensemble"
+        (both, their maps averaged) for the optional grasp stage (2D rectangles and 3D
+        gripper poses per object); None skips it.
         ``shape``/``areas``: completion and grasp-area checkpoints ("bundled" or a path) for
         the optional 3D stage; None skips it (areas alone is not possible)."""
         if threads:
@@ -207,7 +208,7 @@ class Pipeline:
         timings["graph"] = (time.perf_counter() - t) * 1e3
         grasps = None
         if self.grasps is not None:  # masks for labelled objects, boxes for detections
-            g = self.grasps.predict(rgb if self.grasps.config.input == "rgbd" else None,
+            g = self.grasps.predict(rgb if self.grasps.reads_rgb else None,
                                     depth if depth is not None else scene.depth_m(), scene.camera,
                                     boxes, object_ids, masks, objects.instance_ids,
                                     hand=HandGeometry())

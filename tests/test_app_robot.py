@@ -153,11 +153,12 @@ def test_finished_run_downloads_as_viser_and_gif(tab):
 
 
 def test_predicted_grasps_from_the_grasp_network(tab):
-    """Grasps "Grasp network": the bundled GR-ConvNet's rectangles become the arm's first
+    """Grasps "Grasp networks": the bundled ensemble's rectangles become the arm's first
     choice per object (each rehearsed; one that fails falls back to an analytic grasp)."""
     from app.robot_panel import GRASP_LABELS
 
-    with _generated_scene_with(tab, grasps=GRASP_LABELS["Grasp network (GR-ConvNet)"]) as robot:
+    label = "Grasp networks (GR-ConvNet + GG-CNN)"
+    with _generated_scene_with(tab, grasps=GRASP_LABELS[label]) as robot:
         assert robot.reset(), robot.panel.status.content
         assert any(g.source == "predicted" for g in robot.run.grasps.values())
         robot.play()

@@ -145,7 +145,7 @@ def test_grasp_layers_draw_grippers_and_rectangles(tab):
     probe.wait_for(lambda m: m.type == "LineSegmentsMessage"
                    and m.fields.get("name") == "/shape/gripper", start=start, timeout=120)
     layers = session.shape.layers
-    predicted = layers.view.grasps["prediction"]  # the bundled GR-ConvNet's
+    predicted = layers.view.grasps["prediction"]  # the bundled ensemble's
     assert {g.object_id for g in predicted if g.rank == 0} == {1, 2}  # a top-1 grasp each
     posed = [g for g in predicted if g.pose is not None]
     node = layers.node("gripper")

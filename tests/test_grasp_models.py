@@ -263,3 +263,44 @@ def test_bundled_nets_load_with_their_test_time_views(box_scene):
     assert a.maps.quality.shape == b.maps.quality.shape
     assert all(b.per_object[oid] for oid in labels.object_ids)
     assert not np.allclose(a.maps.quality, b.maps.quality)
+
+
+def test_ensemble_averages_its_networks_maps(box_scene):
+    from models.grasp_input import scene_crop
+    from models.grasp_predict import GraspEnsemble
+
+    scene = load_scene(box_scene)
+    labels = load_labels(box_scene, scene.camera)
+    boxes = np.array([o.bbox for o in labels.objects], float)
+    rgbd, depth = _untrained("grconvnet"), _untrained("ggcnn")
+    depth.views = 2
+    args = (scene.rgb(), scene.depth_m(), scene.camera)
+    window = scene_crop(boxes, scene.depth_m().shape, 64)
+    pair = GraspEnsemble([depth, rgbd])
+    np.testing.assert_allclose(pair.raw_output(*args, window),
+                               (rgbd.raw_output(*args, window) + depth.raw_output(*args, window)) / 2,
+                               atol=1e-6)
+    assert pair.reads_rgb and not depth.reads_rgb  # one member reads colour: the ensemble does
+    assert pair.name == "ggcnn+grconvnet" and pair.views == [2, 1]
+    # one member alone answers as that network
+    alone = GraspEnsemble([rgbd]).predict(*args, boxes, labels.object_ids, lift=False)
+    single = rgbd.predict(*args, boxes, labels.object_ids, lift=False)
+    np.testing.assert_array_equal(alone.maps.quality, single.maps.quality)
+    assert [g.rect for g in alone.grasps] == [g.rect for g in single.grasps]
+    bigger = _untrained("ggcnn")
+    bigger.config = GraspNetConfig(arch="ggcnn", input_size=96)
+    with pytest.raises(ValueError, match="share input size"):
+        GraspEnsemble([rgbd, bigger])
+    with pytest.raises(ValueError, match="at least one"):
+        GraspEnsemble([])
+
+
+def test_bundled_ensemble_is_the_default(box_scene, tmp_path: Path):
+    from models.grasp_predict import DEFAULT_GRASPS, GraspEnsemble
+
+    pair = GraspPredictor.load(DEFAULT_GRASPS)
+    assert isinstance(pair, GraspEnsemble) and pair.name == "grconvnet+ggcnn"
+    assert pair.views == [4, 2] and GraspPredictor.load("ensemble", views=1).views == [1, 1]
+    store = Store(box_scene.parent)
+    result = evaluate_grasps(store, pair, progress=False)
+    assert result["arch"] == "grconvnet+ggcnn" and result["views"] == [4, 2]
