@@ -211,6 +211,10 @@ def _eval_grasps(args: argparse.Namespace) -> int:
     from annotator import Store
     from models.grasp_eval import evaluate_grasps
 
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
     if args.sim:
         return _eval_grasps_sim(args)
     metrics = evaluate_grasps(Store(args.data[0]), _grasp_predictor(args), limit=args.limit)

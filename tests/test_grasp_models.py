@@ -199,7 +199,14 @@ def test_cli_train_and_eval_grasps(tiny_set, tmp_path, capsys):
     assert main(["train", "grasps", "--data", str(tiny_set), "--out", str(out), "--arch", "ggcnn",
                  "--epochs", "1", "--input-size", "48"]) == 0
     js = tmp_path / "eval.json"
-    assert main(["eval", "grasps", "--data", str(tiny_set), "--model", str(out), "--json", str(js)]) == 0
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:  # --threads is applied (it was ignored before the sixteenth session)
+        assert main(["eval", "grasps", "--data", str(tiny_set), "--model", str(out), "--json",
+                     str(js), "--threads", "1"]) == 0
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(threads)
     metrics = json.loads(js.read_text())
     for key in ("accuracy_image", "accuracy_object", "n", "ms_per_image"):
         assert key in metrics
