@@ -94,3 +94,22 @@ def test_robot_tab_replans_in_chromium(server_url: str, tmp_path: Path):  # noqa
     if target:
         Path(target).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(tmp_path / "robot-replan.png", target)
+
+
+def test_robot_tab_plays_the_grasp_networks_grasps_in_chromium(server_url: str,  # noqa: F811
+                                                               tmp_path: Path):
+    """Grasps "Grasp networks (GR-ConvNet + GG-CNN)", then Play: the bundled networks' grasps
+    are predicted for the scene and the first pick goes through."""
+    with _robot_tab(server_url) as page:
+        page.get_by_role("combobox", name="Grasps").click(timeout=90_000)
+        page.get_by_role("option", name="Grasp networks (GR-ConvNet + GG-CNN)").click(
+            timeout=90_000)
+        page.get_by_role("button", name="▶ Play").click(force=True)
+        page.get_by_text("bottle #3: removed").wait_for(timeout=180_000)
+        time.sleep(1.0)
+        page.screenshot(path=str(tmp_path / "robot-networks.png"))
+        assert "Traceback" not in page.locator("body").inner_text()
+    target = os.environ.get("STACKLENS_ROBOT_NETWORKS_SCREENSHOT")
+    if target:
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(tmp_path / "robot-networks.png", target)
