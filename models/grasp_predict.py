@@ -32,7 +32,8 @@ GRASPS_PER_OBJECT = 3
 DEFAULT_VIEWS = {"grconvnet": 4, "ggcnn": 2}
 # the bundled name of both bundled networks together, their maps averaged (GraspEnsemble);
 # the default grasp predictor of the app, `predict` and `eval grasps`: chosen on val_more
-# (sixteenth session, model card), where it scores 7.6 points more per object than GR-ConvNet
+# (sixteenth session, model card), where it scores 5.8 points more per object than GR-ConvNet
+# alone (on the held-out objects of test_more 1.2 points more, and 2.4 fewer per image)
 ENSEMBLE = "ensemble"
 DEFAULT_GRASPS = ENSEMBLE
 PANDA_JAW_M = HandGeometry.pad_width_m  # the finger pads' extent across the closing axis
@@ -211,8 +212,8 @@ class GraspEnsemble(GraspPredictor):
     """Several grasp networks on the same crop, their maps averaged before the post-processing
     (each over its own test-time views; cos 2θ and sin 2θ are averaged, so the angle stays
     right). The bundled GR-ConvNet and GG-CNN together score better per object than either
-    alone (model card, thirteenth session onwards). The members must share the crop: the same
-    input size, crop margin and width normalisation."""
+    alone on val_more (model card, sixteenth session). The members must share the crop: the
+    same input size, crop margin and width normalisation."""
 
     def __init__(self, members: list[GraspPredictor], post: PostprocessConfig = PostprocessConfig(),
                  approach: str = "table", jaw_m: float | None = PANDA_JAW_M) -> None:

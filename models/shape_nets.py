@@ -9,6 +9,8 @@ of milliseconds on a laptop CPU (the configs record the widths, so a wider model
   up-samplings up, U-Net skips (concatenation), one logit per voxel.
 - GraspAreaNet (OGAG, seed 004 Fig. 2): conv 4³ in, two BNSC, max-pool, two BNSC, up-sample,
   two BNSC on the concatenated skip, conv 4³ → one logit per voxel (contact / no contact).
+- widen_shape_net: a trained net copied into a wider one that answers exactly the same, so
+  more capacity can be trained from where the narrow net got to (the bundled completion).
 
 CPU budget: both nets start with a stride-2 conv 4³ (40³ → 20³), run their U-Net at 20³ / 10³
 (/ 5³), and end with a transposed conv back to 40³ joined with the input grid, so the output is
