@@ -182,10 +182,10 @@ def widen_shape_net(net: nn.Module, widths: tuple[int, int]) -> nn.Module:
     state = wide.state_dict()
     size = {1: (old.widths[0], widths[0]), 2: (old.widths[1], widths[1])}
     for name, value in net.state_dict().items():
-        target = state[name].clone()
-        if value.shape == target.shape:
+        if value.shape == state[name].shape:
             state[name] = value.clone()
             continue
+        target = state[name].clone()
         if value.dim() <= 1:  # batch norm: new channels keep their fresh statistics
             target[:len(value)] = value
             state[name] = target

@@ -95,9 +95,11 @@ class PairRows:
         """(k, SCENE_CONTEXT_DIM): each row's scene context from the first-pass answers
         ``pair_probs`` (k, 3) of its group's rows."""
         out = np.zeros((len(self.rows), SCENE_CONTEXT_DIM))
+        if not len(self.group):  # np.split of nothing still gives one empty part
+            return out
         order = np.argsort(self.group, kind="stable")
         starts = np.flatnonzero(np.r_[True, np.diff(self.group[order]) != 0])
-        for rows in np.split(order, starts[1:]) if len(order) else []:
+        for rows in np.split(order, starts[1:]):
             table = scene_table(int(self.size[rows[0]]), self.pairs[rows], pair_probs[rows])
             out[rows] = scene_context(table, self.pairs[rows])
         return out

@@ -56,6 +56,20 @@ def _robot_tab(server_url: str):
             browser.close()
 
 
+def _choose(page, dropdown: str, option: str) -> None:
+    """Pick ``option`` in the Robot tab's ``dropdown`` as a person would."""
+    page.get_by_role("combobox", name=dropdown).click(timeout=90_000)
+    page.get_by_role("option", name=option).click(timeout=90_000)
+
+
+def _keep_screenshot(shot: Path, env: str) -> None:
+    """Copy ``shot`` to the path in the environment variable ``env``, when it is set."""
+    target = os.environ.get(env)
+    if target:
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(shot, target)
+
+
 def test_robot_tab_plays_in_chromium(server_url: str, tmp_path: Path):  # noqa: F811
     shot = tmp_path / "robot.png"
     with _robot_tab(server_url) as page:
@@ -70,19 +84,14 @@ def test_robot_tab_plays_in_chromium(server_url: str, tmp_path: Path):  # noqa: 
     image = np.asarray(Image.open(shot).convert("RGB"))
     viewport = image[100:700, 400:850].reshape(-1, 3)
     assert len(np.unique(viewport // 16, axis=0)) > 20  # a drawn scene, not a blank canvas
-    target = os.environ.get("STACKLENS_ROBOT_SCREENSHOT")
-    if target:
-        Path(target).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(shot, target)
+    _keep_screenshot(shot, "STACKLENS_ROBOT_SCREENSHOT")
 
 
 def test_robot_tab_replans_in_chromium(server_url: str, tmp_path: Path):  # noqa: F811
     """Order "Model, re-planned after each pick", then Play: the first pick's line says what
     the bundled models found when they looked at the table."""
     with _robot_tab(server_url) as page:
-        page.get_by_role("combobox", name="Order").click(timeout=90_000)
-        page.get_by_role("option", name="Model, re-planned after each pick").click(
-            timeout=90_000)
+        _choose(page, "Order", "Model, re-planned after each pick")
         page.get_by_role("button", name="▶ Play").click(force=True)
         line = page.get_by_text("looked again:").first
         line.wait_for(timeout=180_000)
@@ -90,10 +99,7 @@ def test_robot_tab_replans_in_chromium(server_url: str, tmp_path: Path):  # noqa
         time.sleep(1.0)
         page.screenshot(path=str(tmp_path / "robot-replan.png"))
         assert "Traceback" not in page.locator("body").inner_text()
-    target = os.environ.get("STACKLENS_ROBOT_REPLAN_SCREENSHOT")
-    if target:
-        Path(target).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(tmp_path / "robot-replan.png", target)
+    _keep_screenshot(tmp_path / "robot-replan.png", "STACKLENS_ROBOT_REPLAN_SCREENSHOT")
 
 
 def test_robot_tab_plays_the_grasp_networks_grasps_in_chromium(server_url: str,  # noqa: F811
@@ -101,15 +107,10 @@ def test_robot_tab_plays_the_grasp_networks_grasps_in_chromium(server_url: str, 
     """Grasps "Grasp networks (GR-ConvNet + GG-CNN)", then Play: the bundled networks' grasps
     are predicted for the scene and the first pick goes through."""
     with _robot_tab(server_url) as page:
-        page.get_by_role("combobox", name="Grasps").click(timeout=90_000)
-        page.get_by_role("option", name="Grasp networks (GR-ConvNet + GG-CNN)").click(
-            timeout=90_000)
+        _choose(page, "Grasps", "Grasp networks (GR-ConvNet + GG-CNN)")
         page.get_by_role("button", name="▶ Play").click(force=True)
         page.get_by_text("bottle #3: removed").wait_for(timeout=180_000)
         time.sleep(1.0)
         page.screenshot(path=str(tmp_path / "robot-networks.png"))
         assert "Traceback" not in page.locator("body").inner_text()
-    target = os.environ.get("STACKLENS_ROBOT_NETWORKS_SCREENSHOT")
-    if target:
-        Path(target).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(tmp_path / "robot-networks.png", target)
+    _keep_screenshot(tmp_path / "robot-networks.png", "STACKLENS_ROBOT_NETWORKS_SCREENSHOT")
