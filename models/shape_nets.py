@@ -26,10 +26,24 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 
+class SameConv3d(nn.Conv3d):
+    """A stride-1 Conv3d whose output has its input's size, for even kernels too: it pads
+    (k - 1) // 2 before and the rest after, as ``padding="same"`` does, but explicitly, so
+    torch does not warn on every call that it copies the input to pad it. Same parameters and
+    state-dict keys as ``nn.Conv3d``."""
+
+    def __init__(self, c_in: int, c_out: int, kernel: int, bias: bool = True) -> None:
+        super().__init__(c_in, c_out, kernel, bias=bias)
+        before = (kernel - 1) // 2
+        self._pad = (before, kernel - 1 - before) * 3  # F.pad order: W, H, D
+
+    def forward(self, x: Tensor) -> Tensor:
+        return super().forward(F.pad(x, self._pad))
+
+
 def conv_bn(c_in: int, c_out: int, kernel: int) -> nn.Sequential:
-    # padding="same" pads an even kernel asymmetrically, keeping 40³ → 40³
-    return nn.Sequential(nn.Conv3d(c_in, c_out, kernel, padding="same", bias=False),
-                         nn.BatchNorm3d(c_out))
+    # an even kernel is padded asymmetrically, keeping 40³ → 40³
+    return nn.Sequential(SameConv3d(c_in, c_out, kernel, bias=False), nn.BatchNorm3d(c_out))
 
 
 class BNSC(nn.Module):
@@ -89,7 +103,7 @@ class Head(nn.Module):
     def __init__(self, c_in: int, in_channels: int, kernel: int, fine: int = 4) -> None:
         super().__init__()
         self.up = nn.ConvTranspose3d(c_in, fine, 4, stride=2, padding=1)
-        self.out = nn.Conv3d(fine + in_channels, 1, kernel, padding="same")
+        self.out = SameConv3d(fine + in_channels, 1, kernel)
 
     def forward(self, y: Tensor, x: Tensor) -> Tensor:
         return self.out(torch.cat([F.relu(self.up(y)), x], dim=1))

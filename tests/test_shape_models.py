@@ -1,6 +1,7 @@
 """The 3D nets (BNSC completion, OGAG areas), their training/evaluation and the shape stage."""
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,8 @@ from annotator import Store
 from annotator.voxel_grid import surface_voxels
 from models.checkpoint import CheckpointError
 from models.pipeline import Pipeline
-from models.shape_nets import BNSC, ShapeNetConfig, build_shape_net, positive_weighted_bce
+from models.shape_nets import (BNSC, SameConv3d, ShapeNetConfig, build_shape_net,
+                               positive_weighted_bce)
 from models.shape_stage import ShapeStage, load_shape_net
 from models.shape_train import (ShapeExamples, area_scores, calibrate_checkpoint,
                                 choose_area_threshold, evaluate_areas, evaluate_completion,
@@ -49,6 +51,23 @@ def test_nets_keep_the_40_grid():
     assert block(torch.zeros(1, 3, 10, 10, 10)).shape == (1, 8, 10, 10, 10)
     with pytest.raises(ValueError, match="unknown shape network"):
         build_shape_net(ShapeNetConfig(kind="teapot"))
+
+
+@pytest.mark.parametrize("kernel", [1, 3, 4])
+def test_same_conv_pads_as_torch_same_padding_without_its_warning(kernel):
+    torch.manual_seed(0)
+    reference = torch.nn.Conv3d(2, 3, kernel, padding="same")
+    conv = SameConv3d(2, 3, kernel)
+    conv.load_state_dict(reference.state_dict())  # same parameters, same keys
+    x = torch.randn(1, 2, 7, 8, 9)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch warns here for the even kernel
+        expected = reference(x)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = conv(x)
+    assert got.shape == x.shape[:1] + (3,) + x.shape[2:]
+    assert torch.equal(got, expected)
 
 
 def test_positive_weight_raises_the_loss_of_missed_positives():
