@@ -27,18 +27,19 @@ from torch import Tensor, nn
 
 
 class SameConv3d(nn.Conv3d):
-    """A stride-1 Conv3d whose output has its input's size, for even kernels too: it pads
-    (k - 1) // 2 before and the rest after, as ``padding="same"`` does, but explicitly, so
-    torch does not warn on every call that it copies the input to pad it. Same parameters and
+    """A stride-1 Conv3d whose output has its input's size, as ``padding="same"`` gives. An odd
+    kernel uses the conv's own padding; an even one is padded here, (k - 1) // 2 before and the
+    rest after, as torch would, but without its warning on every call. Same parameters and
     state-dict keys as ``nn.Conv3d``."""
 
     def __init__(self, c_in: int, c_out: int, kernel: int, bias: bool = True) -> None:
-        super().__init__(c_in, c_out, kernel, bias=bias)
-        before = (kernel - 1) // 2
-        self._pad = (before, kernel - 1 - before) * 3  # F.pad order: W, H, D
+        even = kernel % 2 == 0
+        super().__init__(c_in, c_out, kernel, padding=0 if even else kernel // 2, bias=bias)
+        # F.pad order: W, H, D; None: nothing to copy (odd kernels, the 1³ bottlenecks)
+        self._pad = ((kernel - 1) // 2, kernel // 2) * 3 if even else None
 
     def forward(self, x: Tensor) -> Tensor:
-        return super().forward(F.pad(x, self._pad))
+        return super().forward(F.pad(x, self._pad) if self._pad else x)
 
 
 def conv_bn(c_in: int, c_out: int, kernel: int) -> nn.Sequential:
