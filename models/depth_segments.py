@@ -2,7 +2,7 @@
 
 Depth makes "where is an object" easy: every pixel standing more than ``min_height_m`` above
 the table plane (world z = 0, from depth and ``T_world_camera``) belongs to some object. Where
-one object ends and the next begins is found in four steps:
+one object ends and the next begins is found in five steps:
 
 1. **cut** pixels where depth jumps (relative step) or the colour changes sharply between
    4-neighbours (``annotator.segmentation.discontinuities``); the rest of the foreground splits
@@ -12,7 +12,15 @@ one object ends and the next begins is found in four steps:
 3. **merge** touching segments whose shared border is continuous in depth and whose mean
    chromaticity (colour with the brightness divided out) is the same: a generated object has
    one colour, so such pieces are one object split by shading or a highlight;
-4. **join across an occluder** two segments that do not touch but have the same colour and
+4. **split along a concave crease** (with the learned merge only): a can standing on a box of
+   its own colour meets it with no depth step and no colour edge, so steps 1–3 see one
+   object; only the fold between the can's side and the box's top tells them apart. A
+   segment that a concave crease (``concave_creases``) cuts into two or more large parts is
+   split there, unless the merge network calls the parts one object or one part is enclosed
+   by another (the inside of a tray or a mug is a fold of its own walls). Val + val_more:
+   320 → 325 scenes right with detected boxes, objects found 0.962 → 0.976 on val_more
+   (``docs/notes/session-19.md``);
+5. **join across an occluder** two segments that do not touch but have the same colour and
    both lie behind the same nearer segment, within ``max_gap_px``: an object partly hidden by
    another one in front of it is seen as two pieces (val: IA 0.560 → 0.600, objects found
    0.965 → 0.981, spurious detections 43 → 24; ``docs/notes/session-9.md``). Pieces farther
@@ -53,6 +61,11 @@ class SegmentConfig:
     # step 4, farther apart: up to this far when every pixel on the line between the parts'
     # closest pixels is nearer than the parts (the gap is all occluder); 0 = only max_gap_px
     max_hidden_gap_px: int = 80
+    split_creases: bool = True  # step 4 (needs the learned merge to judge the parts)
+    crease_step: float = 0.003  # step 4: relative inverse-depth fold that marks a crease
+    crease_px: int = 3  # step 4: the fold is measured over this many pixels on each side
+    min_part_px: int = 300  # step 4: only parts at least this large become segments
+    enclosed_share: float = 0.6  # step 4: a part this much surrounded by another stays with it
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -87,6 +100,8 @@ def segment_objects(rgb: np.ndarray, depth_m: np.ndarray, camera: Camera,
         labels = _merge_same_surface(p.labels, p.depth, p.rgb, cfg)
     else:
         labels = _merge_learned(p, camera, merge_net, cfg)
+        if cfg.split_creases:
+            labels = split_along_creases(labels, p, camera, merge_net, cfg)
     if cfg.join_occluded:
         labels = join_across_occluders(labels, p.depth, p.rgb, cfg)
     out[p.window] = _relabel_by_size(labels, cfg.min_area_px)
@@ -126,6 +141,86 @@ def _merge_learned(p: Pieces, camera: Camera, merge_net, cfg: SegmentConfig) -> 
     pairs, features = piece_pair_features(p, camera, cfg)
     join = merge_net.probabilities(features) > merge_net.config.threshold
     return join_pairs(p.labels, pairs, join)
+
+
+def concave_creases(depth: np.ndarray, px: int, step: float) -> np.ndarray:
+    """Pixels on a concave fold of the surface, along a row or a column.
+
+    On a plane, inverse depth is an affine function of the pixel coordinates, so its second
+    difference over ``px`` pixels is zero; it is positive where the surface folds away from
+    the camera (the middle pixel lies behind the chord between its neighbours), as at the foot
+    of an object standing on another, and negative on convex edges and curved sides. A pixel
+    is on a crease when that difference exceeds ``step`` times its own inverse depth. Pixels
+    without a reading, and those within ``px`` of the border, never are."""
+    valid = depth > 0
+    w = np.where(valid, 1.0 / np.where(valid, depth, 1.0), np.nan)
+    crease = np.zeros(depth.shape, bool)
+    with np.errstate(invalid="ignore"):
+        mid = w[px:-px]
+        crease[px:-px] |= (w[:-2 * px] + w[2 * px:]) / 2 - mid > step * mid
+        mid = w[:, px:-px]
+        crease[:, px:-px] |= (w[:, :-2 * px] + w[:, 2 * px:]) / 2 - mid > step * mid
+    return crease
+
+
+def split_along_creases(labels: np.ndarray, p: Pieces, camera: Camera, merge_net,
+                        cfg: SegmentConfig) -> np.ndarray:
+    """Step 4: split each segment that a concave crease cuts into parts of at least
+    ``min_part_px``. The crease (thickened by a pixel, so a fold drawn with gaps still
+    separates) cuts the segment into connected parts; every pixel goes to its nearest part;
+    touching parts that ``merge_net`` calls one object are joined again, and so is a part
+    surrounded by another (``enclosed_share`` of its outline). A segment whose parts share no
+    border the network can judge (``min_border_px``) is left whole."""
+    from .segment_merge import pair_features
+
+    crease = cv2.dilate(concave_creases(p.depth, cfg.crease_px, cfg.crease_step).astype(np.uint8),
+                        np.ones((3, 3), np.uint8)) > 0
+    out = labels.copy()
+    next_label = int(labels.max()) + 1
+    R = np.asarray(camera.T_world_camera)[:3, :3]
+    for s, box in enumerate(ndimage.find_objects(labels), 1):
+        if box is None:
+            continue
+        segment = labels[box] == s  # the segment's bounding box only: same result, faster
+        if segment.sum() < 2 * cfg.min_part_px:
+            continue
+        _, parts, stats, _ = cv2.connectedComponentsWithStats(
+            (segment & ~crease[box]).astype(np.uint8), connectivity=4)
+        large = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= cfg.min_part_px) + 1
+        if len(large) < 2:
+            continue
+        seeds = np.where(np.isin(parts, large), parts, 0)
+        _, (rows, cols) = ndimage.distance_transform_edt(seeds == 0, return_indices=True)
+        split = np.where(segment, seeds[rows, cols], 0).astype(np.int32)
+        origin = (p.origin[0] + box[1].start, p.origin[1] + box[0].start)
+        pairs, features = pair_features(split, p.depth[box], p.rgb[box], p.height[box],
+                                        camera.K, R, origin, cfg.min_border_px, cfg.depth_step)
+        if not pairs:  # no border the merge network can judge: leave the segment whole
+            continue
+        same = merge_net.probabilities(features) > 0.5
+        split = join_pairs(split, pairs, same)
+        enclosed = _enclosed_pairs(split, cfg.enclosed_share)
+        split = join_pairs(split, enclosed, [True] * len(enclosed))
+        view = out[box]
+        for k in np.unique(split[segment])[1:]:  # the first part keeps the segment's label
+            view[split == k] = next_label
+            next_label += 1
+    return out
+
+
+def _enclosed_pairs(labels: np.ndarray, share: float) -> list[tuple[int, int]]:
+    """(a, b) for every part ``a`` whose outline pixels have at least ``share`` of their
+    outside 4-neighbours in part ``b``."""
+    padded = np.pad(labels, 1)
+    out = []
+    shifted = [np.roll(padded, shift, axis) for shift, axis in ((1, 0), (-1, 0), (1, 1), (-1, 1))]
+    for a in np.unique(labels[labels > 0]):
+        inside = padded == a
+        outside = np.concatenate([n[inside & (n != a)] for n in shifted])
+        if len(outside):
+            ids, counts = np.unique(outside[outside > 0], return_counts=True)
+            out += [(int(a), int(b)) for b, k in zip(ids, counts) if k >= share * len(outside)]
+    return out
 
 
 def _grown_components(foreground: np.ndarray, cut: np.ndarray, min_seed_px: int) -> np.ndarray:

@@ -5,6 +5,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+from scipy import ndimage
 import pytest
 import torch
 
@@ -125,3 +126,55 @@ def test_classifier_examples_from_learned_segments_have_their_own_cache(tmp_path
     assert len(learned.labels) > 0 and len(rule.labels) > 0
     again = build_examples(tmp_path, config, merge_net=load_merge_net(bundled("merge")))
     assert np.array_equal(again.labels, learned.labels)  # read back from its cache
+
+
+# -- step 4: splitting along concave creases ---------------------------------------------------
+
+
+def test_concave_creases_mark_the_foot_of_a_box_on_a_box_and_not_its_faces():
+    from models.depth_segments import concave_creases
+    from scene_factory import BoxObject, default_camera, ray_cast
+
+    camera = default_camera()
+    tower = [BoxObject(1, "box", (-0.10, -0.08, 0.0), (0.10, 0.08, 0.06), (200, 60, 50)),
+             BoxObject(2, "box", (-0.05, -0.04, 0.06), (0.05, 0.04, 0.12), (200, 60, 50))]
+    depth, inst, _ = ray_cast(camera, tower)
+    crease = concave_creases(depth, px=3, step=0.003)
+    # a face is a plane: no crease inside either box away from its outline
+    assert not (crease & ndimage.binary_erosion(inst == 2, iterations=4)).any()
+    top_box_foot = ndimage.binary_dilation(inst == 2, iterations=4) & (inst == 1)
+    assert (crease & top_box_foot).sum() > 50  # the fold where the upper box stands
+    assert not crease[depth == 0].any()
+
+
+def test_a_part_surrounded_by_another_is_joined_back_and_side_by_side_parts_are_not():
+    from models.depth_segments import _enclosed_pairs
+
+    ring = np.full((9, 9), 2, np.int32)
+    ring[3:6, 3:6] = 1  # a tray's floor inside its walls
+    assert (1, 2) in _enclosed_pairs(ring, 0.6) and (2, 1) not in _enclosed_pairs(ring, 0.6)
+    side_by_side = np.zeros((9, 12), np.int32)
+    side_by_side[2:7, 1:6], side_by_side[2:7, 6:11] = 1, 2  # a can beside a box
+    assert _enclosed_pairs(side_by_side, 0.6) == []
+
+
+def test_the_crease_split_finds_a_sample_object_the_merge_hides():
+    """test-s3-00003: a yellow box standing on another yellow box (instances 8 on 4) is one
+    segment without the crease split and two with it."""
+    net = load_merge_net(bundled("merge"))
+    scene, labels = Store(SAMPLES).load("test-s3-00003")
+    inst = scene.instances()
+    ious = {}
+    for split in (False, True):
+        segments = segment_objects(scene.rgb(), scene.depth_m(), scene.camera,
+                                   SegmentConfig(split_creases=split), net)
+        ious[split] = dict(zip((4, 8), _best_ious(segments, inst, (4, 8))))
+    assert ious[False][4] < 0.5  # the lower box is lost in the pair's one segment
+    assert min(ious[True].values()) > 0.9
+
+
+def test_the_crease_split_needs_the_learned_merge_to_judge_the_parts():
+    scene = load_scene(SAMPLES / "test-s3-00003")
+    args = scene.rgb(), scene.depth_m(), scene.camera
+    assert np.array_equal(segment_objects(*args, SegmentConfig(split_creases=True)),
+                          segment_objects(*args, SegmentConfig(split_creases=False)))
