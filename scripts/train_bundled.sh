@@ -36,8 +36,10 @@ $sl train detector --data "$work/train" --out "$ck/detector.pt" --input rgbd --e
 # The depth segments' learned merge step (1 min): which touching pieces are one object
 $sl train merge --data "$work/train" --out "$ck/merge.pt" --epochs 60 --seed 0 --threads 1
 # The object model: depth segments + crop classifier, on the weighted, the balanced and the
-# second weighted scenes, cut as the pipeline cuts them (learned merge, pieces joined across
-# occluders; 71 min with one thread beside other jobs).
+# second weighted scenes, cut as the pipeline cuts them (learned merge, split along concave
+# creases, pieces joined across occluders; 71 min with one thread beside other jobs). The
+# bundled classifier c7 was trained before the crease split (nineteenth session), so a rerun
+# gives a classifier cut with it, not c7 itself (model card).
 $sl train classifier --data "$work/train" "$work/train_balanced" "$work/train_more" \
   --out "$ck/classifier.pt" --epochs 30 --seed 0 --threads 1 --balance 0.5 --jitter 0.1 \
   --merge "$ck/merge.pt"
