@@ -275,7 +275,7 @@ def _pipeline(args: argparse.Namespace):
     merge = getattr(args, "merge", None) or "bundled"
     return Pipeline(detector=detector, relations=relations,
                     grasps=None if grasps in (None, "none") else grasps, shape=shape, areas=areas,
-                    merge=merge)
+                    merge=merge, split_creases=not getattr(args, "no_split", False))
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -407,6 +407,9 @@ def _model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--merge", default=None, metavar="CKPT|none",
                    help="the depth segments' learned merge step (default: the bundled one); "
                         "'none' uses the rule merge")
+    p.add_argument("--no-split", action="store_true",
+                   help="depth segments: do not split segments along concave creases "
+                        "(step 4, on by default with the learned merge)")
 
 
 # -- import / export / agreement (dataset formats; annotator.formats, models.agreement) ----------

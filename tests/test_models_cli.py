@@ -79,3 +79,18 @@ def test_missing_checkpoint_is_a_clear_error(tmp_path: Path, capsys):
     scene = next(p for p in sample_scenes.path().iterdir() if (p / "scene.json").exists())
     assert main(["predict", str(scene), "--relations", str(tmp_path / "nope.pt")]) == 1
     assert "no such checkpoint file" in capsys.readouterr().err
+
+
+def test_eval_no_split_turns_the_crease_split_off(tmp_path: Path):
+    """test-s3-00003 holds a yellow box standing on a yellow box: the crease split finds both,
+    ``--no-split`` (the segments before the nineteenth session) only one of them."""
+    import shutil
+
+    shutil.copytree(sample_scenes.path() / "test-s3-00003", tmp_path / "data" / "test-s3-00003")
+    found = {}
+    for flag in ([], ["--no-split"]):
+        out = tmp_path / f"out{len(flag)}.json"
+        assert main(["eval", "relations", "--data", str(tmp_path / "data"), "--threads", "1",
+                     "--json", str(out)] + flag) == 0
+        found[bool(flag)] = json.loads(out.read_text())["recall_any_class"]
+    assert found[False] > found[True]
