@@ -10,7 +10,7 @@ per image of ``models.depth_segments.segment_objects``; then why the others are 
         [--max-hidden-gap PX] [--no-split]
 
 ``--merge``: the learned merge step (default: the bundled ``models/checkpoints/merge.pt``);
-``none`` measures the rule merge. ``--max-hidden-gap``: step 4's limit for pieces joined across
+``none`` measures the rule merge. ``--max-hidden-gap``: step 5's limit for pieces joined across
 a gap that is all occluder (``SegmentConfig.max_hidden_gap_px``; 0 turns that part off).
 ``--no-split``: without step 4's split along concave creases (``SegmentConfig.split_creases``).
 """

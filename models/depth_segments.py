@@ -56,9 +56,9 @@ class SegmentConfig:
     continuity: float = 0.5  # share of a shared border continuous in depth needed to merge
     min_border_px: int = 5  # borders shorter than this never merge
     min_area_px: int = 40  # segments smaller than this after merging are dropped
-    join_occluded: bool = True  # step 4: join same-colour segments seen on both sides of an occluder
-    max_gap_px: int = 40  # step 4: the two parts are at most this far apart in the image
-    # step 4, farther apart: up to this far when every pixel on the line between the parts'
+    join_occluded: bool = True  # step 5: join same-colour segments seen on both sides of an occluder
+    max_gap_px: int = 40  # step 5: the two parts are at most this far apart in the image
+    # step 5, farther apart: up to this far when every pixel on the line between the parts'
     # closest pixels is nearer than the parts (the gap is all occluder); 0 = only max_gap_px
     max_hidden_gap_px: int = 80
     split_creases: bool = True  # step 4 (needs the learned merge to judge the parts)
@@ -296,7 +296,7 @@ def _behind_counts(labels: np.ndarray, depth: np.ndarray, depth_step: float) -> 
 
 def join_across_occluders(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray,
                           cfg: SegmentConfig) -> np.ndarray:
-    """Step 4: an object partly hidden by a nearer one is often seen as two pieces, one on each
+    """Step 5: an object partly hidden by a nearer one is often seen as two pieces, one on each
     side of it. Join two segments that do not touch, have the same mean chromaticity, lie
     behind the same occluder along a border of at least ``min_border_px`` each, and come within
     ``max_gap_px`` of each other, or within ``max_hidden_gap_px`` with only nearer surface
