@@ -167,7 +167,8 @@ def split_along_creases(labels: np.ndarray, p: Pieces, camera: Camera, merge_net
                         cfg: SegmentConfig) -> np.ndarray:
     """Step 4: split each segment that a concave crease cuts into parts of at least
     ``min_part_px``. The crease (thickened by a pixel, so a fold drawn with gaps still
-    separates) cuts the segment into connected parts; every pixel goes to its nearest part;
+    separates) cuts the segment into connected parts, and every pixel goes to its nearest
+    large part (``_grown_components``, as in step 2);
     touching parts that ``merge_net`` calls one object are joined again, and so is a part
     surrounded by another (``enclosed_share`` of its outline). A segment whose parts share no
     border the network can judge (``min_border_px``) is left whole."""
@@ -184,14 +185,10 @@ def split_along_creases(labels: np.ndarray, p: Pieces, camera: Camera, merge_net
         segment = labels[box] == s  # the segment's bounding box only: same result, faster
         if segment.sum() < 2 * cfg.min_part_px:
             continue
-        _, parts, stats, _ = cv2.connectedComponentsWithStats(
-            (segment & ~crease[box]).astype(np.uint8), connectivity=4)
-        large = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= cfg.min_part_px) + 1
-        if len(large) < 2:
+        # the crease cuts the segment as step 1's edges cut the foreground; parts grow back
+        split = _grown_components(segment, crease[box], cfg.min_part_px)
+        if len(np.unique(split[segment])) < 2:
             continue
-        seeds = np.where(np.isin(parts, large), parts, 0)
-        _, (rows, cols) = ndimage.distance_transform_edt(seeds == 0, return_indices=True)
-        split = np.where(segment, seeds[rows, cols], 0).astype(np.int32)
         origin = (p.origin[0] + box[1].start, p.origin[1] + box[0].start)
         pairs, features = pair_features(split, p.depth[box], p.rgb[box], p.height[box],
                                         camera.K, R, origin, cfg.min_border_px, cfg.depth_step)
