@@ -27,6 +27,14 @@ python=${PYTHON:-python3}
 pip=(.venv/bin/python -m pip --disable-pip-version-check -q)
 # torch first, pinned to the build on this machine's disk, so nothing later pulls a newer one.
 if ! .venv/bin/python -c "import torch, torchvision" 2>/dev/null; then
+  # The CUDA build takes about 5.6 GB in .venv; fail early, with the reason, not halfway through.
+  free_kb=$(df -Pk .venv | awk 'NR == 2 {print $4}')
+  if [ "$free_kb" -lt $((7 * 1024 * 1024)) ]; then
+    echo "setup: torch needs about 7 GB free for .venv, but only $((free_kb / 1024)) MB are free here:" >&2
+    df -h .venv >&2
+    echo "setup: free some disk space and run this script again" >&2
+    exit 1
+  fi
   echo "setup: installing torch 2.14.1 / torchvision 0.29.1 (a few minutes)"
   if ! "${pip[@]}" install torch==2.14.1 torchvision==0.29.1 > .venv/setup-torch.log 2>&1; then
     grep -v "is ignored: it is neither" .venv/setup-torch.log >&2
