@@ -77,16 +77,18 @@ _TICKED_JS = """(label) => {
 
 def _tick(page, label: str, ticked: bool = True) -> None:
     """Click a layer's checkbox label until its box shows ``ticked``: a click that lands while
-    the panel is still being laid out can be lost, or wait on an element drawn over it."""
+    the panel is still being laid out can be lost, or wait on an element drawn over it. On a
+    loaded machine the page (drawing the voxels in software) handles a click late; each click
+    gets a long wait so that a late click is not taken for a lost one (a second would undo it)."""
     want = "true" if ticked else "false"
     for attempt in range(3):
         if page.evaluate(_TICKED_JS, label) is ticked:
             return
-        target = page.get_by_text(label).filter(visible=True).first
+        target = page.get_by_text(label, exact=True).filter(visible=True).first
         try:
             target.click(timeout=10_000, force=attempt > 0)
             page.wait_for_function(f"() => ({_TICKED_JS})({json.dumps(label)}) === {want}",
-                                   timeout=10_000)
+                                   timeout=45_000)
             return
         except Exception:  # playwright's TimeoutError: try again
             continue
