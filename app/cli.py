@@ -275,7 +275,8 @@ def _pipeline(args: argparse.Namespace):
     merge = getattr(args, "merge", None) or "bundled"
     return Pipeline(detector=detector, relations=relations,
                     grasps=None if grasps in (None, "none") else grasps, shape=shape, areas=areas,
-                    merge=merge, split_creases=not getattr(args, "no_split", False))
+                    merge=merge, split_creases=not getattr(args, "no_split", False),
+                    final_merge=not getattr(args, "no_final_merge", False))
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -410,6 +411,9 @@ def _model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-split", action="store_true",
                    help="depth segments: do not split segments along concave creases "
                         "(step 4, on by default with the learned merge)")
+    p.add_argument("--no-final-merge", action="store_true",
+                   help="depth segments: skip the learned merge's second look at the final "
+                        "segments (step 6, on by default with the learned merge)")
 
 
 # -- import / export / agreement (dataset formats; annotator.formats, models.agreement) ----------

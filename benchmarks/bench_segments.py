@@ -7,12 +7,14 @@ per image of ``models.depth_segments.segment_objects``; then why the others are 
 (no segment holds 70 %), and by category.
 
     .venv/bin/python benchmarks/bench_segments.py [--scenes DIR] [--limit N] [--merge CKPT|none]
-        [--max-hidden-gap PX] [--no-split]
+        [--max-hidden-gap PX] [--no-split] [--no-final-merge]
 
 ``--merge``: the learned merge step (default: the bundled ``models/checkpoints/merge.pt``);
 ``none`` measures the rule merge. ``--max-hidden-gap``: step 5's limit for pieces joined across
 a gap that is all occluder (``SegmentConfig.max_hidden_gap_px``; 0 turns that part off).
 ``--no-split``: without step 4's split along concave creases (``SegmentConfig.split_creases``).
+``--no-final-merge``: without step 6, the merge network's second look at the final segments
+(``SegmentConfig.final_merge``).
 """
 from __future__ import annotations
 
@@ -64,14 +66,16 @@ def main() -> None:
     ap.add_argument("--merge", default="bundled")
     ap.add_argument("--max-hidden-gap", type=int, default=SegmentConfig.max_hidden_gap_px)
     ap.add_argument("--no-split", action="store_true")
+    ap.add_argument("--no-final-merge", action="store_true")
     args = ap.parse_args()
     config = SegmentConfig(max_hidden_gap_px=args.max_hidden_gap,
-                           split_creases=not args.no_split)
+                           split_creases=not args.no_split, final_merge=not args.no_final_merge)
     print(describe())
     merge_net = load_named_merge_net(args.merge)
     print("merge:", "rule" if merge_net is None else args.merge,
           f"· max hidden gap {config.max_hidden_gap_px} px"
-          f" · crease split {'on' if config.split_creases and merge_net else 'off'}")
+          f" · crease split {'on' if config.split_creases and merge_net else 'off'}"
+          f" · final merge {'on' if config.final_merge and merge_net else 'off'}")
     store = Store(args.scenes)
     keys = store.keys()[:args.limit]
     ious, times, n_segments = [], [], 0

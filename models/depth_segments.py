@@ -2,7 +2,7 @@
 
 Depth makes "where is an object" easy: every pixel standing more than ``min_height_m`` above
 the table plane (world z = 0, from depth and ``T_world_camera``) belongs to some object. Where
-one object ends and the next begins is found in five steps:
+one object ends and the next begins is found in six steps:
 
 1. **cut** pixels where depth jumps (relative step) or the colour changes sharply between
    4-neighbours (``annotator.segmentation.discontinuities``); the rest of the foreground splits
@@ -26,7 +26,13 @@ one object ends and the next begins is found in five steps:
    0.965 → 0.981, spurious detections 43 → 24; ``docs/notes/session-9.md``). Pieces farther
    apart, up to ``max_hidden_gap_px``, are joined when the straight line between them is all
    nearer than the object (a wide occluder; val_more found 0.958 → 0.962, 6–12 objects 0.933
-   → 0.943; ``docs/notes/session-15.md``).
+   → 0.943; ``docs/notes/session-15.md``);
+6. **merge the final segments again** (with the learned merge only): step 3 judged small
+   pieces, and two segments grown from pieces it kept apart can still be one object (a mug's
+   halves, a teddy's, a bowl's). The merge network looks once more at every pair of
+   touching final segments and joins those it is sure of (p > ``final_merge_p``). Val +
+   val_more: 325 → 337 scenes right with detected boxes, kept segments of no object 36 → 21
+   (``docs/notes/session-20.md``).
 
 The cut thresholds were chosen on the val split (``docs/notes/segments.md``): a low colour step
 over-segments on purpose, and the merge joins what shading split.
@@ -66,6 +72,8 @@ class SegmentConfig:
     crease_px: int = 3  # step 4: the fold is measured over this many pixels on each side
     min_part_px: int = 300  # step 4: only parts at least this large become segments
     enclosed_share: float = 0.6  # step 4: a part this much surrounded by another stays with it
+    final_merge: bool = True  # step 6 (needs the learned merge): its second look at the segments
+    final_merge_p: float = 0.9  # step 6: join touching segments the network is this sure of
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -104,6 +112,8 @@ def segment_objects(rgb: np.ndarray, depth_m: np.ndarray, camera: Camera,
             labels = split_along_creases(labels, p, camera, merge_net, cfg)
     if cfg.join_occluded:
         labels = join_across_occluders(labels, p.depth, p.rgb, cfg)
+    if merge_net is not None and cfg.final_merge:
+        labels = merge_final_segments(labels, p, camera, merge_net, cfg)
     out[p.window] = _relabel_by_size(labels, cfg.min_area_px)
     return out
 
@@ -128,11 +138,13 @@ def cut_pieces(rgb: np.ndarray, depth_m: np.ndarray, camera: Camera,
     return Pieces(window, labels, d, c, height[window])
 
 
-def piece_pair_features(p: Pieces, camera: Camera, cfg: SegmentConfig):
-    """The learned merge's (pairs, features) for the pieces (``models.segment_merge``)."""
+def piece_pair_features(p: Pieces, camera: Camera, cfg: SegmentConfig,
+                        labels: np.ndarray | None = None):
+    """The learned merge's (pairs, features) for the pieces (``models.segment_merge``), or for
+    ``labels``, segments made of them on the same window."""
     from .segment_merge import pair_features
 
-    return pair_features(p.labels, p.depth, p.rgb, p.height, camera.K,
+    return pair_features(p.labels if labels is None else labels, p.depth, p.rgb, p.height, camera.K,
                          np.asarray(camera.T_world_camera)[:3, :3], p.origin,
                          cfg.min_border_px, cfg.depth_step)
 
@@ -141,6 +153,16 @@ def _merge_learned(p: Pieces, camera: Camera, merge_net, cfg: SegmentConfig) -> 
     pairs, features = piece_pair_features(p, camera, cfg)
     join = merge_net.probabilities(features) > merge_net.config.threshold
     return join_pairs(p.labels, pairs, join)
+
+
+def merge_final_segments(labels: np.ndarray, p: Pieces, camera: Camera, merge_net,
+                         cfg: SegmentConfig) -> np.ndarray:
+    """Step 6: join touching segments that ``merge_net``, shown the final segments instead of
+    step 3's pieces, calls one object with probability above ``final_merge_p``."""
+    pairs, features = piece_pair_features(p, camera, cfg, labels)
+    if not pairs:
+        return labels
+    return join_pairs(labels, pairs, merge_net.probabilities(features) > cfg.final_merge_p)
 
 
 def concave_creases(depth: np.ndarray, px: int, step: float) -> np.ndarray:

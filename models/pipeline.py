@@ -101,11 +101,12 @@ class Pipeline:
                  relations: Path | str = DEFAULT_RELATIONS, threads: int | None = None,
                  grasps: Path | str | None = None, shape: Path | str | None = None,
                  areas: Path | str | None = None, merge: Path | str | None = "bundled",
-                 split_creases: bool = True) -> None:
+                 split_creases: bool = True, final_merge: bool = True) -> None:
         """``merge``: the learned merge step of the depth segments ("bundled" when there is
         one, a checkpoint, or None for the rule merge); used with a crop classifier.
         ``split_creases``: False turns off the segments' split along concave creases (step 4
-        of ``models.depth_segments``), to measure what it does.
+        of ``models.depth_segments``), to measure what it does; ``final_merge``: False turns
+        off step 6, the merge network's second look at the final segments.
         ``grasps``: a grasp network checkpoint, a bundled "grconvnet" / "ggcnn", or "ensemble"
         (both, their maps averaged) for the optional grasp stage (2D rectangles and 3D
         gripper poses per object); None skips it.
@@ -126,9 +127,11 @@ class Pipeline:
         self.segmenter = self.detector if isinstance(self.detector, Segmenter) else None
         self.classifier = self.detector if isinstance(self.detector, CropClassifier) else None
         self.merge_net = load_named_merge_net(merge) if self.classifier is not None else None
-        if self.classifier is not None and not split_creases:
-            self.classifier.config.segments = replace(self.classifier.config.segments,
-                                                      split_creases=False)
+        if self.classifier is not None:  # the options can only turn a step off
+            seg = self.classifier.config.segments
+            self.classifier.config.segments = replace(
+                seg, split_creases=seg.split_creases and split_creases,
+                final_merge=seg.final_merge and final_merge)
         self.geometric = relations == "geometric"
         self.relations = self.relation_config = None
         self.trees = None  # the relation trees (models.relations.trees) when chosen

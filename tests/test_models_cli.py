@@ -94,3 +94,22 @@ def test_eval_no_split_turns_the_crease_split_off(tmp_path: Path):
                      "--json", str(out)] + flag) == 0
         found[bool(flag)] = json.loads(out.read_text())["recall_any_class"]
     assert found[False] > found[True]
+
+
+def test_no_final_merge_reaches_the_segments(monkeypatch, tmp_path: Path):
+    """``--no-final-merge`` on eval / predict turns step 6 of the depth segments off."""
+    import models.pipeline
+
+    seen = []
+    real = models.pipeline.segment_objects
+
+    def spy(rgb, depth, camera, config=None, merge_net=None):
+        seen.append(config.final_merge)
+        return real(rgb, depth, camera, config, merge_net)
+
+    monkeypatch.setattr(models.pipeline, "segment_objects", spy)
+    scene = sample_scenes.path() / "val-s1-00003"
+    for flag in ([], ["--no-final-merge"]):
+        assert main(["predict", str(scene), "--no-shape", "--json",
+                     str(tmp_path / f"p{len(flag)}.json")] + flag) == 0
+    assert seen == [True, False]

@@ -178,3 +178,34 @@ def test_the_crease_split_needs_the_learned_merge_to_judge_the_parts():
     args = scene.rgb(), scene.depth_m(), scene.camera
     assert np.array_equal(segment_objects(*args, SegmentConfig(split_creases=True)),
                           segment_objects(*args, SegmentConfig(split_creases=False)))
+
+
+def test_the_final_merge_joins_a_sample_objects_two_segments():
+    """test-s2-00003: step 3 keeps two pieces of its second object apart; the merge network's
+    second look at the final segments (step 6) joins them, and no other object loses."""
+    net = load_merge_net(bundled("merge"))
+    scene, labels = Store(SAMPLES).load("test-s2-00003")
+    inst, ids = scene.instances(), [o.instance for o in labels.objects]
+    ious = {}
+    for final in (False, True):
+        segments = segment_objects(scene.rgb(), scene.depth_m(), scene.camera,
+                                   SegmentConfig(final_merge=final), net)
+        ious[final] = np.array(_best_ious(segments, inst, ids))
+    assert ious[False][1] < 0.6 and ious[True][1] > 0.9
+    assert np.all(ious[True] >= ious[False] - 0.01)
+
+
+def test_the_final_merge_needs_the_learned_merge():
+    scene = load_scene(SAMPLES / "test-s2-00003")
+    args = scene.rgb(), scene.depth_m(), scene.camera
+    assert np.array_equal(segment_objects(*args, SegmentConfig(final_merge=True)),
+                          segment_objects(*args, SegmentConfig(final_merge=False)))
+
+
+def test_pipeline_options_turn_segment_steps_off_and_never_on():
+    from models.pipeline import Pipeline
+
+    segments = lambda **kw: Pipeline(relations="geometric", **kw).classifier.config.segments  # noqa: E731
+    assert segments().final_merge and segments().split_creases
+    assert not segments(final_merge=False).final_merge and segments(final_merge=False).split_creases
+    assert not segments(split_creases=False).split_creases and segments(split_creases=False).final_merge
