@@ -173,11 +173,15 @@ def test_the_crease_split_finds_a_sample_object_the_merge_hides():
     assert min(ious[True].values()) > 0.9
 
 
-def test_the_crease_split_needs_the_learned_merge_to_judge_the_parts():
-    scene = load_scene(SAMPLES / "test-s3-00003")
+@pytest.mark.parametrize("step, key", [("split_creases", "test-s3-00003"),
+                                       ("final_merge", "test-s2-00003")])
+def test_steps_4_and_6_need_the_learned_merge(step: str, key: str):
+    """The crease split and the final merge ask the merge network; the rule merge has none,
+    so they change nothing (on a scene where each changes the learned merge's segments)."""
+    scene = load_scene(SAMPLES / key)
     args = scene.rgb(), scene.depth_m(), scene.camera
-    assert np.array_equal(segment_objects(*args, SegmentConfig(split_creases=True)),
-                          segment_objects(*args, SegmentConfig(split_creases=False)))
+    assert np.array_equal(segment_objects(*args, SegmentConfig(**{step: True})),
+                          segment_objects(*args, SegmentConfig(**{step: False})))
 
 
 def test_the_final_merge_joins_a_sample_objects_two_segments():
@@ -193,13 +197,6 @@ def test_the_final_merge_joins_a_sample_objects_two_segments():
         ious[final] = np.array(_best_ious(segments, inst, ids))
     assert ious[False][1] < 0.6 and ious[True][1] > 0.9
     assert np.all(ious[True] >= ious[False] - 0.01)
-
-
-def test_the_final_merge_needs_the_learned_merge():
-    scene = load_scene(SAMPLES / "test-s2-00003")
-    args = scene.rgb(), scene.depth_m(), scene.camera
-    assert np.array_equal(segment_objects(*args, SegmentConfig(final_merge=True)),
-                          segment_objects(*args, SegmentConfig(final_merge=False)))
 
 
 def test_pipeline_options_turn_segment_steps_off_and_never_on():
