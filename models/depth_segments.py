@@ -144,25 +144,28 @@ def piece_pair_features(p: Pieces, camera: Camera, cfg: SegmentConfig,
     ``labels``, segments made of them on the same window."""
     from .segment_merge import pair_features
 
-    return pair_features(p.labels if labels is None else labels, p.depth, p.rgb, p.height, camera.K,
-                         np.asarray(camera.T_world_camera)[:3, :3], p.origin,
+    return pair_features(p.labels if labels is None else labels, p.depth, p.rgb, p.height,
+                         camera.K, np.asarray(camera.T_world_camera)[:3, :3], p.origin,
                          cfg.min_border_px, cfg.depth_step)
 
 
+def _join_by_merge_net(labels: np.ndarray, p: Pieces, camera: Camera, merge_net,
+                       cfg: SegmentConfig, threshold: float) -> np.ndarray:
+    """Join the touching segments of ``labels`` (on ``p``'s window) that ``merge_net`` calls
+    one object with probability above ``threshold``."""
+    pairs, features = piece_pair_features(p, camera, cfg, labels)
+    return join_pairs(labels, pairs, merge_net.probabilities(features) > threshold)
+
+
 def _merge_learned(p: Pieces, camera: Camera, merge_net, cfg: SegmentConfig) -> np.ndarray:
-    pairs, features = piece_pair_features(p, camera, cfg)
-    join = merge_net.probabilities(features) > merge_net.config.threshold
-    return join_pairs(p.labels, pairs, join)
+    return _join_by_merge_net(p.labels, p, camera, merge_net, cfg, merge_net.config.threshold)
 
 
 def merge_final_segments(labels: np.ndarray, p: Pieces, camera: Camera, merge_net,
                          cfg: SegmentConfig) -> np.ndarray:
-    """Step 6: join touching segments that ``merge_net``, shown the final segments instead of
-    step 3's pieces, calls one object with probability above ``final_merge_p``."""
-    pairs, features = piece_pair_features(p, camera, cfg, labels)
-    if not pairs:
-        return labels
-    return join_pairs(labels, pairs, merge_net.probabilities(features) > cfg.final_merge_p)
+    """Step 6: step 3's learned merge again, shown the final segments instead of its pieces,
+    joining only what it calls one object with probability above ``final_merge_p``."""
+    return _join_by_merge_net(labels, p, camera, merge_net, cfg, cfg.final_merge_p)
 
 
 def concave_creases(depth: np.ndarray, px: int, step: float) -> np.ndarray:
