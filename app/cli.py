@@ -217,10 +217,12 @@ def _eval_grasps(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     if args.sim:
         return _eval_grasps_sim(args)
-    metrics = evaluate_grasps(Store(args.data[0]), _grasp_predictor(args), limit=args.limit)
+    metrics = evaluate_grasps(Store(args.data[0]), _grasp_predictor(args), limit=args.limit,
+                              select=args.select)
     metrics["jaw"], metrics["angle_blur"] = args.jaw, args.angle_blur
     fmt = lambda v: "—" if v is None else f"{100 * v:.1f} %"  # noqa: E731
-    print(f"{metrics['arch']}: top-1 accuracy per image {fmt(metrics['accuracy_image'])}, "
+    print(f"{metrics['arch']} (top-1: {metrics['select']}): top-1 accuracy per image "
+          f"{fmt(metrics['accuracy_image'])}, "
           f"per object {fmt(metrics['accuracy_object'])} ({metrics['n']} images, "
           f"{metrics['n_objects']} objects, {metrics['ms_per_image'] or 0:.1f} ms/image)")
     print("per object by category: " + ", ".join(
@@ -250,6 +252,11 @@ def _eval_grasps_sim(args: argparse.Namespace) -> int:
         print(f"on the {metrics['graspable']} objects with a labelled grasp: top-1 "
               f"{pct(metrics['sim_success_graspable'])}, fitted "
               f"{pct(metrics['sim_success_fitted_graspable'])}")
+        for name, row in metrics["rectangle_vs_sim"].items():
+            print(f"  rectangle metric against the simulation ({name}): matched a label and "
+                  f"held {row['matched_held']}, matched but dropped {row['matched_dropped']}, "
+                  f"missed every label but held {row['missed_held']}, missed and dropped "
+                  f"{row['missed_dropped']}")
     if args.json:
         from annotator.atomic import write_json_atomic
 
@@ -648,6 +655,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--angle-blur", choices=("vectors", "reference"), default="vectors",
                    help="grasps: blur cos 2θ and sin 2θ before taking the angle (default), or "
                         "the angle itself as the reference post-processing does")
+    p.add_argument("--select", choices=("fitted", "network"), default="fitted",
+                   help="grasps: the top-1 is the best grasp the open hand fits around in the "
+                        "depth points, as the app executes them (default; the network's top-1 "
+                        "where none fits), or the network's highest-quality rectangle")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("calibrate", help="choose a 3D net's occupancy or contact threshold on "

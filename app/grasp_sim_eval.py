@@ -13,8 +13,12 @@ rebuilt world (sim.grasp_labels.try_grasp, no search over other approaches). Two
   "… (no hand fit: …)").
 
 Where the scenes carry simulated grasp labels, both are also given over the objects with at
-least one labelled grasp (``graspable``: the stock hand can hold them at all). This module
-joins models and sim, which never import each other.
+least one labelled grasp (``graspable``: the stock hand can hold them at all), and the
+rectangle metric is set beside the simulation on those objects (``rectangle_vs_sim``): does the
+chosen grasp's rectangle match a label, and does the grasp hold? A miss that holds is a good
+grasp the sampled labels do not cover; a match that drops is a rectangle close enough to a
+label but not to a grasp that works. This module joins models and sim, which never import
+each other.
 """
 from __future__ import annotations
 
@@ -27,6 +31,7 @@ from tqdm import tqdm
 
 from annotator import Store
 from models.geometric import usable_instance_image
+from models.grasp_metrics import matches_any
 from models.grasp_pose import GripperPose
 from models.grasp_predict import GraspPredictor
 from models.hand_fit import FINGERTIP_CLEARANCE_M, HEIGHT_SHARE, HandGeometry
@@ -70,6 +75,24 @@ class _Tally:
             self.failures[reason] = self.failures.get(reason, 0) + 1
 
 
+@dataclass
+class RectangleVsSim:
+    """Objects with labelled grasps, counted by whether the chosen grasp's rectangle matches a
+    label (the rectangle metric) and whether the same grasp held in the simulated lift."""
+
+    matched_held: int = 0
+    matched_dropped: int = 0
+    missed_held: int = 0
+    missed_dropped: int = 0
+
+    def add(self, matched: bool, held: bool) -> None:
+        name = f"{'matched' if matched else 'missed'}_{'held' if held else 'dropped'}"
+        setattr(self, name, getattr(self, name) + 1)
+
+    def to_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
 def _share(k: int, n: int) -> float | None:
     return k / n if n else None
 
@@ -79,7 +102,9 @@ def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = N
     """Metrics ``sim_success`` (share of objects whose top-1 grasp held), ``sim_success_fitted``
     (the best grasp fitted to ``hand``), ``n`` (objects), ``n_scenes``, ``graspable`` (objects
     with a labelled grasp; None when the scenes have no grasp labels) and both successes over
-    them, ``failures`` / ``failures_fitted`` (reason → count), ``by_category`` (category →
+    them, ``rectangle_vs_sim`` (:class:`RectangleVsSim` of the top-1 and of the fitted
+    grasp over those objects; None without labels), ``failures`` / ``failures_fitted``
+    (reason → count), ``by_category`` (category →
     objects, graspable, top-1 and fitted successes), ``ms_per_object`` (network, hand fit and
     both simulations)."""
     import pybullet as p
@@ -89,6 +114,7 @@ def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = N
 
     keys = store.keys()[:limit] if limit else store.keys()
     raw, fitted = _Tally(), _Tally()
+    raw_vs_rect, fitted_vs_rect = RectangleVsSim(), RectangleVsSim()
     n = n_scenes = graspable = labelled_scenes = 0
     by_category: dict[str, dict[str, int]] = {}
     total_ms = 0.0
@@ -127,6 +153,8 @@ def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = N
                                    top.pose.closing, top.pose.approach)
                 raw.add(result.success, result.reason, can)
                 row["top1"] += result.success
+                if can:
+                    raw_vs_rect.add(matches_any(top.rect, obj.grasps), result.success)
                 best = pred.fitted_of(obj.id)
                 if best is None:  # nothing fits: the hand goes in as the network said
                     why = top.fit.reason if top.fit is not None else "not fitted"
@@ -136,6 +164,9 @@ def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = N
                     result = try_grasp(client, scene, labels, obj.id, pose.position,
                                        pose.closing, pose.approach)
                     fitted.add(result.success, result.reason, can)
+                if can:
+                    fitted_vs_rect.add(matches_any((best or top).rect, obj.grasps),
+                                       result.success)
                 row["fitted"] += result.success
             total_ms += (time.perf_counter() - t) * 1e3
     finally:
@@ -150,6 +181,8 @@ def simulate_top1(store: Store, predictor: GraspPredictor, limit: int | None = N
             "sim_success_graspable": _share(raw.graspable_successes, graspable) if labelled else None,
             "sim_success_fitted_graspable": (_share(fitted.graspable_successes, graspable)
                                              if labelled else None),
+            "rectangle_vs_sim": ({"top1": raw_vs_rect.to_dict(), "fitted": fitted_vs_rect.to_dict()}
+                                 if labelled else None),
             "failures": dict(sorted(raw.failures.items())),
             "failures_fitted": dict(sorted(fitted.failures.items())),
             "by_category": dict(sorted(by_category.items())),

@@ -104,6 +104,15 @@ class GraspPrediction:
         """The object's best grasp that the hand fits around (needs ``predict(hand=…)``)."""
         return first_fitted(self.per_object.get(object_id) or [])
 
+    @property
+    def top1_fitted(self) -> PredictedGrasp | None:
+        """The image's best grasp, over every object, that the hand fits around (needs
+        ``predict(hand=…)``), or None: the grasp a robot would execute first, where
+        :attr:`top1` may be a peak on an object wider than the open hand."""
+        ranked = sorted((g for gs in self.per_object.values() for g in gs),
+                        key=lambda g: -g.quality)  # stable: each object's own order stays
+        return first_fitted(ranked)
+
     def to_dict(self) -> dict:
         return {str(k): [g.to_dict() for g in v] for k, v in self.per_object.items()}
 

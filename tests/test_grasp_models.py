@@ -55,7 +55,7 @@ def test_each_network_overfits_a_tiny_set(tiny_set, arch, lr):
 
     def score() -> dict:
         net.eval()
-        return evaluate_grasps(Store(tiny_set), predictor, progress=False)
+        return evaluate_grasps(Store(tiny_set), predictor, progress=False, select="network")
 
     for step in range(600):
         if step % 25 == 0 and step and (m := score())["accuracy_image"] == 1.0 \
@@ -155,6 +155,45 @@ def test_prediction_fits_each_lifted_grasp_to_the_hand(box_scene):
         assert best is None or (best.fit.fits and best in grasps)
         if best is not None:  # the pads close on this object, above the table
             assert 0 < best.fit.centre[2] < best.pose.position[2] + 1e-9
+
+
+def _grasp(quality: float, object_id: int, fits: bool | None) -> "PredictedGrasp":
+    from annotator import Grasp
+    from models.grasp_predict import PredictedGrasp
+    from models.hand_fit import HandFit
+
+    fit = None if fits is None else HandFit(fits, "fits" if fits else "too wide")
+    return PredictedGrasp(Grasp(10.0 * object_id, 5.0, 20.0, 8.0, 0.0), quality, object_id, fit=fit)
+
+
+def test_the_fitted_top1_is_the_best_grasp_the_hand_fits():
+    from models.grasp_eval import image_top1, object_top1
+    from models.grasp_predict import GraspPrediction
+
+    wide, fits, fits_too = _grasp(0.9, 1, False), _grasp(0.5, 2, True), _grasp(0.4, 2, True)
+    low = _grasp(0.6, 3, False)
+    pred = GraspPrediction([wide, low, fits, fits_too], {1: [wide], 2: [fits, fits_too], 3: [low]},
+                           window=None, maps=None)
+    assert pred.top1 is wide and pred.top1_fitted is fits
+    assert image_top1(pred, "network") is wide and image_top1(pred, "fitted") is fits
+    assert object_top1(pred, 2, "fitted") is fits
+    # an object nothing fits keeps the network's top-1
+    assert object_top1(pred, 1, "fitted") is wide and object_top1(pred, 1, "network") is wide
+    unfitted = GraspPrediction([wide], {1: [wide]}, window=None, maps=None)
+    assert unfitted.top1_fitted is None and image_top1(unfitted, "fitted") is wide
+    empty = GraspPrediction([], {1: []}, window=None, maps=None)
+    assert image_top1(empty, "fitted") is None and object_top1(empty, 1, "fitted") is None
+
+
+def test_eval_grasps_scores_the_chosen_top1(tiny_set):
+    store = Store(tiny_set)
+    net = _untrained()
+    with pytest.raises(ValueError, match="select"):
+        evaluate_grasps(store, net, progress=False, select="best")
+    network = evaluate_grasps(store, net, progress=False, select="network")
+    fitted = evaluate_grasps(store, net, progress=False)
+    assert network["select"] == "network" and fitted["select"] == "fitted"
+    assert network["n_objects"] == fitted["n_objects"] == 7
 
 
 def test_edge_cases_give_results_not_crashes(box_scene):

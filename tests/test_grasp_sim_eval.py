@@ -53,3 +53,29 @@ def test_eval_grasps_sim_on_an_isolated_scene(tmp_path: Path):
     [row] = metrics["by_category"].values()
     assert row["n"] == 1 and row["fitted"] == metrics["successes_fitted"]
     assert "simulated top-1 grasp success" in run.stdout and "fitted to the hand" in run.stdout
+
+
+def test_rectangle_vs_sim_counts_each_case():
+    from app.grasp_sim_eval import RectangleVsSim
+
+    table = RectangleVsSim()
+    for matched, held in [(True, True), (True, True), (True, False), (False, True)]:
+        table.add(matched, held)
+    assert table.to_dict() == {"matched_held": 2, "matched_dropped": 1, "missed_held": 1,
+                               "missed_dropped": 0}
+
+
+def test_eval_grasps_sim_sets_the_rectangles_beside_the_simulation(tmp_path: Path):
+    data = tmp_path / "labelled"
+    gen = _stacklens("generate", "--out", str(data), "--n", "2", "--objects", "1", "1",
+                     "--split", "test", "--seed", "2", "--grasps", "--per-object", "4")
+    assert gen.returncode == 0, gen.stderr
+    out = tmp_path / "sim.json"
+    run = _stacklens("eval", "grasps", "--data", str(data), "--sim", "--json", str(out))
+    assert run.returncode == 0, run.stderr
+    metrics = json.loads(out.read_text())
+    assert metrics["graspable"] == 2  # two boxes the hand can hold
+    for name in ("top1", "fitted"):
+        row = metrics["rectangle_vs_sim"][name]
+        assert sum(row.values()) == metrics["graspable"]
+    assert "rectangle metric against the simulation (top1)" in run.stdout
