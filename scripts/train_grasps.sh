@@ -10,6 +10,10 @@
 # Thirteenth session: the trial judge changed (fingers apart, not 10 % open), so this script's
 # data now carry the new labels from the start; the bundled weights learned from the old
 # judge's labels (a sitting on the new ones was no better on val; model card).
+# Twenty-first session: one more GR-ConvNet sitting of 12 epochs (11.2 min here) on 1500 new
+# scenes labelled with 60 simulated trials per object instead of 20 (denser labels: most of
+# the collision-free candidates the sampler offers); the val, test and test_more sets are also
+# relabelled that way into *_d60 copies, reported beside the 20-trial figures (model card).
 # Usage: bash scripts/train_grasps.sh [WORK]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,6 +32,14 @@ mkdir -p "$work" "$ck/eval"
   --objects 1 3 --grasps --per-object 20 --workers 1 --seed 14
 [ -d "$work/test_more" ] || $sl generate --out "$work/test_more" --n 300 --split test \
   --objects 1 3 --grasps --per-object 20 --workers 1 --seed 15
+[ -d "$work/train1500_d60" ] || $sl generate --out "$work/train1500_d60" --n 1500 --split train \
+  --objects 1 3 --grasps --per-object 60 --workers 2 --seed 13
+# the evaluation sets with dense labels: the same scenes, relabelled with their own seeds
+for pair in val_more:14 test:12 test_more:15; do
+  set_=${pair%%:*}; seed=${pair##*:}
+  [ -d "$work/${set_}_d60" ] || { cp -r "$work/$set_" "$work/${set_}_d60" && \
+    $sl label-grasps "$work/${set_}_d60" --per-object 60 --seed "$seed"; }
+done
 
 # GR-ConvNet with the reference loss; GG-CNN with angle/width losses on grasp pixels only (with
 # the reference loss it reached 10.9 % / 12.5 % on the test split, see docs/notes/graspnets.md)
@@ -43,13 +55,17 @@ for k in $(seq 1 2); do
     --init "$init" --epochs 12 --lr 3e-4 --seed "$k" --threads 1
   init="$work/grconvnet-ft$k.pt"
 done
-cp "$init" "$ck/grconvnet.pt"
+$sl train grasps --data "$work/train1500_d60" --out "$work/grconvnet-d60.pt" --arch grconvnet \
+  --init "$init" --epochs 12 --lr 3e-4 --seed 5 --threads 1
+cp "$work/grconvnet-d60.pt" "$ck/grconvnet.pt"
 
 [ -d data/graspview/iso100 ] || { $sl generate --out data/graspview/iso100 --n 100 --split test \
   --objects 1 1 --seed 21 && $sl label-grasps data/graspview/iso100 --per-object 20; }
-for arch in grconvnet ggcnn; do
-  $sl eval grasps --data "$work/test" --model "$ck/$arch.pt" --json "$ck/eval/$arch-test.json"
-  $sl eval grasps --data "$work/test_more" --model "$ck/$arch.pt" --json "$ck/eval/$arch-test-more.json"
-  $sl eval grasps --data data/graspview/iso100 --sim --model "$ck/$arch.pt" \
+for arch in grconvnet ggcnn ensemble; do
+  $sl eval grasps --data "$work/test" --model "$arch" --json "$ck/eval/$arch-test.json"
+  $sl eval grasps --data "$work/test_more" --model "$arch" --json "$ck/eval/$arch-test-more.json"
+  $sl eval grasps --data data/graspview/iso100 --sim --model "$arch" \
     --json "$ck/eval/$arch-sim-iso100.json"
 done
+$sl eval grasps --data "$work/test_d60" --json "$ck/eval/ensemble-test-d60.json"
+$sl eval grasps --data "$work/test_more_d60" --json "$ck/eval/ensemble-test-more-d60.json"
