@@ -595,7 +595,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--second-rounds", type=int, default=None, metavar="N",
                    help="relation trees: the second pass's boosting rounds (default: --trees)")
     p.add_argument("--channels", type=int, default=16, help="grasps: GR-ConvNet width")
-    p.add_argument("--input-size", type=int, default=160, help="grasps: network input pixels")
+    p.add_argument("--input-size", type=int, default=None,
+                   help="grasps: network input pixels (default 160; with --init, the init's)")
     p.add_argument("--grasp-pixels-only", action="store_true",
                    help="grasps: angle and width losses on grasp pixels only (not the reference)")
     p.add_argument("--lr", type=float, default=None,

@@ -24,6 +24,7 @@ from .grasp_nets import GraspNetConfig, build_grasp_net, grasp_loss
 from .train import (TrainReport, _finish, _resume, _save_final, _save_state, as_folders,
                     seed_everything)
 
+DEFAULT_INPUT_SIZE = 160  # network input pixels of a new net (the bundled ones use 96)
 JITTER_EXTENT = 1.45  # stored region around the crop: room for the largest zoom and shift
 
 
@@ -141,17 +142,22 @@ def fit_grasp_net(samples: list[GraspSample], config: GraspNetConfig, out: Path,
 
 
 def train_grasps(data: Path | list[Path], out: Path, arch: str = "grconvnet", epochs: int = 30,
-                 seed: int = 0, channels: int = 16, input_size: int = 160, lr: float = 1e-3,
-                 command: str = "", limit_minutes: float | None = None,
+                 seed: int = 0, channels: int = 16, input_size: int | None = None,
+                 lr: float = 1e-3, command: str = "", limit_minutes: float | None = None,
                  grasp_pixels_only: bool = False, init: Path | None = None) -> TrainReport:
-    """``init``: fine-tune this checkpoint; its architecture settings (arch, channels, input
-    size, loss) replace the arguments."""
-    config = GraspNetConfig(arch=arch, channels=channels, input_size=input_size,
+    """``input_size``: network input pixels (default :data:`DEFAULT_INPUT_SIZE`).
+    ``init``: fine-tune this checkpoint; its architecture settings (arch, channels, loss)
+    replace the arguments, and so does its input size unless ``input_size`` is given (both
+    nets are fully convolutional, so they can be fine-tuned on larger crops)."""
+    config = GraspNetConfig(arch=arch, channels=channels,
+                            input_size=input_size or DEFAULT_INPUT_SIZE,
                             grasp_pixels_only=grasp_pixels_only)
     if init is not None:
         from .grasp_predict import load_grasp_net
 
         config = load_grasp_net(init)[1]  # a bad init fails here, before the data is read
+        if input_size is not None:
+            config = replace(config, input_size=input_size)
     build_grasp_net(config)  # an unknown arch fails before the data is read
     samples = load_grasp_samples(data, config)
     return fit_grasp_net(samples, config, out, epochs, seed, lr, data=data, command=command,

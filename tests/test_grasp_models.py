@@ -99,11 +99,15 @@ def test_fine_tuning_starts_from_the_init_weights_and_keeps_its_config(tiny_set,
     train_grasps(tiny_set, base, arch="ggcnn", epochs=1, input_size=48, grasp_pixels_only=True)
     # the init's settings win over the arguments; zero epochs leave its weights untouched
     tuned = tmp_path / "tuned.pt"
-    train_grasps([tiny_set, tiny_set], tuned, arch="grconvnet", epochs=1, input_size=64,
-                 init=base, lr=0.0)
+    train_grasps([tiny_set, tiny_set], tuned, arch="grconvnet", epochs=1, init=base, lr=0.0)
     a, ca, _ = load_grasp_net(base)
     b, cb, meta = load_grasp_net(tuned)
     assert cb == ca and cb.arch == "ggcnn" and cb.grasp_pixels_only
+    # an explicit input size is the one setting that may change: larger crops, same weights
+    larger = tmp_path / "larger.pt"
+    train_grasps(tiny_set, larger, arch="grconvnet", epochs=1, input_size=64, init=base, lr=0.0)
+    _, cl, _ = load_grasp_net(larger)
+    assert cl.input_size == 64 and cl.arch == "ggcnn" and cl.grasp_pixels_only
     assert meta["n_scenes"] == 4 and meta["init"] == str(base) and meta["lr"] == 0.0
     for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
         assert torch.equal(va, vb), k  # lr 0: the tuned net is the init
