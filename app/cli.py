@@ -30,7 +30,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
     report = generate_dataset(args.out, n=args.n, seed=args.seed, objects=(lo, hi),
                               split=args.split, workers=args.workers, start=args.start,
                               grasps=args.per_object if args.grasps else None,
-                              balanced=args.balanced)
+                              balanced=args.balanced, lone_any=args.lone_any_category)
     print(report.summary())
     return 0
 
@@ -565,6 +565,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --grasps: simulated grasp trials per object (default 12)")
     p.add_argument("--balanced", action="store_true",
                    help="draw object categories uniformly instead of by catalog weight")
+    p.add_argument("--lone-any-category", action="store_true",
+                   help="a scene of one object may hold any category; by default it is a wide "
+                        "base (box, book, plate, bowl, tray), as the first object of a pile is. "
+                        "With --objects 1 1 --balanced: isolated objects of every category")
     p.set_defaults(func=_cmd_generate)
 
     p = sub.add_parser("train", help="train the crop classifier of the depth segments, their "

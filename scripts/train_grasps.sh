@@ -61,11 +61,22 @@ cp "$work/grconvnet-d60.pt" "$ck/grconvnet.pt"
 
 [ -d data/graspview/iso100 ] || { $sl generate --out data/graspview/iso100 --n 100 --split test \
   --objects 1 1 --seed 21 && $sl label-grasps data/graspview/iso100 --per-object 20; }
+# Isolated held-out objects of every category (iso100 holds only wide bases: a pile's first
+# object is one), with 20-trial labels and a 60-trial copy (twenty-second session)
+[ -d data/graspview/iso_all ] || { $sl generate --out data/graspview/iso_all --n 140 --split test \
+  --objects 1 1 --balanced --lone-any-category --seed 22 && \
+  $sl label-grasps data/graspview/iso_all --per-object 20; }
+[ -d data/graspview/iso_all_d60 ] || { cp -r data/graspview/iso_all data/graspview/iso_all_d60 && \
+  $sl label-grasps data/graspview/iso_all_d60 --per-object 60; }
 for arch in grconvnet ggcnn ensemble; do
   $sl eval grasps --data "$work/test" --model "$arch" --json "$ck/eval/$arch-test.json"
   $sl eval grasps --data "$work/test_more" --model "$arch" --json "$ck/eval/$arch-test-more.json"
   $sl eval grasps --data data/graspview/iso100 --sim --model "$arch" \
     --json "$ck/eval/$arch-sim-iso100.json"
+  $sl eval grasps --data data/graspview/iso_all --model "$arch" --json "$ck/eval/$arch-iso-all.json"
+  $sl eval grasps --data data/graspview/iso_all --sim --model "$arch" \
+    --json "$ck/eval/$arch-sim-iso-all.json"
 done
+$sl eval grasps --data data/graspview/iso_all_d60 --json "$ck/eval/ensemble-iso-all-d60.json"
 $sl eval grasps --data "$work/test_d60" --json "$ck/eval/ensemble-test-d60.json"
 $sl eval grasps --data "$work/test_more_d60" --json "$ck/eval/ensemble-test-more-d60.json"

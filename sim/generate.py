@@ -105,14 +105,15 @@ def _objects_centre(poses: list[world.Pose]) -> np.ndarray:
 
 
 def _attempt(client: int, seed: int, index: int, attempt: int, objects: tuple[int, int],
-             split: str, times: StageTimes, balanced: bool = False) -> SceneResult:
+             split: str, times: StageTimes, balanced: bool = False, lone_any: bool = False
+             ) -> SceneResult:
     layout_rng, view_rng = attempt_rngs(seed, index, attempt)
     n = int(layout_rng.integers(objects[0], objects[1] + 1))
     table_rgba = (*TABLE_COLORS[int(layout_rng.integers(len(TABLE_COLORS)))], 1.0)
 
     t0 = time.perf_counter()
     world.reset_world(client, table_rgba)
-    placement = place_objects(client, n, split, layout_rng, balanced)
+    placement = place_objects(client, n, split, layout_rng, balanced, lone_any)
     times.place += time.perf_counter() - t0 - placement.settle_seconds
     times.settle += placement.settle_seconds
     bodies, specs, settle_steps = placement.bodies, placement.specs, placement.settle_steps
@@ -139,6 +140,8 @@ def _attempt(client: int, seed: int, index: int, attempt: int, objects: tuple[in
                         specs, placement.moves, poses, view, lighting, table_rgba, settle_steps)
     if balanced:  # recorded only when set: default scenes stay byte-identical
         scene["generator"]["balanced"] = True
+    if lone_any:
+        scene["generator"]["lone_any_category"] = True
     return SceneResult(scene["id"], scene, labels, frame, camera_redraws=chosen.redraws,
                        placement_redraws=placement.redrawn, cycles_dropped=len(dropped),
                        times=times)
@@ -190,20 +193,22 @@ def _scene_dict(sid: str, seed: int, index: int, attempt: int, objects: tuple[in
 # -- public ----------------------------------------------------------------------------------
 def make_scene(seed: int, index: int, objects: tuple[int, int] = (2, 5), split: str = "train",
                client: int | None = None, max_attempts: int = MAX_ATTEMPTS,
-               balanced: bool = False) -> SceneResult:
+               balanced: bool = False, lone_any: bool = False) -> SceneResult:
     """Scene ``index`` of the dataset ``seed`` in memory, re-sampling rejected attempts;
-    ``balanced``: categories drawn uniformly instead of by catalog weight."""
+    ``balanced``: categories drawn uniformly instead of by catalog weight; ``lone_any``: a
+    scene of one object may hold any category, not only a wide base."""
     if not 1 <= objects[0] <= objects[1]:
         raise ValueError(f"objects must be (min, max) with 1 ≤ min ≤ max, got {objects}")
     if client is None:
         with _CLIENT_LOCK:
             return make_scene(seed, index, objects, split, process_client(), max_attempts,
-                              balanced)
+                              balanced, lone_any)
     times = StageTimes()
     rejections: list[str] = []
     for attempt in range(max_attempts):
         try:
-            result = _attempt(client, seed, index, attempt, objects, split, times, balanced)
+            result = _attempt(client, seed, index, attempt, objects, split, times, balanced,
+                              lone_any)
         except Rejected as exc:
             rejections.append(exc.reason)
             continue

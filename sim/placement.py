@@ -86,9 +86,12 @@ class Pile:
     """One scene being built: the client, the random stream and what is placed so far."""
 
     def __init__(self, client: int, n: int, split: str, rng: np.random.Generator,
-                 balanced: bool = False) -> None:
+                 balanced: bool = False, lone_any: bool = False) -> None:
         self.client, self.n, self.split, self.rng = client, n, split, rng
         self.balanced = balanced  # categories drawn uniformly, not by catalog weight
+        # A pile starts on a wide base; a scene of one object has no pile to start, so with
+        # ``lone_any`` it may be of any category (isolated-object sets of every category).
+        self.first_only = None if lone_any and n == 1 else base
         self.probs = move_weights(n).probabilities()
         self.radius = area_radius(n)
         self.placed: list[Item] = []
@@ -185,10 +188,11 @@ class Pile:
 
 
 def place_objects(client: int, n: int, split: str, rng: np.random.Generator,
-                  balanced: bool = False) -> PlacementResult:
+                  balanced: bool = False, lone_any: bool = False) -> PlacementResult:
     """Sample ``n`` objects of ``split`` (categories uniformly when ``balanced``) and build a
-    pile of them on the table, then settle it until everything is at rest."""
-    pile = Pile(client, n, split, rng, balanced)
+    pile of them on the table, then settle it until everything is at rest. The first object is
+    a wide base, except for a lone object (``n == 1``) with ``lone_any``."""
+    pile = Pile(client, n, split, rng, balanced, lone_any)
     while True:
         _place_until_full(pile)
         at_rest, steps = pile.settle_all()
@@ -205,7 +209,7 @@ def _place_until_full(pile: Pile) -> None:
             pending = None
             continue
         if not pile.placed:
-            pile.put(pile.new_object(base, flat=True), ("table",))
+            pile.put(pile.new_object(pile.first_only, flat=True), ("table",))
             continue
         move = MOVES[int(rng.choice(len(MOVES), p=pile.probs))]
         if move == "bridge":

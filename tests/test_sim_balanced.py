@@ -64,3 +64,36 @@ def test_category_weights():
     raw = np.array([c.weight for c in CATEGORIES])
     assert np.array_equal(category_weights(list(CATEGORIES)), raw / raw.sum())
     assert np.allclose(category_weights(list(CATEGORIES), balanced=True), 1 / len(CATEGORIES))
+
+
+def test_a_lone_object_is_a_base_unless_any_category_is_asked_for():
+    """A pile starts on a wide base, so by default a one-object scene only ever holds a box,
+    book, plate, bowl or tray; ``lone_any`` (``generate --lone-any-category``) lets an isolated
+    object be of every category, and the scene records it."""
+    from sim.catalog import BY_NAME
+    from sim.generate import make_scene
+
+    def lone(index: int, lone_any: bool) -> tuple[str, dict]:
+        scene = make_scene(31, index, (1, 1), "test", balanced=True, lone_any=lone_any).scene
+        assert len(scene["objects"]) == 1
+        return scene["objects"][0]["category"], scene["generator"]
+
+    default = [lone(k, False) for k in range(8)]
+    assert all(BY_NAME[cat].base for cat, _ in default)
+    assert all("lone_any_category" not in gen for _, gen in default)
+    anything = [lone(k, True) for k in range(8)]
+    assert any(not BY_NAME[cat].base for cat, _ in anything)
+    assert all(gen["lone_any_category"] is True for _, gen in anything)
+
+
+def test_generate_cli_passes_lone_any_category(tmp_path):
+    import json
+
+    from app.cli import main
+
+    out = tmp_path / "iso"
+    assert main(["generate", "--out", str(out), "--n", "2", "--seed", "31", "--objects", "1", "1",
+                 "--split", "test", "--balanced", "--lone-any-category"]) == 0
+    scenes = [json.loads((d / "scene.json").read_text()) for d in sorted(out.iterdir())]
+    assert len(scenes) == 2
+    assert all(s["generator"]["lone_any_category"] is True for s in scenes)

@@ -94,8 +94,8 @@ def test_an_object_falling_off_the_table_re_samples_the_scene(monkeypatch):
     real = generate.place_objects
     calls = []
 
-    def push_one_off(client, n, split, rng, balanced=False):
-        placed = real(client, n, split, rng, balanced)
+    def push_one_off(client, n, split, rng, balanced=False, lone_any=False):
+        placed = real(client, n, split, rng, balanced, lone_any)
         if not calls:  # first attempt: shove an object over the table's edge
             world.set_pose(client, placed.bodies[0], world.Pose((0.6, 0.0, 0.1), (0, 0, 0, 1)))
             world.step(client, 120)
