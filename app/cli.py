@@ -97,7 +97,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
                                     command=_command_line(), limit_minutes=args.limit_minutes,
                                     balance=args.balance, jitter=args.jitter,
                                     merge=None if args.merge in (None, "none") else
-                                    Path(args.merge))]
+                                    Path(args.merge), init=args.init)]
     elif args.what == "merge":
         from models.train_merge import train_merge
 

@@ -106,8 +106,9 @@ def add_train_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--limit", type=int, default=None, help="shape/areas: only the first N scenes")
     p.add_argument("--batch-size", type=int, default=16, help="shape/areas: grids per step")
     p.add_argument("--init", type=Path, default=None,
-                   help="shape/areas/grasps: start from this checkpoint's weights (and its "
-                        "widths; grasps: its architecture settings)")
+                   help="shape/areas/grasps/classifier: start from this checkpoint's weights "
+                        "(and its widths; grasps: its architecture settings; classifier: its "
+                        "categories and segment settings)")
     p.add_argument("--max-steps", type=int, default=None,
                    help="shape/areas: stop after this many optimiser steps in all")
     p.add_argument("--seen-free", action="store_true",

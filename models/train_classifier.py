@@ -24,7 +24,7 @@ from tqdm import tqdm
 from annotator import Store
 
 from . import distributed
-from .checkpoint import state_digest
+from .checkpoint import load_checkpoint, load_state_strict, state_digest
 from .crop_classifier import (ClassifierConfig, CropExample, as_tensors, build_crop_classifier,
                               scene_examples)
 from .data import scan_categories
@@ -161,20 +161,28 @@ def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed:
                      batch_size: int = 64, lr: float = 2e-3, command: str = "",
                      limit_minutes: float | None = None, categories: list[str] | None = None,
                      balance: float = 0.0, jitter: float = 0.0,
-                     merge: Path | None = None) -> TrainReport:
+                     merge: Path | None = None, init: Path | None = None) -> TrainReport:
     """AdamW with warm-up and cosine decay, label smoothing 0.05, class weights
     ``class_weights(..., balance)``, augmentation ``_augment(..., jitter)``. ``data``: one
     folder or several (each keeps its own example cache). ``merge``: a learned merge
-    checkpoint whose segments the examples are (None: the rule merge's)."""
+    checkpoint whose segments the examples are (None: the rule merge's). ``init``: start from
+    this classifier checkpoint's weights, with its categories and settings (fine-tuning)."""
     rank, size = distributed.world()
     gen = seed_everything(seed)
     folders = as_folders(data)
-    found = sorted({c for d in folders for c in scan_categories(Store(d))})
-    config = ClassifierConfig(categories=categories or found)
+    init_ckpt = load_checkpoint(Path(init), "classifier") if init is not None else None
+    if init_ckpt is not None:  # a bad init fails here, before the examples are cut
+        config = ClassifierConfig(**init_ckpt.config)
+    else:
+        found = sorted({c for d in folders for c in scan_categories(Store(d))})
+        config = ClassifierConfig(categories=categories or found)
     merge_net = load_named_merge_net(merge)
     examples = concatenate([build_examples(d, config, merge_net=merge_net) for d in folders])
     dev = distributed.device()
-    model = build_crop_classifier(config).to(dev)
+    model = build_crop_classifier(config)
+    if init_ckpt is not None:
+        load_state_strict(model, init_ckpt, init)
+    model = model.to(dev)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     steps_per_epoch = max(1, len(examples) // (batch_size * size))
     total = steps_per_epoch * epochs
@@ -217,6 +225,7 @@ def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed:
                         history, time.perf_counter() - t0, epoch + 1,
                         extra={"examples": len(examples), "balance": balance,
                                "jitter": jitter, "merge": str(merge) if merge else "rule",
+                               "init": str(init) if init else None,
                                "merge_digest": merge_net_digest(merge_net)})
         if _time_is_up(t0, limit_minutes):
             if rank == 0:

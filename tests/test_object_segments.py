@@ -200,6 +200,27 @@ def test_resume_is_exact(tiny_classifier, tmp_path: Path):
     assert not (tmp_path / "b.pt.train-state").exists()
 
 
+def test_fine_tuning_starts_from_the_init_and_keeps_its_categories(tiny_classifier, tmp_path):
+    """``train_classifier(init=…)`` (``train classifier --init``): a fine-tune with a learning
+    rate of 0 ends with the init's weights exactly (BatchNorm's running statistics still move);
+    its categories come from the init even when the data would give others; a checkpoint of
+    another kind is refused by name."""
+    from models.loading import bundled
+
+    data, ckpt = tiny_classifier
+    torch.set_num_threads(1)
+    train_classifier(data, tmp_path / "ft.pt", epochs=1, batch_size=8, lr=0.0, init=ckpt,
+                     categories=["block"])
+    model, config = load_object_model(ckpt)
+    tuned = load_checkpoint(tmp_path / "ft.pt")
+    for name, weight in model.named_parameters():
+        assert torch.equal(tuned.state_dict[name], weight), name
+    assert tuned.config["categories"] == config.categories
+    assert tuned.metadata["init"] == str(ckpt)
+    with pytest.raises(CheckpointError, match="expected a classifier checkpoint"):
+        train_classifier(data, tmp_path / "bad.pt", epochs=1, init=bundled("gsaged"))
+
+
 def test_pipeline_runs_on_a_classifier_checkpoint(tiny_classifier):
     from models.pipeline import Pipeline
 
