@@ -97,7 +97,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
                                     command=_command_line(), limit_minutes=args.limit_minutes,
                                     balance=args.balance, jitter=args.jitter,
                                     merge=None if args.merge in (None, "none") else
-                                    Path(args.merge), init=args.init)]
+                                    Path(args.merge), init=args.init,
+                                    **({"lr": args.lr} if args.lr is not None else {}))]
     elif args.what == "merge":
         from models.train_merge import train_merge
 
@@ -604,8 +605,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--grasp-pixels-only", action="store_true",
                    help="grasps: angle and width losses on grasp pixels only (not the reference)")
     p.add_argument("--lr", type=float, default=None,
-                   help="grasps: Adam learning rate at the start of the cosine schedule (default "
-                        "1e-3; lower for fine-tuning with --init)")
+                   help="grasps, classifier: the learning rate at the start of the cosine "
+                        "schedule (default 1e-3 for grasps, 2e-3 for the classifier; lower for "
+                        "fine-tuning with --init)")
     p.add_argument("--input", choices=("rgb", "rgbd"), default="rgb", help="detector input")
     p.add_argument("--detector", type=Path, default=None,
                    help="detector whose features the relation head pools (default: bundled)")

@@ -113,3 +113,24 @@ def test_no_final_merge_reaches_the_segments(monkeypatch, tmp_path: Path):
         assert main(["predict", str(scene), "--no-shape", "--json",
                      str(tmp_path / f"p{len(flag)}.json")] + flag) == 0
     assert seen == [True, False]
+
+
+def test_train_classifier_passes_init_and_lr(monkeypatch, tmp_path: Path):
+    """`stacklens train classifier --init CKPT --lr LR` reaches `train_classifier` with both;
+    without --lr the function's own default is kept."""
+    import models.train_classifier
+    from models.train import TrainReport
+
+    seen: list[dict] = []
+
+    def spy(data, out, **kwargs):
+        seen.append(kwargs)
+        return TrainReport(Path(out), 1, 0.0, 0.0, [0.0], True, "")
+
+    monkeypatch.setattr(models.train_classifier, "train_classifier", spy)
+    init = tmp_path / "c7.pt"
+    base = ["train", "classifier", "--data", str(tmp_path), "--out", str(tmp_path / "ft.pt")]
+    assert main(base + ["--init", str(init), "--lr", "5e-4"]) == 0
+    assert main(base) == 0
+    assert seen[0]["init"] == init and seen[0]["lr"] == 5e-4
+    assert seen[1]["init"] is None and "lr" not in seen[1]
