@@ -142,8 +142,11 @@ def diff_markdown(diff: SceneDiff, labels: Labels, objects: tuple[PredictedObjec
     if diff.order_steps:
         names = {o.id: f"{o.category} #{o.id}" for o in labels.objects}
         det_names = {o.id: o.name for o in objects}
-        lines.append("\n**Order, step by step** (predicted · labelled; ✓ same, ≈ another "
-                     "safe pick, ✗ something labelled still rests on it)")
+        # Matched detections are named by their labelled object's number here, which differs
+        # from the detection number the predicted order above uses: say so.
+        lines.append("\n**Order, step by step** (predicted · labelled, both by the labels' "
+                     "numbers; ✓ same, ≈ another safe pick, ✗ something labelled still rests "
+                     "on it)")
         for s in diff.order_steps:
             mark = "✓" if s.same else ("≈" if s.allowed else "✗")
             got = names.get(s.predicted, det_names.get(s.detection, "?")) \
