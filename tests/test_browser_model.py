@@ -72,6 +72,9 @@ def test_run_model_then_evaluate_in_chromium(app: StackLensApp, tmp_path: Path):
             page.get_by_text("Stages:").first.wait_for(timeout=10_000)
             body = page.locator("body").inner_text()
             assert "Predicted order: 1." in body and "Traceback" not in body
+            # The order above numbers detections; the labelled scene's step list says that it
+            # names them by the labels' numbers instead.
+            assert "Order, step by step (predicted · labelled, both by the labels' numbers" in body
             assert session.model.result is not None and session.model.result.key == SCENES[0]
             time.sleep(2.5)  # let software WebGL draw the prediction
             page.screenshot(path=str(tmp_path / "model.png"))
