@@ -22,15 +22,21 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 def _cmd_generate(args: argparse.Namespace) -> int:
     from sim.dataset import generate_dataset
+    from sim.scene_options import MAX_SIZE_STRETCH, SceneOptions
 
     lo, hi = args.objects
     if not 1 <= lo <= hi <= 20:
         print("stacklens generate: --objects MIN MAX needs 1 ≤ MIN ≤ MAX ≤ 20", file=sys.stderr)
         return 2
+    if not 0.0 <= args.size_stretch <= MAX_SIZE_STRETCH:
+        print(f"stacklens generate: --size-stretch needs a fraction in [0, {MAX_SIZE_STRETCH}], "
+              f"got {args.size_stretch}", file=sys.stderr)
+        return 2
+    options = SceneOptions(balanced=args.balanced, lone_any_category=args.lone_any_category,
+                           size_stretch=args.size_stretch)
     report = generate_dataset(args.out, n=args.n, seed=args.seed, objects=(lo, hi),
                               split=args.split, workers=args.workers, start=args.start,
-                              grasps=args.per_object if args.grasps else None,
-                              balanced=args.balanced, lone_any=args.lone_any_category)
+                              grasps=args.per_object if args.grasps else None, options=options)
     print(report.summary())
     return 0
 
@@ -570,6 +576,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a scene of one object may hold any category; by default it is a wide "
                         "base (box, book, plate, bowl, tray), as the first object of a pile is. "
                         "With --objects 1 1 --balanced: isolated objects of every category")
+    p.add_argument("--size-stretch", type=float, default=0.0, metavar="S",
+                   help="multiply each size of each object (box sides, radii, heights, mesh "
+                        "axes) by its own factor from U(1-S, 1+S), e.g. 0.2, so shapes vary "
+                        "beyond the catalog's variants (default 0: the variants as they are)")
     p.set_defaults(func=_cmd_generate)
 
     p = sub.add_parser("train", help="train the crop classifier of the depth segments, their "

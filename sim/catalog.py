@@ -288,13 +288,37 @@ def category_weights(cats: list[Category], balanced: bool = False) -> np.ndarray
     return weights / weights.sum()
 
 
+# Procedural parameters a size stretch leaves alone: thin walls and angles are not sizes.
+UNSTRETCHED_PARAMS = frozenset({"wall", "thickness", "flare_deg"})
+
+
+def stretched_asset(asset: dict[str, Any], rng: np.random.Generator, stretch: float
+                    ) -> dict[str, Any]:
+    """A copy of ``asset`` whose sizes are each multiplied by their own factor from
+    U(1 − stretch, 1 + stretch): a procedural shape's lengths (not its walls or angles), a mesh's
+    three axis scales. Rounded, so scene.json records exactly what was built."""
+    def factor() -> float:
+        return float(rng.uniform(1.0 - stretch, 1.0 + stretch))
+
+    out = dict(asset)
+    if asset["kind"] == "procedural":
+        out["params"] = {k: v if k in UNSTRETCHED_PARAMS else round(v * factor(), 5)
+                         for k, v in asset["params"].items()}
+    elif asset["kind"] == "pybullet_data":
+        out["mesh_scale"] = [round(v * factor(), 6) for v in asset["mesh_scale"]]
+    else:
+        raise ValueError(f"unknown asset kind {asset['kind']!r}")
+    return out
+
+
 def sample_object(rng: np.random.Generator, split: str,
                   only: Callable[[Category], bool] | None = None, flat: bool = False,
-                  balanced: bool = False) -> ObjectSpec:
+                  balanced: bool = False, stretch: float = 0.0) -> ObjectSpec:
     """A random object of ``split``: category by weight, or uniformly when ``balanced``
     (among those ``only`` accepts), then variant, scale, colour and rest pose (one with a flat
-    top if ``flat`` and the category has one). Drawn values are rounded before use, so
-    scene.json records exactly what was built."""
+    top if ``flat`` and the category has one), and with ``stretch`` > 0 its sizes stretched
+    (:func:`stretched_asset`). Drawn values are rounded before use, so scene.json records
+    exactly what was built."""
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     cats = [c for c in CATEGORIES if c.variants_in(split) and (only is None or only(c))]
@@ -307,7 +331,9 @@ def sample_object(rng: np.random.Generator, split: str,
     poses = flat_poses if flat and flat_poses else list(cat.poses)
     pose_w = np.array([q.weight for q in poses])
     pose = poses[int(rng.choice(len(poses), p=pose_w / pose_w.sum()))]
-    mass = cat.density * asset_volume(variant.asset, scale)
+    # Drawn last and only when asked, so that default draws stay what they always were.
+    asset = stretched_asset(variant.asset, rng, stretch) if stretch > 0 else variant.asset
+    mass = cat.density * asset_volume(asset, scale)
     mass = round(float(np.clip(mass, *MASS_RANGE_KG)), 4)
-    return ObjectSpec(cat.name, variant.name, variant.asset, scale, color, mass, cat.friction,
+    return ObjectSpec(cat.name, variant.name, asset, scale, color, mass, cat.friction,
                       cat.rolling_friction, pose.name)

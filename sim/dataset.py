@@ -18,14 +18,15 @@ from .catalog import SPLITS
 from .generate import make_scene, process_client, write_result
 from .grasp_labels import GraspStats, label_scene_dir
 from .report import GenerationReport, SceneStats
+from .scene_options import SceneOptions
 
 
 def _generate_one(out: str, seed: int, index: int, objects: tuple[int, int], split: str,
-                  grasps: int | None = None, balanced: bool = False, lone_any: bool = False
+                  grasps: int | None = None, options: SceneOptions = SceneOptions()
                   ) -> tuple[SceneStats, GraspStats | None]:
-    """Make and write one scene (with ``grasps`` simulated grasp trials per object, if given;
-    ``balanced`` categories); only the small statistics travel back to the parent."""
-    result = make_scene(seed, index, objects, split, balanced=balanced, lone_any=lone_any)
+    """Make and write one scene (with ``grasps`` simulated grasp trials per object, if given);
+    only the small statistics travel back to the parent."""
+    result = make_scene(seed, index, objects, split, options=options)
     folder = write_result(Path(out), result)
     grasp_stats = None
     if grasps:
@@ -47,13 +48,11 @@ def _check(n: int, objects: tuple[int, int], split: str, workers: int, start: in
 def generate_dataset(out: Path, n: int, seed: int, objects: tuple[int, int] = (2, 5),
                      split: str = "train", workers: int = 1, start: int = 0,
                      progress: bool = True, grasps: int | None = None,
-                     balanced: bool = False, lone_any: bool = False) -> GenerationReport:
+                     options: SceneOptions = SceneOptions()) -> GenerationReport:
     """Write scenes ``start`` … ``start + n − 1`` of dataset ``seed`` to ``out/<scene_id>/``
     (ids like ``train-s0-00042``) and report what was made. With ``grasps``, each object also
-    gets grasp labels from that many simulated trials (:mod:`sim.grasp_labels`). ``balanced``:
-    categories drawn uniformly instead of by catalog weight (boxes and books no longer
-    dominate). ``lone_any``: a scene of one object may hold any category (by default it is a
-    wide base, as the first object of every pile is), for isolated-object sets."""
+    gets grasp labels from that many simulated trials (:mod:`sim.grasp_labels`). ``options``:
+    how the objects are drawn (:class:`~sim.scene_options.SceneOptions`)."""
     objects = (int(objects[0]), int(objects[1]))
     _check(n, objects, split, workers, start)
     out = Path(out)
@@ -73,14 +72,13 @@ def generate_dataset(out: Path, n: int, seed: int, objects: tuple[int, int] = (2
     try:
         if workers == 1 or n <= 1:
             for index in indices:
-                collect(_generate_one(str(out), seed, index, objects, split, grasps, balanced,
-                                      lone_any))
+                collect(_generate_one(str(out), seed, index, objects, split, grasps, options))
         else:
             # "spawn": a fresh interpreter per worker, safe even when the caller has threads.
             context = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(max_workers=min(workers, n), mp_context=context) as pool:
                 futures = [pool.submit(_generate_one, str(out), seed, index, objects, split,
-                                       grasps, balanced, lone_any) for index in indices]
+                                       grasps, options) for index in indices]
                 for future in as_completed(futures):
                     collect(future.result())
     finally:

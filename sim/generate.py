@@ -24,6 +24,7 @@ from .catalog import ObjectSpec
 from .physics_labels import break_cycles, removal_dependencies
 from .placement import place_objects
 from .probes import fell_off_table
+from .scene_options import SceneOptions
 from .render import Frame, Lighting
 from .report import SceneStats, pair_counts
 from .viewpoint import choose_view
@@ -105,7 +106,7 @@ def _objects_centre(poses: list[world.Pose]) -> np.ndarray:
 
 
 def _attempt(client: int, seed: int, index: int, attempt: int, objects: tuple[int, int],
-             split: str, times: StageTimes, balanced: bool = False, lone_any: bool = False
+             split: str, times: StageTimes, options: SceneOptions = SceneOptions()
              ) -> SceneResult:
     layout_rng, view_rng = attempt_rngs(seed, index, attempt)
     n = int(layout_rng.integers(objects[0], objects[1] + 1))
@@ -113,7 +114,7 @@ def _attempt(client: int, seed: int, index: int, attempt: int, objects: tuple[in
 
     t0 = time.perf_counter()
     world.reset_world(client, table_rgba)
-    placement = place_objects(client, n, split, layout_rng, balanced, lone_any)
+    placement = place_objects(client, n, split, layout_rng, options)
     times.place += time.perf_counter() - t0 - placement.settle_seconds
     times.settle += placement.settle_seconds
     bodies, specs, settle_steps = placement.bodies, placement.specs, placement.settle_steps
@@ -138,10 +139,7 @@ def _attempt(client: int, seed: int, index: int, attempt: int, objects: tuple[in
     labels = _labels(specs, frame, [(instance_of[c], instance_of[q]) for c, q in kept])
     scene = _scene_dict(scene_id(split, seed, index), seed, index, attempt, objects, split,
                         specs, placement.moves, poses, view, lighting, table_rgba, settle_steps)
-    if balanced:  # recorded only when set: default scenes stay byte-identical
-        scene["generator"]["balanced"] = True
-    if lone_any:
-        scene["generator"]["lone_any_category"] = True
+    scene["generator"].update(options.generator_fields())  # only those set: see SceneOptions
     return SceneResult(scene["id"], scene, labels, frame, camera_redraws=chosen.redraws,
                        placement_redraws=placement.redrawn, cycles_dropped=len(dropped),
                        times=times)
@@ -193,22 +191,20 @@ def _scene_dict(sid: str, seed: int, index: int, attempt: int, objects: tuple[in
 # -- public ----------------------------------------------------------------------------------
 def make_scene(seed: int, index: int, objects: tuple[int, int] = (2, 5), split: str = "train",
                client: int | None = None, max_attempts: int = MAX_ATTEMPTS,
-               balanced: bool = False, lone_any: bool = False) -> SceneResult:
-    """Scene ``index`` of the dataset ``seed`` in memory, re-sampling rejected attempts;
-    ``balanced``: categories drawn uniformly instead of by catalog weight; ``lone_any``: a
-    scene of one object may hold any category, not only a wide base."""
+               options: SceneOptions = SceneOptions()) -> SceneResult:
+    """Scene ``index`` of the dataset ``seed`` in memory, re-sampling rejected attempts; its
+    objects drawn as ``options`` say (:class:`~sim.scene_options.SceneOptions`)."""
     if not 1 <= objects[0] <= objects[1]:
         raise ValueError(f"objects must be (min, max) with 1 ≤ min ≤ max, got {objects}")
     if client is None:
         with _CLIENT_LOCK:
             return make_scene(seed, index, objects, split, process_client(), max_attempts,
-                              balanced, lone_any)
+                              options)
     times = StageTimes()
     rejections: list[str] = []
     for attempt in range(max_attempts):
         try:
-            result = _attempt(client, seed, index, attempt, objects, split, times, balanced,
-                              lone_any)
+            result = _attempt(client, seed, index, attempt, objects, split, times, options)
         except Rejected as exc:
             rejections.append(exc.reason)
             continue
@@ -229,6 +225,6 @@ def write_result(out_dir: Path, result: SceneResult) -> Path:
 
 
 def generate_scene(out_dir: Path, seed: int, index: int, objects: tuple[int, int] = (2, 5),
-                   split: str = "train", balanced: bool = False) -> Path:
+                   split: str = "train", options: SceneOptions = SceneOptions()) -> Path:
     """Generate scene ``index`` and write it to ``out_dir/<scene_id>/``; returns that folder."""
-    return write_result(out_dir, make_scene(seed, index, objects, split, balanced=balanced))
+    return write_result(out_dir, make_scene(seed, index, objects, split, options=options))

@@ -20,6 +20,7 @@ from . import world
 from .catalog import Category, ObjectSpec, category, rest_pose, sample_object
 from .moves import Item, drop, move_bridge, try_move, yawed
 from .probes import STAGING_Z, fell_off_table, on_table, stage, touches
+from .scene_options import SceneOptions
 from .world import Pose
 
 MOVES = ("table", "side", "stack", "bridge", "lean")  # drawn at random; "pair" is planned
@@ -86,12 +87,12 @@ class Pile:
     """One scene being built: the client, the random stream and what is placed so far."""
 
     def __init__(self, client: int, n: int, split: str, rng: np.random.Generator,
-                 balanced: bool = False, lone_any: bool = False) -> None:
+                 options: SceneOptions = SceneOptions()) -> None:
         self.client, self.n, self.split, self.rng = client, n, split, rng
-        self.balanced = balanced  # categories drawn uniformly, not by catalog weight
+        self.options = options
         # A pile starts on a wide base; a scene of one object has no pile to start, so with
-        # ``lone_any`` it may be of any category (isolated-object sets of every category).
-        self.first_only = None if lone_any and n == 1 else base
+        # ``lone_any_category`` it may be of any category (isolated objects of every category).
+        self.first_only = None if options.lone_any_category and n == 1 else base
         self.probs = move_weights(n).probabilities()
         self.radius = area_radius(n)
         self.placed: list[Item] = []
@@ -102,7 +103,8 @@ class Pile:
     def new_object(self, only: Callable[[Category], bool] | None = None, flat: bool = False
                    ) -> Item:
         """Draw an object (of a category ``only`` accepts) and create its body in staging."""
-        spec = sample_object(self.rng, self.split, only, flat, self.balanced)
+        spec = sample_object(self.rng, self.split, only, flat, self.options.balanced,
+                             self.options.size_stretch)
         cat = category(spec.category)
         pose = rest_pose(cat, spec.rest_pose)
         quat = yawed(pose, self.rng.uniform(0.0, 2.0 * math.pi))
@@ -188,11 +190,11 @@ class Pile:
 
 
 def place_objects(client: int, n: int, split: str, rng: np.random.Generator,
-                  balanced: bool = False, lone_any: bool = False) -> PlacementResult:
-    """Sample ``n`` objects of ``split`` (categories uniformly when ``balanced``) and build a
-    pile of them on the table, then settle it until everything is at rest. The first object is
-    a wide base, except for a lone object (``n == 1``) with ``lone_any``."""
-    pile = Pile(client, n, split, rng, balanced, lone_any)
+                  options: SceneOptions = SceneOptions()) -> PlacementResult:
+    """Sample ``n`` objects of ``split`` (drawn as ``options`` say) and build a pile of them on
+    the table, then settle it until everything is at rest. The first object is a wide base,
+    except for a lone object (``n == 1``) with ``options.lone_any_category``."""
+    pile = Pile(client, n, split, rng, options)
     while True:
         _place_until_full(pile)
         at_rest, steps = pile.settle_all()

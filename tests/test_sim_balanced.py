@@ -68,13 +68,15 @@ def test_category_weights():
 
 def test_a_lone_object_is_a_base_unless_any_category_is_asked_for():
     """A pile starts on a wide base, so by default a one-object scene only ever holds a box,
-    book, plate, bowl or tray; ``lone_any`` (``generate --lone-any-category``) lets an isolated
+    book, plate, bowl or tray; ``lone_any_category`` (``generate --lone-any-category``) lets an isolated
     object be of every category, and the scene records it."""
     from sim.catalog import BY_NAME
     from sim.generate import make_scene
+    from sim.scene_options import SceneOptions
 
     def lone(index: int, lone_any: bool) -> tuple[str, dict]:
-        scene = make_scene(31, index, (1, 1), "test", balanced=True, lone_any=lone_any).scene
+        options = SceneOptions(balanced=True, lone_any_category=lone_any)
+        scene = make_scene(31, index, (1, 1), "test", options=options).scene
         assert len(scene["objects"]) == 1
         return scene["objects"][0]["category"], scene["generator"]
 

@@ -12,6 +12,7 @@ import pytest
 from annotator import RelationGraph, load_labels, load_scene
 from sim import generate, generate_dataset, generate_scene, rebuild_world, viewpoint, world
 from sim.rebuild import scene_lighting, scene_view
+from sim.scene_options import SceneOptions
 from sim.render import render
 
 SEED = 11
@@ -94,8 +95,8 @@ def test_an_object_falling_off_the_table_re_samples_the_scene(monkeypatch):
     real = generate.place_objects
     calls = []
 
-    def push_one_off(client, n, split, rng, balanced=False, lone_any=False):
-        placed = real(client, n, split, rng, balanced, lone_any)
+    def push_one_off(client, n, split, rng, options=SceneOptions()):
+        placed = real(client, n, split, rng, options)
         if not calls:  # first attempt: shove an object over the table's edge
             world.set_pose(client, placed.bodies[0], world.Pose((0.6, 0.0, 0.1), (0, 0, 0, 1)))
             world.step(client, 120)
