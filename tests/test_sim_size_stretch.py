@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pybullet as p
 import pytest
 
 from sim.assets import asset_volume
@@ -80,6 +81,26 @@ def test_generate_cli_builds_and_records_stretched_scenes(tmp_path, capsys):
                            if v.name == obj["variant"])
             changed += obj["asset"] != variant.asset
     assert changed > 0
+    assert_rebuilds_exactly(folders[0])
     assert main(["generate", "--out", str(tmp_path / "bad"), "--n", "1",
                  "--size-stretch", "0.9"]) == 2
     assert "--size-stretch" in capsys.readouterr().err
+
+
+def assert_rebuilds_exactly(folder) -> None:
+    """The stretched asset in scene.json is enough to rebuild the scene pixel for pixel."""
+    from annotator import load_scene
+    from sim import rebuild_world, world
+    from sim.rebuild import scene_lighting, scene_view
+    from sim.render import render
+
+    scene = load_scene(folder)
+    client = world.connect()
+    try:
+        bodies = rebuild_world(client, scene)
+        frame = render(client, scene_view(scene), scene_lighting(scene),
+                       {b: i for i, b in bodies.items()})
+        assert np.array_equal(frame.instances, scene.instances())
+        assert np.array_equal(frame.depth_mm, scene.depth_mm())
+    finally:
+        p.disconnect(client)
