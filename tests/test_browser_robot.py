@@ -44,7 +44,9 @@ def _robot_tab(server_url: str):
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.goto(server_url)
-            page.get_by_text("val-s1-00006").first.wait_for(timeout=30_000)
+            # the name is also in hidden copies (a closed dropdown): wait for one that shows,
+            # and long, as a loaded machine draws the first frame in software late
+            page.get_by_text("val-s1-00006").filter(visible=True).first.wait_for(timeout=90_000)
             try:
                 _dismiss_webgl_notice(page)
             except Exception:  # a busy machine may keep the notice a while: it only hides a corner
