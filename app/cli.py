@@ -22,18 +22,18 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 def _cmd_generate(args: argparse.Namespace) -> int:
     from sim.dataset import generate_dataset
-    from sim.scene_options import MAX_SIZE_STRETCH, SceneOptions
+    from sim.scene_options import SceneOptions
 
     lo, hi = args.objects
     if not 1 <= lo <= hi <= 20:
         print("stacklens generate: --objects MIN MAX needs 1 ≤ MIN ≤ MAX ≤ 20", file=sys.stderr)
         return 2
-    if not 0.0 <= args.size_stretch <= MAX_SIZE_STRETCH:
-        print(f"stacklens generate: --size-stretch needs a fraction in [0, {MAX_SIZE_STRETCH}], "
-              f"got {args.size_stretch}", file=sys.stderr)
+    try:  # SceneOptions checks its own fields; the CLI only names the flag
+        options = SceneOptions(balanced=args.balanced, lone_any_category=args.lone_any_category,
+                               size_stretch=args.size_stretch)
+    except ValueError as exc:
+        print(f"stacklens generate: --size-stretch: {exc}", file=sys.stderr)
         return 2
-    options = SceneOptions(balanced=args.balanced, lone_any_category=args.lone_any_category,
-                           size_stretch=args.size_stretch)
     report = generate_dataset(args.out, n=args.n, seed=args.seed, objects=(lo, hi),
                               split=args.split, workers=args.workers, start=args.start,
                               grasps=args.per_object if args.grasps else None, options=options)
