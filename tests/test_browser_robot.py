@@ -7,6 +7,7 @@ for the re-planned order) to also write the README screenshots.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import time
 from contextlib import contextmanager
@@ -78,7 +79,9 @@ def test_robot_tab_plays_in_chromium(server_url: str, tmp_path: Path):  # noqa: 
         page.get_by_role("button", name="▶ Play").click(force=True)
         # the first pick's outcome line ("1. safe · bottle #3: removed; …")
         page.get_by_text("bottle #3: removed").wait_for(timeout=120_000)
-        page.get_by_text("removed 1/5").wait_for(timeout=10_000)  # the running summary
+        # the running summary; Playwright may see the outcome line late (software WebGL keeps
+        # the page busy), by when later picks can have moved the count on
+        page.get_by_text(re.compile(r"removed [1-5]/5")).wait_for(timeout=10_000)
         time.sleep(1.5)
         page.screenshot(path=str(shot))
         body = page.locator("body").inner_text()
