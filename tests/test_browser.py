@@ -49,20 +49,32 @@ def scenes(tmp_path: Path) -> Path:
 def serving(scenes: Path, *options: str, port: int | None = None, timeout: float = 30):
     """Run ``stacklens serve --scenes SCENES [OPTIONS]`` as a user does; yields the URL it
     prints and stops it with Ctrl+C (SIGINT) afterwards."""
-    proc = subprocess.Popen(
-        [str(STACKLENS), "serve", "--scenes", str(scenes), *options, "--port",
-         str(port or _free_port())],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = start_serve(scenes, *options, "--port", str(port or _free_port()))
     try:
         yield _read_url(proc, timeout=timeout)
     finally:
-        proc.send_signal(signal.SIGINT)  # serve() stops viser cleanly on Ctrl+C
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_serve(proc)
+
+
+def start_serve(scenes: Path, *options: str) -> subprocess.Popen:
+    """``stacklens serve --scenes SCENES [OPTIONS]`` in a subprocess, its output on a pipe."""
+    return subprocess.Popen(
+        [str(STACKLENS), "serve", "--scenes", str(scenes), *options],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        # Ctrl+C as in a terminal: a test run started in the background (``pytest &``, some
+        # CI runners) passes SIGINT on ignored, and the server would only stop when killed
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def stop_serve(proc: subprocess.Popen) -> None:
+    """Ctrl+C (serve() stops viser cleanly on it); killed if it has not stopped in 10 s."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 @pytest.fixture

@@ -4,8 +4,6 @@ cookie keeps it open, while the bare address is refused."""
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
 from pathlib import Path
 
 import pytest
@@ -13,7 +11,8 @@ import viser
 
 from app.server import StackLensApp
 from scene_factory import make_box_scene
-from test_browser import CHROMIUM, CHROMIUM_ARGS, REPO, STACKLENS, _free_port, _read_url
+from test_browser import (CHROMIUM, CHROMIUM_ARGS, _free_port, _read_url, start_serve,
+                          stop_serve)
 
 pytestmark = [
     pytest.mark.browser,
@@ -64,10 +63,7 @@ def test_off_loopback_the_printed_url_opens_the_app_and_the_bare_address_does_no
         scenes: Path, tmp_path: Path):
     sync_api = pytest.importorskip("playwright.sync_api")
     port = _free_port()
-    proc = subprocess.Popen(
-        [str(STACKLENS), "serve", "--scenes", str(scenes), "--host", "0.0.0.0", "--port",
-         str(port)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = start_serve(scenes, "--host", "0.0.0.0", "--port", str(port))
     try:
         printed = _read_url(proc, timeout=60)
         assert "?token=" in printed
@@ -94,9 +90,4 @@ def test_off_loopback_the_printed_url_opens_the_app_and_the_bare_address_does_no
             finally:
                 browser.close()
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_serve(proc)

@@ -3,7 +3,6 @@ boxes, relations and order on the image, and the panel explains that there is no
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import time
 from pathlib import Path
@@ -13,7 +12,7 @@ import pytest
 from annotator.formats import export_vmrd
 from scene_factory import make_box_scene
 from test_browser import (CHROMIUM, CHROMIUM_ARGS, REPO, STACKLENS, _dismiss_webgl_notice,
-                          _free_port, _read_url)
+                          _free_port, _read_url, start_serve, stop_serve)
 
 pytestmark = [
     pytest.mark.browser,
@@ -30,10 +29,7 @@ def test_imported_vmrd_scene_in_chromium(tmp_path: Path):
     done = subprocess.run([str(STACKLENS), "import", "vmrd", str(tmp_path / "VMRD"), "--out",
                            str(scenes)], cwd=REPO, capture_output=True, text=True)
     assert done.returncode == 0, done.stdout + done.stderr
-    proc = subprocess.Popen([str(STACKLENS), "serve", "--scenes", str(scenes), "--port",
-                             str(_free_port())], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = start_serve(scenes, "--port", str(_free_port()))
     shot = Path(os.environ.get("STACKLENS_IMPORT_SCREENSHOT", tmp_path / "vmrd.png"))
     try:
         url = _read_url(proc, timeout=30)
@@ -53,9 +49,4 @@ def test_imported_vmrd_scene_in_chromium(tmp_path: Path):
             finally:
                 browser.close()
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        stop_serve(proc)
