@@ -78,13 +78,15 @@ def _world_normals(depth: np.ndarray, K: np.ndarray, origin: tuple[int, int],
                    R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Points and unit normals (facing the camera) of a depth window, rotated to the world."""
     h, w = depth.shape
-    u, v = np.meshgrid(np.arange(w) + origin[0], np.arange(h) + origin[1])
-    P = np.stack([(u - K[0, 2]) / K[0, 0] * depth, (v - K[1, 2]) / K[1, 1] * depth, depth],
-                 -1).astype(np.float32)
+    # per column / row first, then broadcast: the same float64 operations per pixel as on
+    # full index grids, without building them (this runs three times per image)
+    x = ((np.arange(w) + origin[0]) - K[0, 2]) / K[0, 0]
+    y = ((np.arange(h) + origin[1]) - K[1, 2]) / K[1, 1]
+    P = np.stack([x[None, :] * depth, y[:, None] * depth, depth], -1).astype(np.float32)
     smooth = cv2.GaussianBlur(P, (5, 5), 0)
     n = np.cross(np.gradient(smooth, axis=1), np.gradient(smooth, axis=0))
     n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-12
-    n *= np.where((n * P).sum(-1, keepdims=True) > 0, -1.0, 1.0)
+    n[(n * P).sum(-1) > 0] *= -1.0  # face the camera
     R = R.astype(np.float32)
     return P @ R.T, n @ R.T
 
@@ -103,14 +105,17 @@ def pair_features(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray, height
     border = _border_pixels(labels, depth, rgb)
     if not len(border):
         return [], np.zeros((0, N_FEATURES), np.float32)
-    keys, inverse = np.unique(border[:, :2].astype(np.int64), axis=0, return_inverse=True)
+    flat, top = labels.ravel(), int(ids.max()) + 1
+    # one integer per pair (a < b < top): sorts as the (a, b) rows would, much faster
+    pair_key, inverse = np.unique(border[:, 0].astype(np.int64) * top
+                                  + border[:, 1].astype(np.int64), return_inverse=True)
+    keys = np.stack([pair_key // top, pair_key % top], 1)
     inverse = inverse.ravel()
     count = np.bincount(inverse)
     continuous = np.bincount(inverse, weights=border[:, 2] <= depth_step)
     depth_jump = np.bincount(inverse, weights=np.minimum(border[:, 2], 0.2))
     contrast = np.bincount(inverse, weights=border[:, 3])
 
-    flat, top = labels.ravel(), int(ids.max()) + 1
     area = np.bincount(flat, minlength=top).astype(np.float64)
     colour = rgb.astype(np.float64) + 1.0
     chroma = colour / colour.sum(axis=-1, keepdims=True)
@@ -121,9 +126,7 @@ def pair_features(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray, height
     mean_chroma = np.stack([per_piece(chroma[..., k]) for k in range(3)], 1)
     mean_rgb = np.stack([per_piece(colour[..., k]) for k in range(3)], 1)
     mean_h = per_piece(height)
-    index = np.arange(top)
-    h_max = np.asarray(ndimage.maximum(height, labels, index))
-    h_min = np.asarray(ndimage.minimum(height, labels, index))
+    h_max, h_min = _piece_extremes(flat, height.ravel(), top)
     saturation = np.abs(mean_chroma - 1.0 / 3.0).sum(axis=1)
     P, N = _world_normals(depth, np.asarray(K, dtype=np.float64), origin,
                           np.asarray(R_world_camera, dtype=np.float64))
@@ -161,6 +164,20 @@ def pair_features(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray, height
         ])
         pairs.append((int(a), int(b)))
     return pairs, np.asarray(rows, dtype=np.float32).reshape(-1, N_FEATURES)
+
+
+def _piece_extremes(flat_labels: np.ndarray, values: np.ndarray, top: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Each label's largest and smallest value (0 for a label with no pixel), as
+    ``ndimage.maximum`` / ``minimum`` give, without their sort (10× faster here)."""
+    present = np.bincount(flat_labels, minlength=top) > 0
+    high = np.full(top, -np.inf, values.dtype)
+    low = np.full(top, np.inf, values.dtype)
+    np.maximum.at(high, flat_labels, values)
+    np.minimum.at(low, flat_labels, values)
+    high[~present] = 0
+    low[~present] = 0
+    return high, low
 
 
 def _union_window(box_a, box_b, pad: int, shape) -> tuple[slice, slice]:

@@ -13,13 +13,24 @@ from annotator import Store, load_scene
 from models.checkpoint import CheckpointError
 from models.depth_segments import SegmentConfig, cut_pieces, join_pairs, segment_objects
 from models.loading import bundled
-from models.segment_merge import (N_FEATURES, MergeConfig, MergeNet, load_merge_net,
-                                  same_object_targets, save_merge_net)
+from models.segment_merge import (N_FEATURES, MergeConfig, MergeNet, _piece_extremes,
+                                  load_merge_net, same_object_targets, save_merge_net)
 from models.train_merge import fit_merge_net, merge_examples, train_merge
 from scene_factory import make_box_scene
 from test_object_segments import _best_ious, _flat_camera
 
 SAMPLES = Path(__file__).resolve().parents[1] / "sample_scenes"
+
+
+def test_piece_extremes_are_ndimages_maximum_and_minimum():
+    rng = np.random.default_rng(0)
+    labels = rng.choice([0, 1, 2, 5, 7], size=(40, 50)).astype(np.int32)  # 3, 4, 6: no pixel
+    height = rng.normal(size=(40, 50)).astype(np.float32)
+    index = np.arange(8)
+    high, low = _piece_extremes(labels.ravel(), height.ravel(), 8)
+    assert np.array_equal(high, np.asarray(ndimage.maximum(height, labels, index), np.float32))
+    assert np.array_equal(low, np.asarray(ndimage.minimum(height, labels, index), np.float32))
+    assert high[3] == low[3] == 0.0
 
 
 def test_join_pairs_joins_chains_and_keeps_the_rest():
