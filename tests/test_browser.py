@@ -134,7 +134,10 @@ def _dismiss_webgl_notice(page) -> None:
         return  # no notice (hardware WebGL): nothing to close
     # A DOM click: software WebGL keeps the page too busy for Playwright's actionability wait.
     notice.locator(".mantine-Notification-closeButton").dispatch_event("click")
-    notice.wait_for(state="detached", timeout=10_000)
+    try:
+        notice.wait_for(state="detached", timeout=10_000)
+    except Exception:  # a loaded machine may keep it a while longer: it only hides a corner
+        pass
 
 
 def _free_port() -> int:

@@ -48,10 +48,7 @@ def _robot_tab(server_url: str):
             # the name is also in hidden copies (a closed dropdown): wait for one that shows,
             # and long, as a loaded machine draws the first frame in software late
             page.get_by_text("val-s1-00006").filter(visible=True).first.wait_for(timeout=90_000)
-            try:
-                _dismiss_webgl_notice(page)
-            except Exception:  # a busy machine may keep the notice a while: it only hides a corner
-                pass
+            _dismiss_webgl_notice(page)
             # DOM clicks: software WebGL keeps the page too busy for Playwright's actionability wait
             page.get_by_role("tab", name="Robot").click(force=True)
             yield page

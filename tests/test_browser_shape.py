@@ -55,7 +55,12 @@ def _shape_layers_screenshot(server_url: str, shot: Path, layer: str) -> str:
             # the notes arrive when the worker has computed the scene's 3D views
             page.wait_for_function("() => /lateral|ill-defined/.test(document.body.innerText)",
                                    timeout=240_000)
-            _tick(page, "Points", ticked=False)  # hide the cloud: the voxels stand out
+            # hide the cloud so the voxels stand out; only for the picture, so a page too busy
+            # to take the click (seen twice, with a training job beside the tests) goes on
+            try:
+                _tick(page, "Points", ticked=False)
+            except AssertionError:
+                pass
             time.sleep(3)
             page.screenshot(path=str(shot))
             return page.locator("body").inner_text()
