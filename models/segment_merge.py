@@ -126,7 +126,7 @@ def pair_features(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray, height
     mean_chroma = np.stack([per_piece(chroma[..., k]) for k in range(3)], 1)
     mean_rgb = np.stack([per_piece(colour[..., k]) for k in range(3)], 1)
     mean_h = per_piece(height)
-    h_max, h_min = _piece_extremes(flat, height.ravel(), top)
+    h_max, h_min = _piece_extremes(flat, height.ravel(), area)
     saturation = np.abs(mean_chroma - 1.0 / 3.0).sum(axis=1)
     P, N = _world_normals(depth, np.asarray(K, dtype=np.float64), origin,
                           np.asarray(R_world_camera, dtype=np.float64))
@@ -166,13 +166,13 @@ def pair_features(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray, height
     return pairs, np.asarray(rows, dtype=np.float32).reshape(-1, N_FEATURES)
 
 
-def _piece_extremes(flat_labels: np.ndarray, values: np.ndarray, top: int
+def _piece_extremes(flat_labels: np.ndarray, values: np.ndarray, area: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray]:
-    """Each label's largest and smallest value (0 for a label with no pixel), as
-    ``ndimage.maximum`` / ``minimum`` give, without their sort (10× faster here)."""
-    present = np.bincount(flat_labels, minlength=top) > 0
-    high = np.full(top, -np.inf, values.dtype)
-    low = np.full(top, np.inf, values.dtype)
+    """Each label's largest and smallest value (0 for a label with no pixel; ``area``: the
+    labels' pixel counts), as ``ndimage.maximum`` / ``minimum`` give, without their sort."""
+    present = area > 0
+    high = np.full(len(area), -np.inf, values.dtype)
+    low = np.full(len(area), np.inf, values.dtype)
     np.maximum.at(high, flat_labels, values)
     np.minimum.at(low, flat_labels, values)
     high[~present] = 0

@@ -27,7 +27,8 @@ def test_piece_extremes_are_ndimages_maximum_and_minimum():
     labels = rng.choice([0, 1, 2, 5, 7], size=(40, 50)).astype(np.int32)  # 3, 4, 6: no pixel
     height = rng.normal(size=(40, 50)).astype(np.float32)
     index = np.arange(8)
-    high, low = _piece_extremes(labels.ravel(), height.ravel(), 8)
+    high, low = _piece_extremes(labels.ravel(), height.ravel(),
+                                np.bincount(labels.ravel(), minlength=8))
     assert np.array_equal(high, np.asarray(ndimage.maximum(height, labels, index), np.float32))
     assert np.array_equal(low, np.asarray(ndimage.minimum(height, labels, index), np.float32))
     assert high[3] == low[3] == 0.0
