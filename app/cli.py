@@ -299,6 +299,21 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return calibrate(args)
 
 
+def _cmd_ensemble(args: argparse.Namespace) -> int:
+    from models.checkpoint import CheckpointError
+    from models.classifier_ensemble import combine_classifiers
+
+    try:
+        combine_classifiers(args.classifiers, args.out, test_time_flip=not args.no_flip,
+                            command=_command_line())
+    except (CheckpointError, OSError) as exc:
+        print(f"stacklens ensemble: {exc}", file=sys.stderr)
+        return 1
+    print(f"saved {args.out}: {len(args.classifiers)} classifiers, mirror pass "
+          f"{'off' if args.no_flip else 'on'}")
+    return 0
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
     if args.what == "grasps":
         return _eval_grasps(args)
@@ -686,6 +701,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder(s) of validation scenes (generated; areas: with grasp labels)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default 1)")
     p.set_defaults(func=_cmd_calibrate)
+
+    p = sub.add_parser("ensemble", help="one object model from several crop classifiers: their "
+                                        "class probabilities averaged")
+    p.add_argument("classifiers", type=Path, nargs="+", help="classifier checkpoints (one "
+                   "vocabulary, one way of cutting segments)")
+    p.add_argument("--out", type=Path, required=True, help="the ensemble checkpoint to write")
+    p.add_argument("--no-flip", action="store_true", help="no mirror-image pass: two members "
+                   "then cost what one member with its mirror costs")
+    p.set_defaults(func=_cmd_ensemble)
 
     p = sub.add_parser("predict", help="predict objects, relations and the grasp order of a scene")
     p.add_argument("scene_dir", type=Path)

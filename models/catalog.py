@@ -22,7 +22,7 @@ GT_BOXES = "GT boxes"
 GEOMETRIC = "geometric"
 SEGMENTS = "depth segments + classifier (bundled)"
 TREES = "trees on 3D descriptors (bundled)"
-OBJECT_MODEL_KINDS = ("detector", "segmenter", "classifier")
+OBJECT_MODEL_KINDS = ("detector", "segmenter", "classifier", "classifier-ensemble")
 
 
 @dataclass(frozen=True)

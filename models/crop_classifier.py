@@ -145,6 +145,8 @@ class CropClassifier(nn.Module):
     """Four stride-2 conv blocks → global average pool, joined with an MLP of the metric
     features → class logits (NONE first)."""
 
+    test_time_flip = True  # classify() averages with the mirror image (an ensemble may not)
+
     def __init__(self, config: ClassifierConfig) -> None:
         super().__init__()
         self.config = config
@@ -173,12 +175,13 @@ def as_tensors(examples: list[CropExample]) -> tuple[Tensor, Tensor]:
 
 @torch.no_grad()
 def classify(model: CropClassifier, examples: list[CropExample], flip: bool = True) -> np.ndarray:
-    """(n, 1 + n_categories) class probabilities, NONE first; with ``flip`` the mean of the
-    crop's and its mirror image's (training flips crops, so both are as likely)."""
+    """(n, 1 + n_categories) class probabilities, NONE first; with ``flip`` (and the model's
+    ``test_time_flip``) the mean of the crop's and its mirror image's (training flips crops,
+    so both are as likely). ``model``: a CropClassifier or a ClassifierEnsemble."""
     if not examples:
         return np.zeros((0, len(model.config.classes)), np.float32)
     images, features = as_tensors(examples)
     probs = model(images, features).softmax(dim=1)
-    if flip:
+    if flip and model.test_time_flip:
         probs = (probs + model(images.flip(-1), features).softmax(dim=1)) / 2
     return probs.numpy()

@@ -6,6 +6,7 @@ from pathlib import Path
 from torchvision.models.detection import FasterRCNN
 
 from .checkpoint import CheckpointError, load_checkpoint, load_state_strict
+from .classifier_ensemble import ENSEMBLE_KIND, ClassifierEnsemble, build_ensemble
 from .crop_classifier import ClassifierConfig, CropClassifier, build_crop_classifier
 from .detector import DetectorConfig, build_detector
 from .relations import RelationConfig, RelationNet
@@ -82,12 +83,15 @@ def _build_object_model(ckpt, path: Path | str):
     elif ckpt.kind == "classifier":
         config = _config(ClassifierConfig, ckpt.config, Path(path))
         model = build_crop_classifier(config)
+    elif ckpt.kind == ENSEMBLE_KIND:
+        model = build_ensemble(ckpt.config, path)
+        config = model.config
     elif ckpt.kind == "detector":
         config = _config(DetectorConfig, ckpt.config, Path(path))
         model = build_detector(config)
     else:
-        raise CheckpointError(f"{path}: kind: expected a detector, segmenter or classifier "
-                              f"checkpoint, got {ckpt.kind!r}")
+        raise CheckpointError(f"{path}: kind: expected a detector, segmenter, classifier or "
+                              f"{ENSEMBLE_KIND} checkpoint, got {ckpt.kind!r}")
     load_state_strict(model, ckpt, path)
     return model.eval(), config
 
@@ -101,10 +105,10 @@ def load_segmenter(path: Path | str) -> tuple[Segmenter, SegmenterConfig]:
 
 
 def load_object_model(path: Path | str
-                      ) -> tuple[FasterRCNN | Segmenter | CropClassifier,
+                      ) -> tuple[FasterRCNN | Segmenter | CropClassifier | ClassifierEnsemble,
                                  DetectorConfig | SegmenterConfig | ClassifierConfig]:
-    """The object model of a checkpoint: a box detector, a segmenter or a crop classifier (with
-    its depth segments), whichever it holds."""
+    """The object model of a checkpoint: a box detector, a segmenter or a crop classifier or
+    an ensemble of them (with its depth segments), whichever it holds."""
     return _build_object_model(load_checkpoint(Path(path)), path)
 
 

@@ -15,6 +15,7 @@ from torch import Tensor
 
 from annotator import Labels, RelationGraph, Scene, bbox_from_mask
 
+from .classifier_ensemble import CROP_CLASSIFIERS, ClassifierEnsemble
 from .crop_classifier import CropClassifier, classify, scene_examples
 from .data import image_from_arrays
 from .depth_segments import segment_objects
@@ -125,7 +126,7 @@ class Pipeline:
             path = bundled_object_model() if detector == "bundled" else Path(detector)
             self.detector, self.detector_config = load_object_model(path)
         self.segmenter = self.detector if isinstance(self.detector, Segmenter) else None
-        self.classifier = self.detector if isinstance(self.detector, CropClassifier) else None
+        self.classifier = self.detector if isinstance(self.detector, CROP_CLASSIFIERS) else None
         self.merge_net = load_named_merge_net(merge) if self.classifier is not None else None
         if self.classifier is not None:  # the options can only turn a step off
             seg = self.classifier.config.segments
@@ -321,8 +322,8 @@ class Pipeline:
         return pair_probabilities(out, n).numpy().astype(np.float64)
 
 
-def classify_segments(classifier: CropClassifier, rgb: np.ndarray, depth: np.ndarray,
-                      scene: Scene, score_threshold: float = SCORE_THRESHOLD,
+def classify_segments(classifier: CropClassifier | ClassifierEnsemble, rgb: np.ndarray,
+                      depth: np.ndarray, scene: Scene, score_threshold: float = SCORE_THRESHOLD,
                       merge_net=None) -> Objects:
     """Depth segments, each classified from its crop. A segment's score is the probability
     that it is an object (1 − p("none")); it is kept when that is above ``score_threshold``,

@@ -26,7 +26,7 @@ from .checkpoint import Checkpoint, CheckpointError, save_checkpoint, state_dige
 from .data import SceneSample, load_sample, scan_categories
 from .depth_geometry import depth_geometry_table
 from .detector import DetectorConfig, build_detector
-from .crop_classifier import CropClassifier
+from .classifier_ensemble import CROP_CLASSIFIERS
 from .loading import load_detector, load_named_merge_net, load_object_model
 from .metrics import match_detections
 from .op2l import ObjectPairPooling, PooledPairs
@@ -350,9 +350,10 @@ def train_relations(data: Path | list[Path], detector_path: Path, outs: dict[str
     classifier = merge_net = None
     if objects_path is not None:
         classifier, _ = load_object_model(objects_path)
-        if not isinstance(classifier, CropClassifier):
+        if not isinstance(classifier, CROP_CLASSIFIERS):
             raise CheckpointError(f"{objects_path}: kind: the online examples need a crop "
-                                  f"classifier checkpoint ('classifier'), or --objects detector")
+                                  f"classifier checkpoint ('classifier' or "
+                                  f"'classifier-ensemble'), or --objects detector")
         merge_net = load_named_merge_net("bundled")  # the segments as the pipeline cuts them
     samples = _load_samples(data, det_config.categories, det_config.input, "train")
     pooling = RelationConfig(in_channels=det_config.fpn_channels, depth_geometry=depth_geometry)

@@ -22,7 +22,7 @@ from annotator import NOREL, Store
 from annotator.relation_graph import RelationGraph
 
 from .checkpoint import Checkpoint, CheckpointError, save_checkpoint
-from .crop_classifier import CropClassifier
+from .classifier_ensemble import CROP_CLASSIFIERS
 from .depth_geometry import depth_geometry_table
 from .metrics import match_detections
 from .pipeline import classify_segments
@@ -227,9 +227,9 @@ def load_segments(objects_path: Path, merge: Path | str | None = "bundled"):
     """(crop classifier, merge step) whose depth segments give training rows, as the pipeline
     cuts them; a checkpoint of another kind is refused naming the file."""
     classifier, _ = load_object_model(objects_path)
-    if not isinstance(classifier, CropClassifier):
+    if not isinstance(classifier, CROP_CLASSIFIERS):
         raise CheckpointError(f"{objects_path}: kind: the trees' segment rows need a crop "
-                              f"classifier checkpoint ('classifier')")
+                              f"classifier checkpoint ('classifier' or 'classifier-ensemble')")
     return classifier, load_named_merge_net(merge)
 
 

@@ -242,7 +242,8 @@ def test_a_classifier_checkpoint_is_an_object_model(tiny_classifier):
     _, ckpt = tiny_classifier
     assert isinstance(load_object_model(ckpt)[1], ClassifierConfig)
     assert isinstance(load_object_model(ckpt)[1].segments, SegmentConfig)
-    with pytest.raises(CheckpointError, match="detector, segmenter or classifier"):
+    with pytest.raises(CheckpointError,
+                       match="detector, segmenter, classifier or classifier-ensemble"):
         load_object_model(bundled("gsaged"))
 
 
