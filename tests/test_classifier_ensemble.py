@@ -99,6 +99,10 @@ def test_pipeline_and_command_take_an_ensemble(scene_examples_and_members, tmp_p
     scene, _ = Store(root / "scenes").load("s0")
     pred = pipeline.predict(scene)
     assert set(np.unique(pred.instance_image)) - {0} == set(pred.object_ids)
+    from models.catalog import find_models
+
+    listed = find_models(tmp_path).detectors  # the Model tab's --models folder
+    assert any(e.name == "ens.pt" and e.path == out for e in listed)
     assert main(["ensemble", str(a), str(tmp_path / "missing.pt"), "--out",
                  str(tmp_path / "x.pt")]) == 1
     assert "missing.pt" in capsys.readouterr().err and not (tmp_path / "x.pt").exists()
