@@ -147,7 +147,8 @@ def test_object_model_checkpoints_load_by_kind(tiny_segmenter):
     _, ckpt = tiny_segmenter
     assert isinstance(load_object_model(ckpt)[1], SegmenterConfig)
     assert not isinstance(load_object_model(bundled("detector"))[1], SegmenterConfig)
-    with pytest.raises(CheckpointError, match="detector, segmenter or classifier"):
+    with pytest.raises(CheckpointError,
+                       match="detector, segmenter, classifier or classifier-ensemble"):
         load_object_model(bundled("gsaged"))
 
 
