@@ -15,6 +15,7 @@ from pathlib import Path
 from annotator import Scene
 
 from .checkpoint import CheckpointError, load_checkpoint
+from .classifier_ensemble import ENSEMBLE_KIND
 from .loading import BUNDLED, CHECKPOINT_DIR
 from .pipeline import Pipeline
 
@@ -22,7 +23,7 @@ GT_BOXES = "GT boxes"
 GEOMETRIC = "geometric"
 SEGMENTS = "depth segments + classifier (bundled)"
 TREES = "trees on 3D descriptors (bundled)"
-OBJECT_MODEL_KINDS = ("detector", "segmenter", "classifier", "classifier-ensemble")
+OBJECT_MODEL_KINDS = ("detector", "segmenter", "classifier", ENSEMBLE_KIND)
 
 
 @dataclass(frozen=True)

@@ -60,11 +60,12 @@ def combine_classifiers(paths: list[Path], out: Path, test_time_flip: bool = Tru
                         command: str = "") -> ClassifierEnsemble:
     """Write the ensemble of the classifier checkpoints ``paths`` to ``out``. Every member
     must cut and crop segments the same way and name the same categories."""
-    from .loading import load_object_model
+    from .loading import build_object_model
 
     members, sources = [], []
     for path in paths:
-        model, config = load_object_model(path)
+        ckpt = load_checkpoint(Path(path))  # read once: the weights and the metadata
+        model, config = build_object_model(ckpt, path)
         if not isinstance(model, CropClassifier):
             raise CheckpointError(f"{path}: kind: expected a crop classifier checkpoint "
                                   f"('classifier')")
@@ -73,7 +74,7 @@ def combine_classifiers(paths: list[Path], out: Path, test_time_flip: bool = Tru
                                   f"members must share categories, crops and segments)")
         members.append(model)
         sources.append({"path": str(path), "digest": state_digest(model.state_dict()),
-                        "metadata": load_checkpoint(Path(path)).metadata})
+                        "metadata": ckpt.metadata})
     ensemble = ClassifierEnsemble(members, test_time_flip)
     config = {"member": members[0].config.to_dict(), "members": len(members),
               "test_time_flip": test_time_flip}

@@ -76,7 +76,8 @@ def _config(cls, data: dict, path: Path):
         raise CheckpointError(f"{path}: config: does not describe a {cls.__name__} ({exc})") from None
 
 
-def _build_object_model(ckpt, path: Path | str):
+def build_object_model(ckpt, path: Path | str):
+    """The object model of a checkpoint already read (``load_object_model`` reads it)."""
     if ckpt.kind == "segmenter":
         config = _config(SegmenterConfig, ckpt.config, Path(path))
         model = build_segmenter(config)
@@ -97,11 +98,11 @@ def _build_object_model(ckpt, path: Path | str):
 
 
 def load_detector(path: Path | str) -> tuple[FasterRCNN, DetectorConfig]:
-    return _build_object_model(load_checkpoint(Path(path), "detector"), path)
+    return build_object_model(load_checkpoint(Path(path), "detector"), path)
 
 
 def load_segmenter(path: Path | str) -> tuple[Segmenter, SegmenterConfig]:
-    return _build_object_model(load_checkpoint(Path(path), "segmenter"), path)
+    return build_object_model(load_checkpoint(Path(path), "segmenter"), path)
 
 
 def load_object_model(path: Path | str
@@ -109,7 +110,7 @@ def load_object_model(path: Path | str
                                  DetectorConfig | SegmenterConfig | ClassifierConfig]:
     """The object model of a checkpoint: a box detector, a segmenter or a crop classifier or
     an ensemble of them (with its depth segments), whichever it holds."""
-    return _build_object_model(load_checkpoint(Path(path)), path)
+    return build_object_model(load_checkpoint(Path(path)), path)
 
 
 def load_relations(path: Path | str) -> tuple[RelationNet, RelationConfig, dict]:
