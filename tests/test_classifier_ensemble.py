@@ -10,6 +10,7 @@ import torch
 
 from annotator import Store
 from app.cli import main
+from models.catalog import find_models
 from models.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from models.classifier_ensemble import ENSEMBLE_KIND, ClassifierEnsemble, combine_classifiers
 from models.crop_classifier import ClassifierConfig, build_crop_classifier, classify, scene_examples
@@ -99,8 +100,6 @@ def test_pipeline_and_command_take_an_ensemble(scene_examples_and_members, tmp_p
     scene, _ = Store(root / "scenes").load("s0")
     pred = pipeline.predict(scene)
     assert set(np.unique(pred.instance_image)) - {0} == set(pred.object_ids)
-    from models.catalog import find_models
-
     listed = find_models(tmp_path).detectors  # the Model tab's --models folder
     assert any(e.name == "ens.pt" and e.path == out for e in listed)
     assert main(["ensemble", str(a), str(tmp_path / "missing.pt"), "--out",
