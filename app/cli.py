@@ -103,7 +103,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
                                     command=_command_line(), limit_minutes=args.limit_minutes,
                                     balance=args.balance, jitter=args.jitter,
                                     merge=None if args.merge in (None, "none") else
-                                    Path(args.merge), init=args.init,
+                                    Path(args.merge), init=args.init, crop_px=args.crop_px,
                                     **({"lr": args.lr} if args.lr is not None else {}))]
     elif args.what == "merge":
         from models.train_merge import train_merge
@@ -650,6 +650,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="relation heads: 2D box geometry only, no 3D descriptors from the depth image")
     p.add_argument("--balance", type=float, default=0.0,
                    help="classifier: class weights ∝ (1 / frequency) ** BALANCE (0: none)")
+    p.add_argument("--crop-px", type=int, default=None, metavar="PX",
+                   help="classifier: crop side in pixels (default 64, or the --init's)")
     p.add_argument("--jitter", type=float, default=0.0,
                    help="classifier: random zoom and shift of the crops, as a share of the crop")
     p.add_argument("--merge", default=None, metavar="CKPT|none",

@@ -161,12 +161,15 @@ def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed:
                      batch_size: int = 64, lr: float = 2e-3, command: str = "",
                      limit_minutes: float | None = None, categories: list[str] | None = None,
                      balance: float = 0.0, jitter: float = 0.0,
-                     merge: Path | None = None, init: Path | None = None) -> TrainReport:
+                     merge: Path | None = None, init: Path | None = None,
+                     crop_px: int | None = None) -> TrainReport:
     """AdamW with warm-up and cosine decay, label smoothing 0.05, class weights
     ``class_weights(..., balance)``, augmentation ``_augment(..., jitter)``. ``data``: one
     folder or several (each keeps its own example cache). ``merge``: a learned merge
     checkpoint whose segments the examples are (None: the rule merge's). ``init``: start from
-    this classifier checkpoint's weights, with its categories and settings (fine-tuning)."""
+    this classifier checkpoint's weights, with its categories and settings (fine-tuning).
+    ``crop_px``: the crops' side in pixels (default 64, or the init's); the trunk ends in a
+    global average pool, so an init trained at another size can be fine-tuned at this one."""
     rank, size = distributed.world()
     gen = seed_everything(seed)
     folders = as_folders(data)
@@ -176,6 +179,10 @@ def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed:
     else:
         found = sorted({c for d in folders for c in scan_categories(Store(d))})
         config = ClassifierConfig(categories=categories or found)
+    if crop_px is not None:
+        if crop_px < 16:
+            raise ValueError(f"crop_px: expected at least 16 pixels, got {crop_px}")
+        config.crop_px = int(crop_px)
     merge_net = load_named_merge_net(merge)
     examples = concatenate([build_examples(d, config, merge_net=merge_net) for d in folders])
     dev = distributed.device()
@@ -225,7 +232,7 @@ def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed:
                         history, time.perf_counter() - t0, epoch + 1,
                         extra={"examples": len(examples), "balance": balance,
                                "jitter": jitter, "merge": str(merge) if merge else "rule",
-                               "init": str(init) if init else None,
+                               "init": str(init) if init else None, "crop_px": config.crop_px,
                                "merge_digest": merge_net_digest(merge_net)})
         if _time_is_up(t0, limit_minutes):
             if rank == 0:

@@ -221,6 +221,33 @@ def test_fine_tuning_starts_from_the_init_and_keeps_its_categories(tiny_classifi
         train_classifier(data, tmp_path / "bad.pt", epochs=1, init=bundled("gsaged"))
 
 
+def test_fine_tuning_at_another_crop_size(tiny_classifier, tmp_path):
+    """``train classifier --init CKPT --crop-px 96``: the examples are cut at the new size,
+    the checkpoint records it, and the fine-tuned net still names every segment of the tiny
+    set (the trunk ends in a global pool, so the init's weights carry over)."""
+    data, ckpt = tiny_classifier
+    torch.set_num_threads(1)
+    out = tmp_path / "ft96.pt"
+    train_classifier(data, out, epochs=8, batch_size=8, lr=1e-3, init=ckpt, crop_px=96)
+    tuned = load_checkpoint(out)
+    assert tuned.config["crop_px"] == 96 and tuned.metadata["crop_px"] == 96
+    model, config = load_object_model(out)
+    examples = build_examples(data, config)
+    assert examples.images.shape[1:] == (5, 96, 96)
+    store = Store(data)
+    index = {c: k + 1 for k, c in enumerate(config.categories)}
+    for key in store.keys():
+        scene, labels = store.load(key)
+        segments = segment_objects(scene.rgb(), scene.depth_m(), scene.camera, config.segments)
+        probs = classify(model, scene_examples(segments, scene.rgb(), scene.depth_m(),
+                                               scene.camera, config))
+        truth = segment_labels(segments, scene.instances(),
+                               {o.instance: index[o.category] for o in labels.objects})
+        assert (probs.argmax(1) == truth).all(), (key, probs.argmax(1), truth)
+    with pytest.raises(ValueError, match="crop_px"):
+        train_classifier(data, tmp_path / "bad.pt", epochs=1, crop_px=4)
+
+
 def test_pipeline_runs_on_a_classifier_checkpoint(tiny_classifier):
     from models.pipeline import Pipeline
 
@@ -281,9 +308,11 @@ def test_train_classifier_command(tmp_path: Path):
         make_box_scene(tmp_path / "scenes", n_objects=3, scene_id=f"v{k}", camera=cam)
     out = tmp_path / "clf.pt"
     assert main(["train", "classifier", "--data", str(tmp_path / "scenes"), "--out", str(out),
-                 "--epochs", "1", "--threads", "1", "--balance", "0.5", "--jitter", "0.1"]) == 0
+                 "--epochs", "1", "--threads", "1", "--balance", "0.5", "--jitter", "0.1",
+                 "--crop-px", "48"]) == 0
     ckpt = load_checkpoint(out)
     assert ckpt.kind == "classifier" and ckpt.metadata["epochs"] == 1
+    assert ckpt.config["crop_px"] == 48
     assert ckpt.metadata["balance"] == 0.5 and ckpt.metadata["jitter"] == 0.1
 
 
