@@ -168,13 +168,18 @@ def test_classifier_overfits_a_tiny_set(tiny_classifier):
     data, ckpt = tiny_classifier
     model, config = load_object_model(ckpt)
     assert config.classes[0] == NONE and config.categories == ["block", "book", "box"]
+    assert_names_every_segment(model, config, data)
+
+
+def assert_names_every_segment(model, config: ClassifierConfig, data: Path) -> None:
+    """Every segment of every scene in ``data`` gets the class of the object it overlaps."""
     store = Store(data)
+    index = {c: k + 1 for k, c in enumerate(config.categories)}
     for key in store.keys():
         scene, labels = store.load(key)
         segments = segment_objects(scene.rgb(), scene.depth_m(), scene.camera, config.segments)
         probs = classify(model, scene_examples(segments, scene.rgb(), scene.depth_m(),
                                                scene.camera, config))
-        index = {c: k + 1 for k, c in enumerate(config.categories)}
         truth = segment_labels(segments, scene.instances(),
                                {o.instance: index[o.category] for o in labels.objects})
         assert (probs.argmax(1) == truth).all(), (key, probs.argmax(1), truth)
@@ -234,16 +239,7 @@ def test_fine_tuning_at_another_crop_size(tiny_classifier, tmp_path):
     model, config = load_object_model(out)
     examples = build_examples(data, config)
     assert examples.images.shape[1:] == (5, 96, 96)
-    store = Store(data)
-    index = {c: k + 1 for k, c in enumerate(config.categories)}
-    for key in store.keys():
-        scene, labels = store.load(key)
-        segments = segment_objects(scene.rgb(), scene.depth_m(), scene.camera, config.segments)
-        probs = classify(model, scene_examples(segments, scene.rgb(), scene.depth_m(),
-                                               scene.camera, config))
-        truth = segment_labels(segments, scene.instances(),
-                               {o.instance: index[o.category] for o in labels.objects})
-        assert (probs.argmax(1) == truth).all(), (key, probs.argmax(1), truth)
+    assert_names_every_segment(model, config, data)
     with pytest.raises(ValueError, match="crop_px"):
         train_classifier(data, tmp_path / "bad.pt", epochs=1, crop_px=4)
 
