@@ -624,7 +624,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "rest on or hold up a third?)")
     p.add_argument("--second-rounds", type=int, default=None, metavar="N",
                    help="relation trees: the second pass's boosting rounds (default: --trees)")
-    p.add_argument("--channels", type=int, default=16, help="grasps: GR-ConvNet width")
+    p.add_argument("--channels", type=int, default=None,
+                   help="grasps: GR-ConvNet width (default 16, or the init's; a larger width "
+                        "with --init widens the init, keeping what it computes)")
     p.add_argument("--input-size", type=int, default=None,
                    help="grasps: network input pixels (default 160; with --init, the init's)")
     p.add_argument("--grasp-pixels-only", action="store_true",

@@ -21,10 +21,13 @@ from .checkpoint import load_checkpoint, load_state_strict
 from .grasp_input import CropWindow, augment, network_input, scene_crop
 from .grasp_maps import grasp_targets
 from .grasp_nets import GraspNetConfig, build_grasp_net, grasp_loss
+from .grasp_widen import widen_grconvnet
 from .train import (TrainReport, _finish, _resume, _save_final, _save_state, as_folders,
                     seed_everything)
 
 DEFAULT_INPUT_SIZE = 160  # network input pixels of a new net (the bundled ones use 96)
+DEFAULT_CHANNELS = 16  # GR-ConvNet width of a new net (the reference's is 32)
+WIDEN_NOISE = 0.01  # noise on a widened init's copied channels, share of the weights' spread
 JITTER_EXTENT = 1.45  # stored region around the crop: room for the largest zoom and shift
 
 
@@ -97,12 +100,12 @@ def fit_grasp_net(samples: list[GraspSample], config: GraspNetConfig, out: Path,
                   data: Path | list[Path] | str = "",
                   command: str = "", limit_minutes: float | None = None, augmentation: bool = True,
                   progress: bool = True, init: Path | None = None) -> TrainReport:
-    """``init``: start from this grasp checkpoint's weights (same architecture; its config is
-    kept, the schedule starts anew at ``lr``)."""
+    """``init``: start from this grasp checkpoint's weights (same architecture, or a narrower
+    GR-ConvNet, which is widened to ``config.channels``; the schedule starts anew at ``lr``)."""
     gen = seed_everything(seed)
     net = build_grasp_net(config)
     if init is not None:
-        load_state_strict(net, load_checkpoint(Path(init), "grasps"), init)
+        net = _initial_net(Path(init), config, seed)
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, epochs))
     start_epoch, history = _resume(out, net, opt, sched, gen)
@@ -141,15 +144,30 @@ def fit_grasp_net(samples: list[GraspSample], config: GraspNetConfig, out: Path,
                        history[-1] if history else 0.0, history)
 
 
+def _initial_net(init: Path, config: GraspNetConfig, seed: int) -> torch.nn.Module:
+    """The net to fine-tune: ``init``'s weights, widened when ``config`` asks for a wider
+    GR-ConvNet than ``init`` is (models.grasp_widen)."""
+    from .grasp_predict import load_grasp_net
+
+    narrow, init_config, _ = load_grasp_net(init)
+    if config.arch == "grconvnet" and init_config.channels < config.channels:
+        return widen_grconvnet(narrow, config.channels, noise=WIDEN_NOISE, seed=seed).train()
+    net = build_grasp_net(config)
+    load_state_strict(net, load_checkpoint(init, "grasps"), init)
+    return net
+
+
 def train_grasps(data: Path | list[Path], out: Path, arch: str = "grconvnet", epochs: int = 30,
-                 seed: int = 0, channels: int = 16, input_size: int | None = None,
+                 seed: int = 0, channels: int | None = None, input_size: int | None = None,
                  lr: float = 1e-3, command: str = "", limit_minutes: float | None = None,
                  grasp_pixels_only: bool = False, init: Path | None = None) -> TrainReport:
     """``input_size``: network input pixels (default :data:`DEFAULT_INPUT_SIZE`).
+    ``channels``: GR-ConvNet width (default 16, or the init's).
     ``init``: fine-tune this checkpoint; its architecture settings (arch, channels, loss)
     replace the arguments, and so does its input size unless ``input_size`` is given (both
-    nets are fully convolutional, so they can be fine-tuned on larger crops)."""
-    config = GraspNetConfig(arch=arch, channels=channels,
+    nets are fully convolutional, so they can be fine-tuned on larger crops), and its width
+    unless a larger ``channels`` is given (a GR-ConvNet init is then widened)."""
+    config = GraspNetConfig(arch=arch, channels=channels or DEFAULT_CHANNELS,
                             input_size=input_size or DEFAULT_INPUT_SIZE,
                             grasp_pixels_only=grasp_pixels_only)
     if init is not None:
@@ -158,6 +176,12 @@ def train_grasps(data: Path | list[Path], out: Path, arch: str = "grconvnet", ep
         config = load_grasp_net(init)[1]  # a bad init fails here, before the data is read
         if input_size is not None:
             config = replace(config, input_size=input_size)
+        if channels is not None and channels != config.channels:
+            if config.arch != "grconvnet" or channels < config.channels:
+                raise ValueError(f"--channels {channels}: an init can only be widened, and only "
+                                 f"a GR-ConvNet ({init} is a {config.channels}-channel "
+                                 f"{config.arch})")
+            config = replace(config, channels=channels)
     build_grasp_net(config)  # an unknown arch fails before the data is read
     samples = load_grasp_samples(data, config)
     return fit_grasp_net(samples, config, out, epochs, seed, lr, data=data, command=command,
