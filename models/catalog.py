@@ -16,7 +16,7 @@ from annotator import Scene
 
 from .checkpoint import CheckpointError, load_checkpoint
 from .classifier_ensemble import ENSEMBLE_KIND
-from .loading import BUNDLED, CHECKPOINT_DIR
+from .loading import BUNDLED, CHECKPOINT_DIR, TREES_KIND
 from .pipeline import Pipeline
 
 GT_BOXES = "GT boxes"
@@ -24,6 +24,7 @@ GEOMETRIC = "geometric"
 SEGMENTS = "depth segments + classifier (bundled)"
 TREES = "trees on 3D descriptors (bundled)"
 OBJECT_MODEL_KINDS = ("detector", "segmenter", "classifier", ENSEMBLE_KIND)
+RELATION_KINDS = ("relations", TREES_KIND)
 
 
 @dataclass(frozen=True)
@@ -47,7 +48,7 @@ class ModelEntry:
 class ModelCatalog:
     detectors: tuple[ModelEntry, ...]
     relations: tuple[ModelEntry, ...]
-    problems: tuple[str, ...] = ()  # files that could not be classified, with the reason
+    problems: tuple[str, ...] = ()  # extra files not offered or unreadable, with the reason
 
     def detector(self, name: str) -> ModelEntry:
         return _by_name(self.detectors, name, "detector")
@@ -66,7 +67,8 @@ def _by_name(entries: tuple[ModelEntry, ...], name: str, what: str) -> ModelEntr
 def find_models(extra: Path | None = None) -> ModelCatalog:
     """The bundled models plus every ``*.pt`` under ``extra``. A file whose kind cannot be read
     is still offered in both lists (choosing it reports why it cannot be loaded), so a broken
-    checkpoint is never silently hidden."""
+    checkpoint is never silently hidden. A readable checkpoint of another kind (a grasp,
+    shape-completion or areas network) is not offered, and ``problems`` says why."""
     detectors = [ModelEntry(GT_BOXES, "detector")]
     if (CHECKPOINT_DIR / BUNDLED["classifier"]).exists():  # the default object model
         detectors.append(ModelEntry(SEGMENTS, "detector", CHECKPOINT_DIR / BUNDLED["classifier"]))
@@ -89,6 +91,12 @@ def find_models(extra: Path | None = None) -> ModelCatalog:
             for kind in kinds:
                 if kind in OBJECT_MODEL_KINDS:
                     kind = "detector"  # the list of object models, whatever their kind
+                elif kind in RELATION_KINDS:
+                    kind = "relations"
+                else:
+                    problems.append(f"{path}: a {kind!r} checkpoint is neither an object model "
+                                    "nor a relation head, so the Model tab does not offer it")
+                    continue
                 target = detectors if kind == "detector" else relations
                 target.append(ModelEntry(name, kind, path))
     return ModelCatalog(tuple(detectors), tuple(relations), tuple(problems))

@@ -85,6 +85,23 @@ def _notification(probe: ViserProbe, start: int):
                           timeout=30)
 
 
+def test_catalog_offers_only_the_kinds_the_model_tab_runs(tmp_path: Path):
+    from models.catalog import find_models
+    from models.grasp_nets import GraspNetConfig, build_grasp_net
+
+    config = GraspNetConfig(arch="ggcnn")
+    save_checkpoint(tmp_path / "grasp-net.pt", Checkpoint(
+        "grasps", config.to_dict(), build_grasp_net(config).state_dict(), {}))
+    shutil.copy(bundled("trees"), tmp_path / "my-trees.pt")
+    catalog = find_models(tmp_path)
+    listed = [e.name for e in catalog.detectors + catalog.relations]
+    assert "grasp-net.pt" not in listed  # it was offered as a relation head before
+    assert [p for p in catalog.problems if "grasp-net.pt" in p] == [
+        f"{tmp_path / 'grasp-net.pt'}: a 'grasps' checkpoint is neither an object model nor a "
+        "relation head, so the Model tab does not offer it"]
+    assert any(e.name == "my-trees.pt" and e.kind == "relations" for e in catalog.relations)
+
+
 def test_catalog_lists_bundled_and_extra_models(app: StackLensApp):
     catalog = app.models.catalog
     assert [e.name for e in catalog.detectors][:3] == [
