@@ -129,7 +129,8 @@ def add_train_options(p: argparse.ArgumentParser) -> None:
 def add_eval_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", type=Path, default=None,
                    help="grasps, shape or areas checkpoint (default: the bundled one; grasps "
-                        "also take the bundled names ensemble (default) / grconvnet / ggcnn)")
+                        "also take the bundled names ensemble (default) / grconvnet / ggcnn, "
+                        "and an ensemble of any networks joined by +, e.g. my.pt+ggcnn)")
     p.add_argument("--completed", action="store_true",
                    help="areas: feed the completed partial view instead of the true shape")
     p.add_argument("--completion", type=Path, default=None,

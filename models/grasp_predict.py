@@ -35,6 +35,7 @@ DEFAULT_VIEWS = {"grconvnet": 4, "ggcnn": 2}
 # (sixteenth session, model card), where it scores 5.8 points more per object than GR-ConvNet
 # alone (on the held-out objects of test_more 1.2 points more, and 2.4 fewer per image)
 ENSEMBLE = "ensemble"
+MEMBER_SEPARATOR = "+"  # "a.pt+ggcnn": an ensemble of these networks (as its name is shown)
 DEFAULT_GRASPS = ENSEMBLE
 PANDA_JAW_M = HandGeometry.pad_width_m  # the finger pads' extent across the closing axis
 FIT_STRIDE = 2  # depth pixels sampled for the hand fit (every second row and column)
@@ -135,9 +136,12 @@ class GraspPredictor:
     def load(cls, path: Path | str = DEFAULT_GRASPS, **kwargs) -> "GraspPredictor":
         """The checkpoint ``path`` (or a bundled name: "grconvnet", "ggcnn", or "ensemble"
         for both, see :class:`GraspEnsemble`) with its network's default test-time views
-        (:data:`DEFAULT_VIEWS`) unless ``views`` is given."""
+        (:data:`DEFAULT_VIEWS`) unless ``views`` is given. Names joined by "+" (e.g.
+        ``my-grconvnet.pt+ggcnn``) are an ensemble of those networks."""
         if str(path) == ENSEMBLE:
             return GraspEnsemble.load_bundled(**kwargs)
+        if MEMBER_SEPARATOR in str(path) and not Path(path).exists():
+            return GraspEnsemble.load_members(str(path).split(MEMBER_SEPARATOR), **kwargs)
         model, config, _ = load_grasp_net(path)
         if kwargs.get("views") is None:
             kwargs["views"] = DEFAULT_VIEWS.get(config.arch, 1)
@@ -241,7 +245,17 @@ class GraspEnsemble(GraspPredictor):
     def load_bundled(cls, views: int | None = None, **kwargs) -> "GraspEnsemble":
         """The bundled networks (:data:`ARCHS`), each with ``views`` test-time views or its
         default ones."""
-        return cls([GraspPredictor.load(arch, views=views) for arch in ARCHS], **kwargs)
+        return cls.load_members(list(ARCHS), views, **kwargs)
+
+    @classmethod
+    def load_members(cls, specs: list[str], views: int | None = None, **kwargs
+                     ) -> "GraspEnsemble":
+        """The networks ``specs`` (checkpoint paths or bundled names), each with ``views``
+        test-time views or its default ones."""
+        if any(not spec or spec == ENSEMBLE for spec in specs):
+            raise ValueError(f"{MEMBER_SEPARATOR.join(specs)}: an ensemble's members are "
+                             "checkpoints or the names grconvnet / ggcnn")
+        return cls([GraspPredictor.load(spec, views=views) for spec in specs], **kwargs)
 
     @property
     def name(self) -> str:

@@ -189,6 +189,27 @@ def test_the_fitted_top1_is_the_best_grasp_the_hand_fits():
     assert image_top1(empty, "fitted") is None and object_top1(empty, 1, "fitted") is None
 
 
+def test_an_ensemble_of_named_networks(tiny_set, tmp_path, capsys):
+    """"A+B" is the ensemble of those networks: with the bundled checkpoints it is the bundled
+    ensemble exactly; a missing member is named."""
+    from app.cli import main
+    from models.grasp_predict import GraspEnsemble, bundled_grasp_net
+
+    named = GraspPredictor.load(f"{bundled_grasp_net('grconvnet')}+ggcnn")
+    assert isinstance(named, GraspEnsemble) and named.name == "grconvnet+ggcnn"
+    store = Store(tiny_set)
+    a = evaluate_grasps(store, named, progress=False)
+    b = evaluate_grasps(store, GraspPredictor.load("ensemble"), progress=False)
+    for key in ("accuracy_image", "accuracy_object", "by_category", "views"):
+        assert a[key] == b[key], key
+    capsys.readouterr()
+    missing = tmp_path / "missing.pt"
+    assert main(["eval", "grasps", "--data", str(tiny_set), "--model", f"{missing}+ggcnn"]) == 1
+    assert f"{missing}: no such checkpoint file" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="members are checkpoints"):
+        GraspPredictor.load("ggcnn+ensemble")
+
+
 def test_eval_grasps_scores_the_chosen_top1(tiny_set):
     store = Store(tiny_set)
     net = _untrained()
