@@ -253,7 +253,7 @@ class GraspEnsemble(GraspPredictor):
         """The networks ``specs`` (checkpoint paths or bundled names), each with ``views``
         test-time views or its default ones."""
         if any(not spec or spec == ENSEMBLE for spec in specs):
-            raise ValueError(f"{MEMBER_SEPARATOR.join(specs)}: an ensemble's members are "
+            raise CheckpointError(f"{MEMBER_SEPARATOR.join(specs)}: an ensemble's members are "
                              "checkpoints or the names grconvnet / ggcnn")
         return cls([GraspPredictor.load(spec, views=views) for spec in specs], **kwargs)
 

@@ -206,8 +206,11 @@ def test_an_ensemble_of_named_networks(tiny_set, tmp_path, capsys):
     missing = tmp_path / "missing.pt"
     assert main(["eval", "grasps", "--data", str(tiny_set), "--model", f"{missing}+ggcnn"]) == 1
     assert f"{missing}: no such checkpoint file" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="members are checkpoints"):
+    with pytest.raises(CheckpointError, match="members are checkpoints"):
         GraspPredictor.load("ggcnn+ensemble")
+    assert main(["eval", "grasps", "--data", str(tiny_set), "--model", "ggcnn+ensemble"]) == 1
+    err = capsys.readouterr().err
+    assert "members are checkpoints" in err and "Traceback" not in err
 
 
 def test_eval_grasps_scores_the_chosen_top1(tiny_set):
