@@ -164,3 +164,53 @@ def test_run_model_then_evaluate_in_chromium(app: StackLensApp, tmp_path: Path):
         for name in ("model.png", "evaluate.png", "diff.png", "reading.png", "heatmap.png",
                      "fix.png"):
             shutil.copyfile(tmp_path / name, Path(target) / name)
+
+
+def test_models_folder_offers_only_what_the_model_tab_runs_in_chromium(tmp_path: Path):
+    """``serve --models DIR`` with a relation-trees checkpoint and a grasp network in DIR: the
+    Relation head dropdown lists the trees, not the grasp network (which it once offered, and
+    which then failed to load), and running the listed one shows an order.
+    ``STACKLENS_MODEL_SCREENSHOTS=docs`` also writes ``models-folder.png`` there."""
+    sync_api = pytest.importorskip("playwright.sync_api")
+    from models.checkpoint import Checkpoint, save_checkpoint
+    from models.grasp_nets import GraspNetConfig, build_grasp_net
+    from models.loading import bundled
+
+    root, extra = tmp_path / "scenes", tmp_path / "models"
+    shutil.copytree(sample_scenes.path() / SCENES[0], root / SCENES[0])
+    extra.mkdir()
+    shutil.copy(bundled("trees"), extra / "my-trees.pt")
+    config = GraspNetConfig(arch="ggcnn")
+    save_checkpoint(extra / "grasp-net.pt", Checkpoint(
+        "grasps", config.to_dict(), build_grasp_net(config).state_dict(), {}))
+    app = StackLensApp(root, port=0, models=extra)
+    try:
+        with sync_api.sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1280, "height": 800})
+                page.goto(app.url)
+                page.get_by_text("Next ▶").wait_for(timeout=30_000)
+                try:
+                    _dismiss_webgl_notice(page)
+                except sync_api.TimeoutError:
+                    pass
+                click(page.get_by_role("tab", name="Model"))
+                click(page.get_by_role("combobox", name="Relation head"))
+                page.get_by_role("option", name="my-trees.pt", exact=True).wait_for(timeout=30_000)
+                options = page.get_by_role("option").all_inner_texts()
+                assert "grasp-net.pt" not in options and "geometric" in options
+                page.screenshot(path=str(tmp_path / "models-folder.png"))
+                click(page.get_by_role("option", name="my-trees.pt", exact=True))
+                click(page.get_by_role("button", name="Run model"))
+                page.get_by_text("Predicted order:").first.wait_for(timeout=60_000)
+                body = page.locator("body").inner_text()
+                assert "my-trees.pt" in body and "Cannot load the model" not in body
+                assert "Traceback" not in body
+            finally:
+                browser.close()
+    finally:
+        app.stop()
+    target = os.environ.get("STACKLENS_MODEL_SCREENSHOTS")
+    if target:
+        shutil.copyfile(tmp_path / "models-folder.png", Path(target) / "models-folder.png")
