@@ -85,13 +85,13 @@ def missed_objects(key: str, segments: np.ndarray, objectness: np.ndarray, label
     kept = [k for k in np.argsort(-objectness, kind="stable") if objectness[k] > SCORE_THRESHOLD]
     found = set(match_detections(boxes[kept], [0] * len(kept), gt, [0] * len(gt), FOUND_IOU))
     category_of = {o.instance: o.category for o in labels.objects}
+    sizes = np.bincount(segments.ravel(), minlength=n + 1)[1:]
     out = []
     for i, obj in enumerate(labels.objects):
         if i in found:
             continue
         mask = instances == obj.instance
         overlap = np.bincount(segments[mask].ravel(), minlength=n + 1)[1:]
-        sizes = np.bincount(segments.ravel(), minlength=n + 1)[1:]
         union = sizes + mask.sum() - overlap
         mask_ious = np.where(union > 0, overlap / np.maximum(union, 1), 0.0)
         k = int(np.argmax(mask_ious)) if n else -1

@@ -147,14 +147,13 @@ def fit_grasp_net(samples: list[GraspSample], config: GraspNetConfig, out: Path,
 def _initial_net(init: Path, config: GraspNetConfig, seed: int) -> torch.nn.Module:
     """The net to fine-tune: ``init``'s weights, widened when ``config`` asks for a wider
     GR-ConvNet than ``init`` is (models.grasp_widen)."""
-    from .grasp_predict import load_grasp_net
-
-    narrow, init_config, _ = load_grasp_net(init)
-    if config.arch == "grconvnet" and init_config.channels < config.channels:
-        return widen_grconvnet(narrow, config.channels, noise=WIDEN_NOISE, seed=seed).train()
-    net = build_grasp_net(config)
-    load_state_strict(net, load_checkpoint(init, "grasps"), init)
-    return net
+    ckpt = load_checkpoint(init, "grasps")
+    init_config = GraspNetConfig(**ckpt.config)
+    widen = (config.arch == init_config.arch == "grconvnet"
+             and init_config.channels < config.channels)
+    net = build_grasp_net(init_config if widen else config)
+    load_state_strict(net, ckpt, init)
+    return widen_grconvnet(net, config.channels, noise=WIDEN_NOISE, seed=seed) if widen else net
 
 
 def train_grasps(data: Path | list[Path], out: Path, arch: str = "grconvnet", epochs: int = 30,

@@ -7,6 +7,9 @@ copied input weights by the number of copies, so the wide net's output is the na
 little noise on the copies breaks their symmetry, otherwise they would learn identical weights.
 
 Channel j of a widened layer copies channel ``j mod old``: the old channels keep their places.
+(``models.shape_nets.widen_shape_net`` widens the 3D U-Nets another way, with fresh new
+channels that the old ones do not read; it is written for their concatenated skip inputs and
+3D layers, so it does not apply here.)
 """
 from __future__ import annotations
 
