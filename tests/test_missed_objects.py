@@ -45,7 +45,7 @@ def test_each_way_of_losing_an_object_is_named():
 def test_an_object_no_segment_touches():
     instances = np.zeros((10, 10), np.uint16)
     instances[2:5, 2:5] = 1
-    rows = missed_objects("s", np.zeros_like(instances), np.zeros(0), _labels(("ball", (2, 2, 5, 5))),
-                          instances)
+    labels = _labels(("ball", (2, 2, 5, 5)))
+    rows = missed_objects("s", np.zeros_like(instances), np.zeros(0), labels, instances)
     assert [r.kind for r in rows] == ["other"] and rows[0].mask_iou == 0.0
     assert loss_kind(0.3, 1.0, 0.3, 0.9) == "merged" and loss_kind(0.5, 0.5, 1.0, 0.9) == "partial"
