@@ -113,6 +113,31 @@ def replace_relations(labels: Labels, relations: Iterable[Relation | tuple[int, 
     return _with_relations(labels, new)
 
 
+def add_suggestions(labels: Labels, relations: Iterable[Relation | tuple[int, int]]
+                    ) -> tuple[Labels, int, int]:
+    """A model's ``relations`` as suggestions beside the labeller's own: every confirmed
+    relation stays, the previous suggestions go, and each new one is added (marked
+    suggested) unless it is already confirmed or contradicts the confirmed ones (the reverse of
+    one, or a cycle with them). Returns (labels, suggestions added, suggestions left out);
+    refused as a whole when one names an unknown object."""
+    kept = [r for r in labels.relations if not r.suggested]
+    added = left_out = 0
+    for r in relations:
+        child, parent = (r.child, r.parent) if isinstance(r, Relation) else r
+        child, parent = int(child), int(parent)
+        _require(labels, child, parent)
+        if Relation(child, parent) in kept:
+            continue  # already confirmed (Relation equality ignores the flag)
+        try:
+            _check_new_edge(labels, kept, child, parent)
+        except RelationError:
+            left_out += 1
+            continue
+        kept.append(Relation(child, parent, True))
+        added += 1
+    return _with_relations(labels, kept), added, left_out
+
+
 def accept_suggestions(labels: Labels) -> Labels:
     """Every suggested relation becomes a confirmed one."""
     return _with_relations(labels, (replace(r, suggested=False) for r in labels.relations))

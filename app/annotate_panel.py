@@ -23,7 +23,8 @@ from annotator.segmentation import Segment, add_instance, segment_rectangle, wri
 
 from .annotate_view import (Selection, box_highlight_colors, draw_grasps, drawn_relations,
                             grasp_segments, highlight_colors, objects_markdown, prompt_markdown,
-                            relabel_view, status_markdown, valid_selection)
+                            relabel_view, status_markdown, suggestion_markdown,
+                            valid_selection)
 from .editors import EditorRegistry
 from .image_views import draw_overlay, resize_to_width
 from .images_panel import ImagesPanel
@@ -88,7 +89,10 @@ class AnnotatePanel:
                                                     visible=False)
         with gui.add_folder("Objects"):
             self.object_dropdown = gui.add_dropdown("Object", options=(NONE,))
-            self.parent_dropdown = gui.add_dropdown("Rests on", options=(NONE,))
+            self.parent_dropdown = gui.add_dropdown(
+                "Rests on", options=(NONE,),
+                hint="Adds a relation: the selected object rests on the one picked here (the "
+                     "object list shows the relations it has).")
             self.object_actions = gui.add_button_group(
                 "Object", ("Clear relations", "Delete object"))
             self.grasp_actions = gui.add_button_group("Grasp", ("Grasp by hand", "Delete last"))
@@ -175,6 +179,7 @@ class AnnotatePanel:
                 self._unsubscribe = None
             self.key, self._base = key, view
             self.selection, self.mode, self.proposal = Selection(), "relate", None
+            self.last_error = None
             self._grasp_contacts = []
             self.physics_text = ""
             self.physics.content = ""
@@ -197,12 +202,31 @@ class AnnotatePanel:
             self.redraw(force=True)
 
     def clear(self) -> None:
+        """No scene is open (a scene that cannot be loaded is shown): nothing of the last
+        scene may stay on screen, in 3D or in the panel."""
         with self._lock:
             if self._unsubscribe is not None:
                 self._unsubscribe()
                 self._unsubscribe = None
             self.editor, self.key, self._base = None, None, None
+            self.selection, self.mode, self.proposal = Selection(), "relate", None
+            self.last_error = None
             self._remove_targets()
+            for node in ("grasps", "diff", "proposal"):
+                self._clear_node(node)
+            self.proposal_actions.visible = False
+            self.object_dropdown.options = [NONE]
+            self.object_dropdown.value = NONE
+            self.parent_dropdown.options = [NONE]
+            self.parent_dropdown.value = NONE
+            self.category.value = ""
+            self.objects.content = ""
+            self.status.content = "*No scene is open for editing.*"
+            self.prompt.content = ""
+            self.physics_text = ""
+            self.physics.content = ""
+            self._hide_external()
+            self.undo_button.disabled = self.redo_button.disabled = True
 
     def close(self) -> None:
         self.clear()
@@ -363,8 +387,9 @@ class AnnotatePanel:
     def flip_selected(self) -> None:
         rel = self._selected_relation()
         self._apply("flip relation", lambda l: edits.flip_relation(l, *rel))
-        with self._lock:
+        with self._lock:  # the flipped relation stays selected, and the panel says so
             self.selection = Selection(relation=(rel[1], rel[0]))
+        self.redraw(force=True)
 
     def delete_selected(self) -> None:
         rel = self._selected_relation()
@@ -411,16 +436,23 @@ class AnnotatePanel:
         self._hide_external()
 
     def _relate_from_list(self, parent: int | None) -> None:
+        """A pick in the "Rests on" list adds that relation; the list goes back to (none)
+        whether the edit went through or was refused, so it never shows a relation that is
+        not there."""
         obj = self.selection.object
         if parent is None or obj is None:
             return
-        self.relate(obj, [parent])
+        try:
+            self.relate(obj, [parent])
+        finally:
+            self.parent_dropdown.value = NONE  # calls back here with None: nothing happens
 
     # -- suggestions and the physics check -----------------------------------------------------
     def suggest(self, wait: bool = False) -> threading.Thread:
         """Relations among the labelled boxes from the source chosen in "Suggest from" (the
         geometric baseline or a bundled relation model), as one undoable edit (off the event
-        loop)."""
+        loop). The labeller's confirmed relations stay; suggestions that contradict them are
+        left out (``annotator.edits.add_suggestions``)."""
         from .annotate_assist import suggest_relations
 
         editor, key = self._editor(), self.key
@@ -429,10 +461,16 @@ class AnnotatePanel:
         def work() -> None:
             scene, _ = self.cache.store.load(key)
             relations = suggest_relations(scene, editor.labels, SUGGESTION_SOURCES[source])
-            editor.apply(f"suggest {len(relations)} relation(s) ({source})",
-                         lambda l: edits.replace_relations(l, relations, suggested=True))
-            self.physics.content = (f"{len(relations)} relation(s) suggested by {source} "
-                                    "(marked ?). Accept all (A) or fix them.")
+            counts = {}
+
+            def edit(labels):
+                labels, counts["added"], counts["left_out"] = edits.add_suggestions(labels,
+                                                                                    relations)
+                return labels
+
+            editor.apply(f"suggest {len(relations)} relation(s) ({source})", edit)
+            self.physics.content = suggestion_markdown(source, counts["added"],
+                                                       counts["left_out"])
         return self._background("Suggesting relations…", work, wait)
 
     def accept_suggestions(self) -> None:
@@ -631,6 +669,17 @@ class AnnotatePanel:
         except Exception as exc:
             log.exception("annotate action failed")
             self._say(f"unexpected error: {type(exc).__name__}: {exc}")
+        else:
+            self._forget_error()
+
+    def _forget_error(self) -> None:
+        """An action went through: the last refusal's warning no longer applies."""
+        with self._lock:
+            if self.last_error is None:
+                return
+            self.last_error = None
+            self.prompt.content = ("" if self.editor is None else
+                                   prompt_markdown(self.editor.labels, self.selection, self.mode))
 
     def _say(self, message: str) -> None:
         with self._lock:

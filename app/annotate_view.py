@@ -147,8 +147,18 @@ def status_markdown(labels: Labels, user: str) -> str:
     if labels.review_comment:
         text += f"  \n**Reviewer:** {labels.review_comment}"
     if labels.updated_by:
-        text += f"  \nlast edit by {labels.updated_by} at {labels.updated_at}"
+        when = f" at {labels.updated_at}" if labels.updated_at else ""
+        text += f"  \nlast edit by {labels.updated_by}{when}"
     return text + f"  \nyou are **{user}**"
+
+
+def suggestion_markdown(source: str, added: int, left_out: int) -> str:
+    """What Suggest did, under the buttons."""
+    text = f"{added} relation(s) suggested by {source} (marked ?)."
+    if left_out:
+        text += (f" {left_out} more left out: they contradict relations you confirmed, which "
+                 "stay as they are.")
+    return text + " Accept all (A) or fix them."
 
 
 def prompt_markdown(labels: Labels, selection: Selection, mode: str) -> str:

@@ -238,6 +238,8 @@ class ClientSession:
                     node.visible = visible and getattr(self.layers.state, layer)
 
     def _show_error(self, key: str, message: str) -> None:
+        """Scene ``key`` cannot be loaded: say why, and leave nothing of the scene shown before
+        it in any tab (its layers, labels, model result, arm preview)."""
         self.last_error = message
         self.annotate.clear()
         with self.client.atomic():
@@ -245,6 +247,8 @@ class ClientSession:
             self.shape.clear()
             self.scenes.show_error(key, message)
             self.images.show_blank("cannot load scene")
+        self.robot.set_scene(key)  # ▶ Play then says why this scene cannot be previewed
+        self.model.scene_shown(key)
         self.client.add_notification("Cannot show scene", message, color="red",
                                      auto_close_seconds=15.0)
 

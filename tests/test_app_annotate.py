@@ -67,8 +67,13 @@ def test_click_child_then_parent_updates_order_and_other_tab(app: StackLensApp):
         assert Relation(4, 3) in load_labels(folder).relations
         # select the arrow, flip it, delete it
         a.annotate.select_relation(4, 3)
-        a.annotate.flip_selected()
+        a.annotate._guard(a.annotate.flip_selected)  # as the UI calls it
         assert Relation(3, 4) in load_labels(folder).relations
+        # the flipped relation is the selected one, and the prompt says so; the cycle
+        # warning from before went with the action that succeeded
+        assert a.annotate.selection.relation == (3, 4)
+        assert "selected" in a.annotate.prompt.content and "⚠" not in a.annotate.prompt.content
+        assert a.annotate.last_error is None
         a.annotate.delete_selected()
         assert Relation(3, 4) not in load_labels(folder).relations
     finally:
@@ -212,6 +217,19 @@ def test_suggest_accept_and_check_with_physics(tmp_path: Path):
         assert p.editor.undo_description.startswith("suggest")
         p.accept_suggestions()
         assert not any(r.suggested for r in load_labels(root / src.name).relations)
+        # suggesting again keeps what the labeller confirmed, even where the model disagrees
+        confirmed = p.editor.labels.relations
+        first = confirmed[0]
+        p.select_relation(first.child, first.parent)
+        p.flip_selected()  # now the labeller says the reverse
+        mine = set(p.editor.labels.relations)
+        p.suggest(wait=True)
+        after = p.editor.labels.relations
+        assert mine <= set(after) and Relation(first.child, first.parent) not in after
+        assert "left out" in p.physics.content and "contradict" in p.physics.content
+        p.editor.undo()
+        p.editor.undo()  # back to the accepted suggestion
+        assert set(p.editor.labels.relations) == set(confirmed)
         # make one label wrong, the physics check finds it
         child, parent = truth.relations[0].child, truth.relations[0].parent
         p.select_relation(child, parent)

@@ -112,6 +112,34 @@ def test_bad_scene_notifies_and_the_server_keeps_serving(app, tab, how):
     assert _alive(app)
 
 
+def test_a_bad_scene_leaves_nothing_of_the_scene_before_it(tab):
+    """Annotate tab, hand-drawn grasps in 3D and the arm preview all drop the previous
+    scene; ▶ Play says why the bad one cannot be previewed."""
+    from annotator import Grasp
+
+    probe, session = tab
+    assert session.show("a-three")
+    p = session.annotate
+    obj = p.editor.labels.objects[0]
+    x1, y1, x2, y2 = obj.bbox
+    p.add_grasp(obj.id, Grasp((x1 + x2) / 2, (y1 + y2) / 2, 20.0, 8.0, 0.0))
+    p._guard(lambda: p.set_status("returned", ""))  # a refusal: its warning shows
+    assert p.last_error and not p.undo_button.disabled
+    start = len(probe.messages())
+    assert not session.show("bad-corrupt-json")
+    probe.wait_for(lambda m: m.type == "RemoveSceneNodeMessage"
+                   and m.fields.get("name") == "/annotate/grasps", start=start)
+    assert p.editor is None and p.objects.content == "" and p.last_error is None
+    assert "No scene is open" in p.status.content and p.undo_button.disabled
+    assert list(p.object_dropdown.options) == ["(none)"]
+    assert session.robot.key == "bad-corrupt-json"
+    assert not session.robot.reset()
+    assert "Cannot preview this scene" in session.robot.message
+    assert "labels.json" in session.robot.message
+    assert session.show("a-three")
+    session.annotate.undo()  # the grasp on a-three goes again
+
+
 def test_cycle_message_names_the_cycle(tab):
     _, session = tab
     session.show("bad-cycle")

@@ -83,6 +83,19 @@ def test_suggestions_marked_saved_and_accepted():
         edits.replace_relations(_labels(), [(2, 1), (1, 2)])
 
 
+def test_a_suggestion_keeps_the_confirmed_relations_and_leaves_out_what_contradicts_them():
+    labels = _labels(relations=[(3, 1)])  # confirmed by the labeller: 3 rests on 1
+    labels = edits.replace_relations(labels, [(3, 1), (2, 3)], suggested=False)
+    labels = edits.add_relations(edits.remove_relation(labels, 2, 3), 2, 3, suggested=True)
+    # a model says 1 rests on 3 (the reverse of a confirmed one), 2 rests on 1, and 3 on 1 again
+    new, added, left_out = edits.add_suggestions(labels, [(1, 3), (2, 1), (3, 1)])
+    assert (added, left_out) == (1, 1)
+    assert new.relations == (Relation(3, 1), Relation(2, 1))  # the old suggestion 2 → 3 went
+    assert [r.suggested for r in new.relations] == [False, True]
+    with pytest.raises(ValueError, match="#9 is not in this scene"):
+        edits.add_suggestions(labels, [(9, 1)])
+
+
 def test_older_files_load_without_suggested_or_comment():
     data = {"schema": "stacklens.labels/1", "objects": [
         {"id": 1, "category": "box", "bbox": [0, 0, 5, 5]},
