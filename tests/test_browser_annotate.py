@@ -96,3 +96,39 @@ def test_relation_by_two_clicks_changes_the_order(app: StackLensApp, tmp_path: P
     if target:
         Path(target).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(shot, target)
+
+
+def test_suggest_keeps_the_relations_the_labeller_confirmed(app: StackLensApp, tmp_path: Path):
+    """The labeller says box #1 rests on box #2 (the reverse of the tower); Suggest in
+    Chromium adds the baseline's other relations, leaves its contradicting one out and says so,
+    and labels.json keeps the labeller's relation."""
+    from annotator import edits, save_labels
+
+    sync_api = pytest.importorskip("playwright.sync_api")
+    folder = app.store.scene_dir("tower-and-block")
+    mine = edits.replace_relations(load_labels(folder), [(1, 2)], suggested=False)
+    save_labels(folder, mine)
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(app.url)
+            page.get_by_text("Manipulation order:").wait_for(timeout=30_000)
+            try:
+                _dismiss_webgl_notice(page)
+            except Exception:  # a busy machine: the notice may linger; it covers no target
+                pass
+            page.get_by_role("tab", name="Annotate").click()
+            page.get_by_text("Click an object, then the object it rests on.").wait_for(
+                timeout=10_000)
+            page.get_by_role("button", name="Suggest", exact=True).click()
+            page.get_by_text("left out").wait_for(timeout=60_000)
+            page.screenshot(path=str(tmp_path / "suggest.png"))
+            labels = load_labels(folder)
+            assert Relation(1, 2) in labels.relations  # the labeller's relation stays …
+            assert not next(r for r in labels.relations if r == Relation(1, 2)).suggested
+            assert Relation(2, 1) not in labels.relations  # … and its reverse is left out
+            assert any(r.suggested for r in labels.relations)  # the others are suggested
+            assert "Traceback" not in page.locator("body").inner_text()
+        finally:
+            browser.close()
