@@ -16,7 +16,12 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     if args.models is not None and not args.models.is_dir():
         print(f"stacklens serve: --models {args.models}: not a folder", file=sys.stderr)
         return 2
-    serve(args.scenes, host=args.host, port=args.port, user=args.user, models=args.models)
+    if args.folder is not None and args.scenes is not None and args.folder != args.scenes:
+        print(f"stacklens serve: two scene folders ({args.folder} and --scenes "
+              f"{args.scenes}): give one", file=sys.stderr)
+        return 2
+    serve(args.scenes or args.folder, host=args.host, port=args.port, user=args.user,
+          models=args.models)
     return 0
 
 
@@ -79,7 +84,8 @@ def _command_line() -> str:
 def _cmd_train(args: argparse.Namespace) -> int:
     import torch
 
-    if args.what not in ("relations", "shape", "areas", "classifier", "merge", "grasps"):
+    if args.what not in ("relations", "shape", "areas", "classifier", "merge", "grasps",
+                         "join-gate"):
         if len(args.data) > 1:
             print(f"stacklens train {args.what}: --data takes one folder", file=sys.stderr)
             return 2
@@ -96,6 +102,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     if args.what == "grasps":
         return _train_grasps(args)
+    if args.what == "join-gate":
+        return _train_join_gate(args)
     if args.what == "classifier":
         from models.train_classifier import train_classifier
 
@@ -143,6 +151,36 @@ def _cmd_train(args: argparse.Namespace) -> int:
             continue
         print(f"saved {report.out} after {report.epochs} epoch(s) in {report.seconds / 60:.1f} "
               f"min, final loss {report.final_loss:.4f}")
+    return 0
+
+
+def _train_join_gate(args: argparse.Namespace) -> int:
+    """``train join-gate``: step 5's gate on the candidate joins of the training scenes, cut
+    with the bundled (or ``--objects``) crop classifier's segment settings and ``--merge``."""
+    from annotator import FormatError
+    from models.checkpoint import CheckpointError
+    from models.train_join_gate import train_join_gate
+    from models.train_trees import load_segments
+    from models.loading import bundled
+
+    objects = bundled("classifier") if args.objects in (None, "bundled") else Path(args.objects)
+    try:
+        classifier, merge_net = load_segments(objects, args.merge or "bundled")
+    except CheckpointError as exc:
+        print(f"stacklens train join-gate: {exc}", file=sys.stderr)
+        return 2
+    if merge_net is None:
+        print("stacklens train join-gate: the gate judges the learned merge's segments; "
+              "--merge none (the rule merge) is not supported", file=sys.stderr)
+        return 2
+    try:
+        summary = train_join_gate(list(args.data), args.out, classifier.config.segments,
+                                  merge_net, seed=args.seed, command=_command_line())
+    except (ValueError, FormatError) as exc:  # e.g. scenes without a false join to learn from
+        print(f"stacklens train join-gate: {exc}", file=sys.stderr)
+        return 2
+    print(f"saved {args.out}: {summary['candidates']} candidate joins in {summary['scenes']} "
+          f"scenes, {summary['false_joins']} of them false, {summary['seconds'] / 60:.1f} min")
     return 0
 
 
@@ -290,7 +328,8 @@ def _pipeline(args: argparse.Namespace):
     return Pipeline(detector=detector, relations=relations,
                     grasps=None if grasps in (None, "none") else grasps, shape=shape, areas=areas,
                     merge=merge, split_creases=not getattr(args, "no_split", False),
-                    final_merge=not getattr(args, "no_final_merge", False))
+                    final_merge=not getattr(args, "no_final_merge", False),
+                    join_gate=getattr(args, "join_gate", None) or "bundled")
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -443,6 +482,10 @@ def _model_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-final-merge", action="store_true",
                    help="depth segments: skip the learned merge's second look at the final "
                         "segments (step 6, on by default with the learned merge)")
+    p.add_argument("--join-gate", default=None, metavar="CKPT|none",
+                   help="depth segments: the gate of step 5, the join across an occluder "
+                        "(default: the bundled one); 'none' joins every candidate behind a "
+                        "common occluder, as before the gate")
 
 
 # -- import / export / agreement (dataset formats; annotator.formats, models.agreement) ----------
@@ -548,6 +591,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("serve", help="start the browser app")
+    p.add_argument("folder", type=Path, nargs="?", default=None, metavar="DIR",
+                   help="folder of scenes, as --scenes")
     p.add_argument("--scenes", type=Path, default=None,
                    help="folder of scenes (default: the bundled sample scenes)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
@@ -598,10 +643,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_generate)
 
     p = sub.add_parser("train", help="train the crop classifier of the depth segments, their "
-                                     "learned merge step, the segmenter, the box detector, a relation head, a grasp "
+                                     "learned merge step, their join gate, the segmenter, the box detector, a relation head, a grasp "
                                      "network or a 3D shape network on generated scenes")
     p.add_argument("what", choices=("classifier", "merge", "segmenter", "detector", "relations",
-                                    "grasps", "shape", "areas"))
+                                    "grasps", "shape", "areas", "join-gate"))
     p.add_argument("--data", type=Path, required=True, nargs="+",
                    help="folder of training scenes (classifier, merge, relations, shape, areas: one or "
                         "more, e.g. 2–5 and 6–12 object scenes)")
@@ -642,7 +687,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="relation heads: the crop classifier whose depth segments (with their "
                         "masks), matched to the labels, are the online examples (default: the "
                         "bundled one); 'detector' uses the box detector's detections instead; "
-                        "'none' (trees only): the labelled objects alone")
+                        "'none' (trees only): the labelled objects alone; join-gate: the crop "
+                        "classifier whose segment settings cut the scenes")
     p.add_argument("--near-dm", type=float, default=None, metavar="DM",
                    help="relation heads: score only pairs whose objects come closer than DM "
                         "decimetres (1.0 = the descriptor's 10 cm clip); the others are no "
@@ -658,7 +704,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="classifier: random zoom and shift of the crops, as a share of the crop")
     p.add_argument("--merge", default=None, metavar="CKPT|none",
                    help="classifier: the learned merge step whose segments are the examples "
-                        "(default: the rule merge)")
+                        "(default: the rule merge); join-gate: the merge whose segments step 5 "
+                        "joins (default: the bundled one)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--limit-minutes", type=float, default=None,

@@ -126,7 +126,8 @@ def main() -> None:
     for key in keys:
         scene, labels = store.load(key)
         rgb, depth = scene.rgb(), scene.depth_m()
-        segments = segment_objects(rgb, depth, scene.camera, cfg.segments, pipe.merge_net)
+        segments = segment_objects(rgb, depth, scene.camera, cfg.segments, pipe.merge_net,
+                                   pipe.join_gate)
         probs = classify(pipe.classifier, scene_examples(segments, rgb, depth, scene.camera, cfg))
         objectness = 1.0 - probs[:, 0] if len(probs) else np.zeros(0)
         rows += missed_objects(key, segments, objectness, labels, scene.instances())

@@ -7,14 +7,16 @@ per image of ``models.depth_segments.segment_objects``; then why the others are 
 (no segment holds 70 %), and by category.
 
     .venv/bin/python benchmarks/bench_segments.py [--scenes DIR] [--limit N] [--merge CKPT|none]
-        [--max-hidden-gap PX] [--no-split] [--no-final-merge]
+        [--max-hidden-gap PX] [--no-split] [--no-final-merge] [--join-gate CKPT|none]
 
 ``--merge``: the learned merge step (default: the bundled ``models/checkpoints/merge.pt``);
 ``none`` measures the rule merge. ``--max-hidden-gap``: step 5's limit for pieces joined across
 a gap that is all occluder (``SegmentConfig.max_hidden_gap_px``; 0 turns that part off).
 ``--no-split``: without step 4's split along concave creases (``SegmentConfig.split_creases``).
 ``--no-final-merge``: without step 6, the merge network's second look at the final segments
-(``SegmentConfig.final_merge``).
+(``SegmentConfig.final_merge``). ``--join-gate``: step 5's gate (default: the bundled
+``models/checkpoints/join_gate.pt``, with the learned merge); ``none`` joins every candidate
+behind a common occluder, as before the gate.
 """
 from __future__ import annotations
 
@@ -33,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 from annotator import Store  # noqa: E402
 from benchmarks.machine import describe  # noqa: E402
 from models.depth_segments import SegmentConfig, segment_objects  # noqa: E402
-from models.loading import load_named_merge_net  # noqa: E402
+from models.loading import load_named_join_gate, load_named_merge_net  # noqa: E402
 import sample_scenes  # noqa: E402
 
 
@@ -67,13 +69,16 @@ def main() -> None:
     ap.add_argument("--max-hidden-gap", type=int, default=SegmentConfig.max_hidden_gap_px)
     ap.add_argument("--no-split", action="store_true")
     ap.add_argument("--no-final-merge", action="store_true")
+    ap.add_argument("--join-gate", default="bundled")
     args = ap.parse_args()
     config = SegmentConfig(max_hidden_gap_px=args.max_hidden_gap,
                            split_creases=not args.no_split, final_merge=not args.no_final_merge)
     print(describe())
     merge_net = load_named_merge_net(args.merge)
+    join_gate = load_named_join_gate(args.join_gate) if merge_net is not None else None
     print("merge:", "rule" if merge_net is None else args.merge,
-          f"· max hidden gap {config.max_hidden_gap_px} px"
+          f"· join gate {'none' if join_gate is None else args.join_gate}"
+          f" · max hidden gap {config.max_hidden_gap_px} px"
           f" · crease split {'on' if config.split_creases and merge_net else 'off'}"
           f" · final merge {'on' if config.final_merge and merge_net else 'off'}")
     store = Store(args.scenes)
@@ -86,7 +91,7 @@ def main() -> None:
         instances = scene.instances()
         rgb, depth = scene.rgb(), scene.depth_m()
         t = time.perf_counter()
-        segments = segment_objects(rgb, depth, scene.camera, config, merge_net)
+        segments = segment_objects(rgb, depth, scene.camera, config, merge_net, join_gate)
         times.append((time.perf_counter() - t) * 1e3)
         n_segments += int(segments.max())
         objects = [o for o in labels.objects

@@ -26,7 +26,10 @@ one object ends and the next begins is found in six steps:
    0.965 → 0.981, spurious detections 43 → 24; ``docs/notes/session-9.md``). Pieces farther
    apart, up to ``max_hidden_gap_px``, are joined when the straight line between them is all
    nearer than the object (a wide occluder; val_more found 0.958 → 0.962, 6–12 objects 0.933
-   → 0.943; ``docs/notes/session-15.md``);
+   → 0.943; ``docs/notes/session-15.md``). With a **join gate** (``models.join_gate``, bundled
+   since the twenty-ninth session) the nearer surface between them may be two objects side
+   by side, and each candidate is joined only if the gate does not call it two objects of one
+   colour (``docs/notes/session-29.md``);
 6. **merge the final segments again** (with the learned merge only): step 3 judged small
    pieces, and two segments grown from pieces it kept apart can still be one object (a mug's
    halves, a teddy's, a bowl's). The merge network looks once more at every pair of
@@ -96,26 +99,39 @@ class Pieces:
 
 
 def segment_objects(rgb: np.ndarray, depth_m: np.ndarray, camera: Camera,
-                    config: SegmentConfig | None = None, merge_net=None) -> np.ndarray:
+                    config: SegmentConfig | None = None, merge_net=None,
+                    join_gate=None) -> np.ndarray:
     """(H, W) int32 segment image: 0 = table / no reading, 1..n = segments, largest first.
-    ``merge_net`` (``models.segment_merge.MergeNet``) decides the merges instead of the rule."""
+    ``merge_net`` (``models.segment_merge.MergeNet``) decides the merges instead of the rule;
+    ``join_gate`` (``models.join_gate.JoinGate``) judges step 5's joins."""
     cfg = config or SegmentConfig()
     out = np.zeros(np.shape(depth_m), np.int32)
-    p = cut_pieces(rgb, depth_m, camera, cfg)
-    if p is None:
+    cut = segments_before_join(rgb, depth_m, camera, cfg, merge_net)
+    if cut is None:
         return out
-    if merge_net is None:
-        labels = _merge_same_surface(p.labels, p.depth, p.rgb, cfg)
-    else:
-        labels = _merge_learned(p, camera, merge_net, cfg)
-        if cfg.split_creases:
-            labels = split_along_creases(labels, p, camera, merge_net, cfg)
+    p, labels = cut
     if cfg.join_occluded:
-        labels = join_across_occluders(labels, p.depth, p.rgb, cfg)
+        labels = join_across_occluders(labels, p, camera, cfg, join_gate)
     if merge_net is not None and cfg.final_merge:
         labels = merge_final_segments(labels, p, camera, merge_net, cfg)
     out[p.window] = _relabel_by_size(labels, cfg.min_area_px)
     return out
+
+
+def segments_before_join(rgb: np.ndarray, depth_m: np.ndarray, camera: Camera,
+                         cfg: SegmentConfig, merge_net=None
+                         ) -> tuple[Pieces, np.ndarray] | None:
+    """Steps 1–4: the pieces and the segments step 5 starts from (on the pieces' window);
+    None when nothing stands above the table."""
+    p = cut_pieces(rgb, depth_m, camera, cfg)
+    if p is None:
+        return None
+    if merge_net is None:
+        return p, _merge_same_surface(p.labels, p.depth, p.rgb, cfg)
+    labels = _merge_learned(p, camera, merge_net, cfg)
+    if cfg.split_creases:
+        labels = split_along_creases(labels, p, camera, merge_net, cfg)
+    return p, labels
 
 
 def cut_pieces(rgb: np.ndarray, depth_m: np.ndarray, camera: Camera,
@@ -316,36 +332,69 @@ def _behind_counts(labels: np.ndarray, depth: np.ndarray, depth_step: float) -> 
     return counts
 
 
-def join_across_occluders(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray,
-                          cfg: SegmentConfig) -> np.ndarray:
-    """Step 5: an object partly hidden by a nearer one is often seen as two pieces, one on each
-    side of it. Join two segments that do not touch, have the same mean chromaticity, lie
-    behind the same occluder along a border of at least ``min_border_px`` each, and come within
-    ``max_gap_px`` of each other, or within ``max_hidden_gap_px`` with only nearer surface
-    between them."""
+@dataclass(frozen=True)
+class JoinCandidate:
+    """Two segments that step 5 may join: ``a < b``, their closest pixels ``pa`` and ``pb``
+    ((row, col) on the pieces' window) ``gap`` pixels apart, ``near`` when they lie behind a
+    common occluder within ``max_gap_px``, and the L1 distance of their mean chromaticities."""
+
+    a: int
+    b: int
+    gap: float
+    near: bool
+    chroma: float
+    pa: tuple[int, int]
+    pb: tuple[int, int]
+
+
+def occluder_join_candidates(labels: np.ndarray, depth: np.ndarray, rgb: np.ndarray,
+                             cfg: SegmentConfig, common_front: bool = True
+                             ) -> list[JoinCandidate]:
+    """Step 5's candidates: segments that do not touch, have the same mean chromaticity, each
+    lie behind a nearer segment along a border of at least ``min_border_px``, and come within
+    ``max_gap_px`` of each other behind a common occluder, or within ``max_hidden_gap_px`` with
+    only nearer surface between them. ``common_front``: the hidden-gap candidates must also lie
+    behind one common segment (the rule without a gate); without it the nearer surface
+    between them may be two objects side by side (crowded scenes), which the gate judges."""
     behind = _behind_counts(labels, depth, cfg.depth_step)
-    by_front: dict[int, list[int]] = {}
+    fronts: dict[int, set[int]] = {}
     for (b, f), n in behind.items():
         if n >= cfg.min_border_px:
-            by_front.setdefault(f, []).append(b)
-    if not any(len(v) > 1 for v in by_front.values()):
-        return labels
+            fronts.setdefault(b, set()).add(f)
+    occluded = sorted(fronts)
+    if len(occluded) < 2:
+        return []
     touching = {(int(a), int(b)) for a, b, _ in _border_pairs(labels, depth, cfg.depth_step)}
     mean = _mean_chromaticity(labels, rgb)
     limit = max(cfg.max_gap_px, cfg.max_hidden_gap_px)
-    joined = []
-    for parts in by_front.values():
-        for i, a in enumerate(parts):
-            for b in parts[i + 1:]:
-                key = (min(a, b), max(a, b))
-                if key in touching or np.abs(mean[a] - mean[b]).sum() >= cfg.chroma_step:
-                    continue
-                gap, pa, pb = _closest_pixels(labels, a, b, limit)
-                if gap <= cfg.max_gap_px or (
-                        gap <= cfg.max_hidden_gap_px
-                        and _hidden_between(depth, pa, pb)):
-                    joined.append(key)
-    return join_pairs(labels, joined, [True] * len(joined)) if joined else labels
+    out = []
+    for i, a in enumerate(occluded):
+        for b in occluded[i + 1:]:
+            shared = bool(fronts[a] & fronts[b])
+            chroma = float(np.abs(mean[a] - mean[b]).sum())
+            if (a, b) in touching or chroma >= cfg.chroma_step or (common_front and not shared):
+                continue
+            gap, pa, pb = _closest_pixels(labels, a, b, limit)
+            near = shared and gap <= cfg.max_gap_px
+            if near or (gap <= cfg.max_hidden_gap_px and _hidden_between(depth, pa, pb)):
+                out.append(JoinCandidate(a, b, gap, near, chroma, pa, pb))
+    return out
+
+
+def join_across_occluders(labels: np.ndarray, p: Pieces, camera: Camera, cfg: SegmentConfig,
+                          gate=None) -> np.ndarray:
+    """Step 5: an object partly hidden by a nearer one is often seen as two pieces, one on each
+    side of it. Join the ``occluder_join_candidates``; with a ``gate``
+    (``models.join_gate.JoinGate``), candidates across any nearer surface, and only those the
+    gate calls one object: same-coloured objects on both sides of an occluder (a test
+    split's boxes share one palette) are two."""
+    candidates = occluder_join_candidates(labels, p.depth, p.rgb, cfg,
+                                          common_front=gate is None)
+    if not candidates:
+        return labels
+    join = [True] * len(candidates) if gate is None else gate.joins(labels, p, camera,
+                                                                      candidates)
+    return join_pairs(labels, [(c.a, c.b) for c in candidates], join)
 
 
 def _closest_pixels(labels: np.ndarray, a: int, b: int, limit: int

@@ -26,7 +26,8 @@ from annotator import FormatError, RelationError, RelationGraph, Store
 from annotator.native_format import LABELS_FILE
 
 from .diff import CAUSES, class_agnostic_match, diff_prediction, match_to_labels
-from .loading import BUNDLED_RELATIONS, DEFAULT_RELATIONS, bundled, bundled_object_model, merge_net_path
+from .loading import (BUNDLED_RELATIONS, DEFAULT_RELATIONS, bundled, bundled_object_model,
+                      join_gate_path, merge_net_path)
 from .metrics import (ImageRelationResult, RelationMetrics, detection_map, gt_pair_class_counts,
                       score_image_relations)
 from .pipeline import Pipeline
@@ -151,13 +152,15 @@ def _checkpoint_path(name: Path | str | None) -> Path | None:
 
 
 def models_key(detector: Path | str | None = "bundled", relations: Path | str = DEFAULT_RELATIONS,
-               merge: Path | str | None = "bundled") -> str:
-    """A cache key for the models ``Pipeline(detector, relations, merge=…)`` loads: their
-    paths with the checkpoint files' size and modification time, so a retrained checkpoint is
-    a new key."""
+               merge: Path | str | None = "bundled", join_gate: Path | str | None = "bundled"
+               ) -> str:
+    """A cache key for the models ``Pipeline(detector, relations, merge=…, join_gate=…)``
+    loads: their paths with the checkpoint files' size and modification time, so a retrained
+    checkpoint is a new key."""
     parts = []
     for name, path in ((detector, _checkpoint_path(detector)),
-                       (relations, _checkpoint_path(relations)), (merge, merge_net_path(merge))):
+                       (relations, _checkpoint_path(relations)), (merge, merge_net_path(merge)),
+                       (join_gate, join_gate_path(join_gate))):
         if path is None or not path.exists():
             parts.append(str(name))
         else:

@@ -17,7 +17,8 @@ from .segmenter import Segmenter, SegmenterConfig, build_segmenter
 CHECKPOINT_DIR = Path(__file__).parent / "checkpoints"
 BUNDLED = {"detector": "detector.pt", "segmenter": "segmenter.pt", "classifier": "classifier.pt", "vmrn": "vmrn.pt",
            "gvmrn": "gvmrn.pt", "gsaged": "gsaged.pt", "completion": "completion.pt",
-           "areas": "areas.pt", "merge": "merge.pt", "trees": "trees.pt"}
+           "areas": "areas.pt", "merge": "merge.pt", "trees": "trees.pt",
+           "join-gate": "join_gate.pt"}
 # relation heads that come bundled, by the name the command line and Pipeline take
 BUNDLED_RELATIONS = ("vmrn", "gvmrn", "gsaged", "trees")
 TREES_KIND = "relation-trees"  # checkpoint kind of models.train_trees
@@ -46,6 +47,25 @@ def load_named_merge_net(merge: Path | str | None):
     from .segment_merge import load_merge_net
 
     return load_merge_net(path)
+
+
+def join_gate_path(gate: Path | str | None) -> Path | None:
+    """The checkpoint a join-gate name means: "bundled", a path, or None / "none" (step 5
+    joins every candidate behind a common occluder, as before there was a gate)."""
+    if gate in (None, "none"):
+        return None
+    return bundled("join-gate") if gate == "bundled" else Path(gate)
+
+
+def load_named_join_gate(gate: Path | str | None):
+    """Step 5's gate (``models.join_gate.JoinGate``) named as for ``join_gate_path``; None
+    without one, also when none is bundled."""
+    path = join_gate_path(gate)
+    if path is None or (gate == "bundled" and not path.exists()):
+        return None
+    from .join_gate import load_join_gate
+
+    return load_join_gate(path)
 
 
 def bundled_object_model() -> Path:

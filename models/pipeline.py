@@ -25,8 +25,8 @@ from .geometric import (GeometricConfig, geometric_pair_probabilities, object_po
 from .hand_fit import HandGeometry
 from .instances import instance_image, instances_from_maps, mask_box
 from .loading import (BUNDLED_RELATIONS, DEFAULT_RELATIONS, bundled, bundled_object_model,
-                      load_detector, load_named_merge_net, load_object_model,
-                      load_relation_stage, training_detector)
+                      load_detector, load_named_join_gate, load_named_merge_net,
+                      load_object_model, load_relation_stage, training_detector)
 from .relation_tree import combine_converse, no_relation_probabilities, probabilities_to_graph
 from .relations import pair_probabilities
 from .relations.trees import TreeRelations
@@ -102,9 +102,13 @@ class Pipeline:
                  relations: Path | str = DEFAULT_RELATIONS, threads: int | None = None,
                  grasps: Path | str | None = None, shape: Path | str | None = None,
                  areas: Path | str | None = None, merge: Path | str | None = "bundled",
-                 split_creases: bool = True, final_merge: bool = True) -> None:
+                 split_creases: bool = True, final_merge: bool = True,
+                 join_gate: Path | str | None = "bundled") -> None:
         """``merge``: the learned merge step of the depth segments ("bundled" when there is
         one, a checkpoint, or None for the rule merge); used with a crop classifier.
+        ``join_gate``: the gate of their step 5, the join across an occluder ("bundled" when
+        there is one, a checkpoint, or None: every candidate behind a common occluder is
+        joined); used with the learned merge.
         ``split_creases``: False turns off the segments' split along concave creases (step 4
         of ``models.depth_segments``), to measure what it does; ``final_merge``: False turns
         off step 6, the merge network's second look at the final segments.
@@ -128,6 +132,7 @@ class Pipeline:
         self.segmenter = self.detector if isinstance(self.detector, Segmenter) else None
         self.classifier = self.detector if isinstance(self.detector, CROP_CLASSIFIERS) else None
         self.merge_net = load_named_merge_net(merge) if self.classifier is not None else None
+        self.join_gate = load_named_join_gate(join_gate) if self.merge_net is not None else None
         if self.classifier is not None:  # the options can only turn a step off
             seg = self.classifier.config.segments
             self.classifier.config.segments = replace(
@@ -182,7 +187,7 @@ class Pipeline:
         t = time.perf_counter()
         if self.classifier is not None:
             objects = classify_segments(self.classifier, rgb, depth, scene, score_threshold,
-                                        self.merge_net)
+                                        self.merge_net, self.join_gate)
         elif self.segmenter is not None:
             objects = self._segment(rgb, depth, scene, score_threshold)
         elif self.detector is not None:
@@ -324,14 +329,15 @@ class Pipeline:
 
 def classify_segments(classifier: CropClassifier | ClassifierEnsemble, rgb: np.ndarray,
                       depth: np.ndarray, scene: Scene, score_threshold: float = SCORE_THRESHOLD,
-                      merge_net=None) -> Objects:
+                      merge_net=None, join_gate=None) -> Objects:
     """Depth segments, each classified from its crop. A segment's score is the probability
     that it is an object (1 − p("none")); it is kept when that is above ``score_threshold``,
     with its most likely category. For mAP each segment also counts as a detection of its
     two most likely categories at their probabilities. ``merge_net``: the learned merge step
-    (``models.segment_merge``; None: the rule)."""
+    (``models.segment_merge``; None: the rule); ``join_gate``: step 5's gate
+    (``models.join_gate``; None: none)."""
     cfg = classifier.config
-    segments = segment_objects(rgb, depth, scene.camera, cfg.segments, merge_net)
+    segments = segment_objects(rgb, depth, scene.camera, cfg.segments, merge_net, join_gate)
     probs = classify(classifier, scene_examples(segments, rgb, depth, scene.camera, cfg))
     n = len(probs)
     boxes_all = np.array([bbox_from_mask(segments == v) for v in range(1, n + 1)],

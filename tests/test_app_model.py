@@ -307,6 +307,8 @@ def test_serve_rejects_a_models_path_that_is_not_a_folder(tmp_path, capsys):
     from app.cli import main
 
     assert main(["serve", "--models", str(tmp_path / "nope")]) == 2
+    # the scene folder may also be given as the command's argument, but not twice over
+    assert main(["serve", str(tmp_path / "a"), "--scenes", str(tmp_path / "b")]) == 2
     assert "not a folder" in capsys.readouterr().err
 
 

@@ -103,9 +103,9 @@ def test_no_final_merge_reaches_the_segments(monkeypatch, tmp_path: Path):
     seen = []
     real = models.pipeline.segment_objects
 
-    def spy(rgb, depth, camera, config=None, merge_net=None):
+    def spy(rgb, depth, camera, config=None, merge_net=None, join_gate=None):
         seen.append(config.final_merge)
-        return real(rgb, depth, camera, config, merge_net)
+        return real(rgb, depth, camera, config, merge_net, join_gate)
 
     monkeypatch.setattr(models.pipeline, "segment_objects", spy)
     scene = sample_scenes.path() / "val-s1-00003"
@@ -134,3 +134,20 @@ def test_train_classifier_passes_init_and_lr(monkeypatch, tmp_path: Path):
     assert main(base) == 0
     assert seen[0]["init"] == init and seen[0]["lr"] == 5e-4
     assert seen[1]["init"] is None and "lr" not in seen[1]
+
+
+def test_train_join_gate_needs_false_joins_and_eval_can_turn_the_gate_off(tmp_path: Path,
+                                                                          capsys):
+    # the sample scenes' candidate joins are all one object: nothing to learn a veto from
+    assert main(["train", "join-gate", "--data", str(sample_scenes.path()),
+                 "--out", str(tmp_path / "gate.pt")]) == 2
+    err = capsys.readouterr().err
+    assert "train join-gate: join gate: the training scenes need both true and false" in err
+    assert "Traceback" not in err and not (tmp_path / "gate.pt").exists()
+    assert main(["train", "join-gate", "--data", str(sample_scenes.path()), "--merge", "none",
+                 "--out", str(tmp_path / "gate.pt")]) == 2
+    assert "--merge none" in capsys.readouterr().err
+    out = tmp_path / "eval.json"
+    assert main(["eval", "relations", "--data", str(sample_scenes.path()), "--join-gate",
+                 "none", "--geometric", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["n_images"] > 0

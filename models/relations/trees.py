@@ -3,9 +3,9 @@
 Support is geometry: does the subject touch the other object with its underside, is it higher
 where their footprints overlap. The descriptors of ``models.depth_geometry`` say exactly that,
 and trees fitted on them (scikit-learn's histogram gradient boosting, at training time only)
-need no image features at all. The fitted trees are kept as plain arrays (``TreeEnsemble``) so
-that a checkpoint loads with ``torch.load(weights_only=True)`` and predicts in numpy, all trees
-at once, without scikit-learn or pickle.
+need no image features at all. The fitted trees are kept as plain arrays (``TreeEnsemble``, a
+``models.flat_forest.FlatForest``) so that a checkpoint loads with
+``torch.load(weights_only=True)`` and predicts in numpy, without scikit-learn or pickle.
 
 A pair's row: the descriptor of (s, o), that of (o, s), and the boxes' layout (log width and
 height ratios, centre offsets and bottom / top edge offsets over the image size, IoU, the
@@ -18,13 +18,13 @@ category for ground-truth boxes, the classifier's for detected objects.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
 from annotator import CHILD, FATHER, NOREL
 
 from ..depth_geometry import CLOSEST, DEPTH_GEOMETRY_DIM
+from ..flat_forest import FlatForest, forest_arrays_from_sklearn
 from ..metrics import iou
 from ..relation_tree import combine_converse, no_relation_probabilities
 
@@ -124,77 +124,20 @@ def pair_rows(descriptors: np.ndarray, boxes: np.ndarray, image_size: tuple[int,
 
 
 @dataclass
-class TreeEnsemble:
-    """Fitted multiclass boosted trees as flat arrays: node k of the forest splits on
-    ``feature[k]`` at ``threshold[k]`` (go left when ``x <= threshold``, or when x is NaN and
-    ``missing_left[k]``) or, when ``leaf[k]``, adds ``value[k]`` to the raw score of class
-    ``tree_class`` of its tree. Softmax of baseline + sums = the class probabilities."""
+class TreeEnsemble(FlatForest):
+    """Fitted multiclass boosted trees (``models.flat_forest.FlatForest``) whose classes are
+    pair labels: softmax of the raw scores = the class probabilities."""
 
-    feature: np.ndarray  # (nodes,) int64
-    threshold: np.ndarray  # (nodes,) float64
-    left: np.ndarray  # (nodes,) int64, absolute node index
-    right: np.ndarray  # (nodes,) int64
-    missing_left: np.ndarray  # (nodes,) bool
-    leaf: np.ndarray  # (nodes,) bool
-    value: np.ndarray  # (nodes,) float64
-    roots: np.ndarray  # (trees,) int64
-    tree_class: np.ndarray  # (trees,) int64, index into ``labels``
-    baseline: np.ndarray  # (classes,) float64
     labels: np.ndarray  # (classes,) int64 pair labels (FATHER / CHILD / NOREL) of the classes
-    depth: int  # the deepest path, in splits
+
+    _INTEGER_FIELDS = FlatForest._INTEGER_FIELDS + ("labels",)
 
     def __post_init__(self) -> None:
-        n_nodes = len(self.feature)
-        for name in ("threshold", "left", "right", "missing_left", "leaf", "value"):
-            if len(getattr(self, name)) != n_nodes:
-                raise ValueError(f"trees: {name} has {len(getattr(self, name))} entries, "
-                                 f"expected one per node ({n_nodes})")
-        if len(self.roots) != len(self.tree_class):
-            raise ValueError("trees: roots and tree_class differ in length")
-        inner = ~self.leaf
-        if n_nodes and (np.any(self.roots >= n_nodes) or np.any(self.left[inner] >= n_nodes)
-                        or np.any(self.right[inner] >= n_nodes)):
-            raise ValueError("trees: a node index points outside the forest")
+        super().__post_init__()
         if len(self.baseline) != len(self.labels):
             raise ValueError("trees: one baseline score per class expected")
         if not set(int(v) for v in self.labels) <= set(_COLUMN):
             raise ValueError(f"trees: class labels must be pair labels {sorted(_COLUMN)}")
-
-    @cached_property
-    def values_read(self) -> int:
-        """How many values of a row the splits read (1 + the highest feature they split on)."""
-        inner = ~self.leaf
-        return int(self.feature[inner].max()) + 1 if inner.any() else 0
-
-    def raw_scores(self, rows: np.ndarray) -> np.ndarray:
-        """(k, classes) raw scores. Every (row, tree) walk advances one level per step, and
-        only the walks that have not reached a leaf are carried to the next step."""
-        rows = np.asarray(rows, dtype=np.float64)
-        if rows.ndim != 2 or rows.shape[1] < self.values_read:
-            raise ValueError(f"trees: rows of {rows.shape[-1] if rows.ndim else 0} values, "
-                             f"the trees read {self.values_read}")
-        k, n_trees = len(rows), len(self.roots)
-        feature, threshold, left, right, leaf = (  # locals: the loop below is the hot path
-            self.feature, self.threshold, self.left, self.right, self.leaf)
-        node = np.tile(self.roots, k)  # walk w: row w // n_trees, tree w % n_trees
-        start = (np.arange(k) * rows.shape[1]).repeat(n_trees)
-        flat = rows.reshape(-1)
-        has_nan = bool(np.isnan(flat).any())
-        walking = np.flatnonzero(~leaf[node])
-        while len(walking):
-            at = node[walking]
-            x = flat[start[walking] + feature[at]]
-            go_left = x <= threshold[at]
-            if has_nan:
-                go_left = np.where(np.isnan(x), self.missing_left[at], go_left)
-            at = np.where(go_left, left[at], right[at])
-            node[walking] = at
-            walking = walking[~leaf[at]]
-        values = self.value[node].reshape(k, n_trees)
-        scores = np.tile(self.baseline, (k, 1))
-        for c in range(len(self.labels)):
-            scores[:, c] += values[:, self.tree_class == c].sum(axis=1)
-        return scores
 
     def pair_probabilities(self, rows: np.ndarray) -> np.ndarray:
         """(k, 3) probabilities over [FATHER, CHILD, NOREL], the other heads' column order."""
@@ -207,48 +150,14 @@ class TreeEnsemble:
             out[:, _COLUMN[int(label)]] = p[:, c]
         return out
 
-    def to_arrays(self) -> dict[str, np.ndarray | int]:
-        return {name: getattr(self, name) for name in self.__dataclass_fields__}
-
-    @classmethod
-    def from_arrays(cls, arrays: dict) -> "TreeEnsemble":
-        missing = [name for name in cls.__dataclass_fields__ if name not in arrays]
-        if missing:
-            raise ValueError(f"trees: missing {', '.join(missing)}")
-        kinds = {"feature": np.int64, "left": np.int64, "right": np.int64, "roots": np.int64,
-                 "tree_class": np.int64, "labels": np.int64, "missing_left": bool, "leaf": bool}
-        values = {name: np.asarray(arrays[name], dtype=kinds.get(name, np.float64))
-                  for name in cls.__dataclass_fields__ if name != "depth"}
-        return cls(**values, depth=int(arrays["depth"]))
-
 
 def from_sklearn(model) -> TreeEnsemble:
-    """Flatten a fitted ``HistGradientBoostingClassifier`` (numerical features only)."""
-    parts, roots, tree_class, offset, depth = [], [], [], 0, 0
-    for iteration in model._predictors:
-        for c, predictor in enumerate(iteration):
-            nodes = predictor.nodes
-            if np.any(nodes["is_categorical"]):
-                raise ValueError("trees: categorical splits are not supported")
-            parts.append((nodes, offset))
-            roots.append(offset)
-            tree_class.append(c)
-            offset += len(nodes)
-            depth = max(depth, int(predictor.get_max_depth()))
-    def cat(field: str, shift: bool = False) -> np.ndarray:
-        return np.concatenate([n[field].astype(np.int64) + o if shift else n[field]
-                               for n, o in parts])
-    baseline = np.asarray(model._baseline_prediction, dtype=np.float64).reshape(-1)
+    """Flatten a fitted ``HistGradientBoostingClassifier`` of pair labels."""
+    arrays = forest_arrays_from_sklearn(model)
     labels = np.asarray(model.classes_, dtype=np.int64)
-    if len(labels) == 2 or len(baseline) != len(labels):
+    if len(labels) == 2 or len(arrays["baseline"]) != len(labels):
         raise ValueError("trees: a classifier of at least three pair labels is expected")
-    return TreeEnsemble(feature=cat("feature_idx").astype(np.int64),
-                        threshold=cat("num_threshold").astype(np.float64),
-                        left=cat("left", shift=True), right=cat("right", shift=True),
-                        missing_left=cat("missing_go_to_left").astype(bool),
-                        leaf=cat("is_leaf").astype(bool), value=cat("value").astype(np.float64),
-                        roots=np.asarray(roots, np.int64), tree_class=np.asarray(tree_class, np.int64),
-                        baseline=baseline, labels=labels, depth=depth)
+    return TreeEnsemble(**arrays, labels=labels)
 
 
 def near_pairs(descriptors: np.ndarray, near_dm: float | None) -> np.ndarray:
