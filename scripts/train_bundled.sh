@@ -43,6 +43,11 @@ $sl train merge --data "$work/train" --out "$ck/merge.pt" --epochs 60 --seed 0 -
 $sl train classifier --data "$work/train" "$work/train_balanced" "$work/train_more" \
   --out "$ck/classifier.pt" --epochs 30 --seed 0 --threads 1 --balance 0.5 --jitter 0.1 \
   --merge "$ck/merge.pt"
+# The gate of the segments' step 5, the join across an occluder (3 min): boosted trees on the
+# candidate joins of the training scenes cut with the classifier's segment settings and the
+# learned merge, labelled by the instance masks (twenty-ninth session)
+$sl train join-gate --data "$work/train" "$work/train_more" "$work/train_balanced" \
+  --out "$ck/join_gate.pt" --objects "$ck/classifier.pt" --merge "$ck/merge.pt" --seed 0
 # the three heads on features pooled once (writes $ck/vmrn.pt, gvmrn.pt, gsaged.pt), on 2–5 and
 # 6–12 object scenes; only pairs closer than 10 cm are scored; online examples are the box
 # detector's matched detections (box pixels: better on val than the segments with their masks)
