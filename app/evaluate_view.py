@@ -2,9 +2,13 @@
 rows of the worst-scenes list. Pure: figures and strings from ``models.evaluate`` results."""
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import plotly.graph_objects as go
 
-from models.evaluate import MISSED, EvalResult, SceneResult
+from models.evaluate import MISSED, EvalResult, SceneFailure, SceneResult
+
+from .text_views import escape_markdown
 
 _LAYOUT = dict(margin=dict(l=40, r=10, t=36, b=40), height=260, template="plotly_white",
                font=dict(size=11))
@@ -32,7 +36,28 @@ def summary_markdown(result: EvalResult, title: str) -> str:
     errors = m["relation_errors"]["by_kind"]
     lines.append("")
     lines.append("Errors: " + " · ".join(f"{k.replace('_', ' ')} {n}" for k, n in errors.items()))
+    lines += failures_markdown(result.failures)
     return "\n".join(lines)
+
+
+MAX_FAILURES_LISTED = 10
+
+
+def failures_markdown(failures: Sequence[SceneFailure]) -> list[str]:
+    """The scenes that could not be evaluated, each with why (the first few; a folder of
+    broken scenes must not flood the tab)."""
+    if not failures:
+        return []
+    lines = ["", f"**Not evaluated ({len(failures)}):**"]
+    for f in failures[:MAX_FAILURES_LISTED]:
+        reason = " ".join(str(f.error).split())
+        reason = reason if len(reason) <= 160 else reason[:157] + "…"
+        lines.append(f"- {escape_markdown(f.key)}: {escape_markdown(reason)}")
+    if len(failures) > MAX_FAILURES_LISTED:
+        lines.append(f"- … and {len(failures) - MAX_FAILURES_LISTED} more (the CLI's "
+                     "`--per-scene` file lists them all)")
+    return lines
+
 
 
 def ia_by_count_figure(result: EvalResult) -> go.Figure:

@@ -35,7 +35,7 @@ from .diff_view import DiffView, build_diff_view
 from .editors import EditorRegistry
 from .scene_cache import SceneCache
 from .scene_view import SceneViewData
-from .text_views import _escape
+from .text_views import escape_markdown
 
 log = logging.getLogger(__name__)
 
@@ -234,7 +234,7 @@ class ModelTab:
     def _fail(self, title: str, message: str) -> None:
         with self._lock:
             self.last_error = message
-            self.panel.status.content = f"**{title}:** {_escape(message)}"
+            self.panel.status.content = f"**{title}:** {escape_markdown(message)}"
         self.client.add_notification(title, message, color="red", auto_close_seconds=15.0)
         return None
 

@@ -36,10 +36,10 @@ def scene_info_markdown(key: str, scene: Scene, labels: Labels) -> str:
 
 def error_markdown(key: str, message: str) -> str:
     """Info card for a scene that could not be loaded."""
-    return f"**Cannot show scene** `{key}`  \n{_escape(message)}"
+    return f"**Cannot show scene** `{key}`  \n{escape_markdown(message)}"
 
 
-def _escape(text: str) -> str:
+def escape_markdown(text: str) -> str:
     """Keep file paths and field names from being read as markdown."""
     for ch in "\\`*_[]<>#|":
         text = text.replace(ch, "\\" + ch)

@@ -145,3 +145,18 @@ def test_a_folder_that_does_not_exist_is_reported(root, tab):
     note = probe.wait_for(lambda m: m.type == "NotificationShowMessage", start=start)
     assert "nowhere" in note.fields["props"]["body"]
     assert session.evaluate.start().result(timeout=120) is not None  # still usable
+
+
+def test_the_summary_names_the_scenes_not_evaluated_and_why():
+    from app.evaluate_view import MAX_FAILURES_LISTED, failures_markdown
+    from models.evaluate import SceneFailure
+
+    assert failures_markdown([]) == []
+    failures = [SceneFailure(f"bad_{k}", f"labels.json: line {k}: valid JSON (Expecting *value*)")
+                for k in range(MAX_FAILURES_LISTED + 2)]
+    lines = failures_markdown(failures)
+    assert lines[1] == f"**Not evaluated ({MAX_FAILURES_LISTED + 2}):**"
+    assert lines[2] == "- bad\\_0: labels.json: line 0: valid JSON (Expecting \\*value\\*)"
+    assert len(lines) == 2 + MAX_FAILURES_LISTED + 1 and "and 2 more" in lines[-1]
+    long = failures_markdown([SceneFailure("x", "y" * 500)])[2]
+    assert len(long) < 200 and long.endswith("…")
