@@ -171,12 +171,15 @@ def tree_markdown(pred: Prediction, target: int | None = None,
     return "\n".join(lines)
 
 
-STAGES = ("features", "detection", "relations", "graph", "draw", "total")
+STAGES = ("features", "detection", "relations", "graph", "draw")
 
 
 def timings_line(timings_ms: dict[str, float]) -> str:
-    """``features 82 ms · detection 230 ms · … · total 340 ms``, in pipeline order."""
-    keys = [k for k in STAGES if k in timings_ms] + [k for k in timings_ms if k not in STAGES]
+    """``features 82 ms · detection 230 ms · … · total 340 ms``: the pipeline's stages in
+    their order, then the others (3D, diff, load), then the total."""
+    keys = [k for k in STAGES if k in timings_ms]
+    keys += [k for k in timings_ms if k not in STAGES and k != "total"]
+    keys += ["total"] if "total" in timings_ms else []
     return " · ".join(f"{k} {timings_ms[k]:.0f} ms" for k in keys)
 
 

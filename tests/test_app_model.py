@@ -480,3 +480,12 @@ def test_most_uncertain_first_shows_progress_and_cancel_stops_it(app, tab, monke
     assert assist.ranking_cancelled and len(assist.ranking) == 1
     assert assist.panel.uncertain_progress.value == 50.0
     assert assist.panel.uncertain.options[1].startswith(assist.ranking[0][0])
+
+
+def test_the_stages_line_keeps_the_pipeline_order_and_ends_with_the_total():
+    from app.model_view import timings_line
+
+    line = timings_line({"load": 3.0, "total": 120.0, "relations": 9.0, "detection": 100.0,
+                         "3d": 40.0, "features": 0.4})
+    assert line == ("features 0 ms · detection 100 ms · relations 9 ms · load 3 ms · 3d 40 ms"
+                    " · total 120 ms")
