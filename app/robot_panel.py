@@ -47,7 +47,9 @@ class RobotPanel:
         self.steps = gui.add_markdown("")
         self.summary = gui.add_markdown("")
         self.timeline = gui.add_slider("Timeline", min=0, max=1, step=1, initial_value=0,
-                                       disabled=True)
+                                       disabled=True,
+                                       hint="Recorded frames of the run (the status line shows "
+                                            "the time in seconds): drag to replay one.")
         self.save_viser = gui.add_button("Save .viser recording", disabled=True,
                                          icon=viser.Icon.DOWNLOAD)
         self.save_gif = gui.add_button("Save GIF", disabled=True, icon=viser.Icon.MOVIE)

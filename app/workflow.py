@@ -11,7 +11,8 @@ import threading
 from annotator import STATUSES, Store
 
 ALL = "all"
-FILTERS = (ALL, *STATUSES)
+ERROR = "error"  # the Store's status of a scene whose labels.json cannot be read
+FILTERS = (ALL, *STATUSES, ERROR)
 DONE = ("labeled", "reviewed")
 
 

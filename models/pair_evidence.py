@@ -31,6 +31,18 @@ def relation_phrase(relation: int, a: str, b: str) -> str:
             NOREL: f"no relation between {a} and {b}"}[relation]
 
 
+def _higher(dm: float) -> str:
+    """A signed height difference (dm) in words: "0.4 cm higher" / "0.4 cm lower"."""
+    cm = float(dm) * _CM
+    return f"{abs(cm):.1f} cm {'higher' if cm >= 0 else 'lower'}"
+
+
+def _above(dm: float) -> str:
+    """A signed offset (dm) from a top in words: "1.0 cm above" / "14.8 cm below"."""
+    cm = float(dm) * _CM
+    return f"{abs(cm):.1f} cm {'above' if cm >= 0 else 'below'}"
+
+
 def describe_pair(d: np.ndarray, d_converse: np.ndarray, a: str, b: str) -> tuple[str, ...]:
     """Readings of the descriptor ``d`` of (a, b) and ``d_converse`` of (b, a)."""
     lines = [f"closest points {d[CLOSEST] * _CM:.1f} cm apart"
@@ -38,9 +50,9 @@ def describe_pair(d: np.ndarray, d_converse: np.ndarray, a: str, b: str) -> tupl
     if d[CLOSEST] < 1.0:
         lines.append(f"{a}'s underside comes within {d[14] * _CM:.1f} cm of {b}, "
                      f"{b}'s within {d_converse[14] * _CM:.1f} cm of {a}")
-        lines.append(f"where they come closest {a} is {d[13] * _CM:+.1f} cm higher than {b}")
-    lines.append(f"{a}'s lowest point is {d[6] * _CM:+.1f} cm from {b}'s top, "
-                 f"{b}'s lowest {d_converse[6] * _CM:+.1f} cm from {a}'s top")
+        lines.append(f"where they come closest {a} is {_higher(d[13])} than {b}")
+    lines.append(f"{a}'s lowest point is {_above(d[6])} {b}'s top, "
+                 f"{b}'s lowest {_above(d_converse[6])} {a}'s top")
     if d[8] > 0 or d[9] > 0:
         lines.append(f"their footprints overlap: {d[8]:.0%} of {a}'s, {d[9]:.0%} of {b}'s; "
                      f"{a} is higher in {d[10]:.0%} of the shared cells "

@@ -69,5 +69,5 @@ def height_warning(grasp_point: np.ndarray | None,
     z = float(grasp_point[2])
     if z < min_height_m:
         return (f"grasp point {z * 100:.1f} cm above the table, under the "
-                f"{min_height_m * 100:.1f} cm limit (seed 004: the hand would hit the table)")
+                f"{min_height_m * 100:.1f} cm limit: the hand would hit the table")
     return None

@@ -2,6 +2,7 @@
 refusals, undo/redo, two tabs on one scene, external changes, objects and grasps."""
 from __future__ import annotations
 
+import shutil
 import time
 from pathlib import Path
 
@@ -177,6 +178,13 @@ def test_workflow_filter_progress_next_unlabeled(app: StackLensApp):
     assert statuses.next_unlabeled("a-four") == "b-bare" and statuses.next_unlabeled("b-bare") is None
     with pytest.raises(ValueError, match="filter is one of"):
         statuses.keys("done")
+    # a scene whose labels cannot be read has its own filter, to find and fix it
+    broken = make_box_scene(app.store.root, n_objects=2, scene_id="c-broken")
+    (broken / "labels.json").write_text('{"objects": [')
+    statuses.refresh()
+    assert statuses.keys("error") == ["c-broken"] and statuses.progress() == (1, 3)
+    shutil.rmtree(broken)
+    statuses.refresh()
     probe, tab = _tab(app)
     try:
         tab.set_status_filter("unlabeled")

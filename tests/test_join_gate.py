@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from annotator import Camera
 from models.checkpoint import Checkpoint, CheckpointError, save_checkpoint
@@ -44,10 +45,11 @@ def _slab_behind_two_bars(width: int = 40):
 def _constant_gate(p_same: float, threshold: float = 0.5) -> JoinGate:
     """A gate of one leaf: the same chance of one object for every candidate."""
     logit = float(np.log(p_same / (1 - p_same)))
-    forest = FlatForest(feature=np.zeros(1, np.int64), threshold=np.zeros(1), left=np.zeros(1, np.int64),
-                        right=np.zeros(1, np.int64), missing_left=np.zeros(1, bool),
-                        leaf=np.ones(1, bool), value=np.zeros(1), roots=np.zeros(1, np.int64),
-                        tree_class=np.zeros(1, np.int64), baseline=np.array([logit]), depth=0)
+    none = np.zeros(1, np.int64)
+    forest = FlatForest(feature=none, threshold=np.zeros(1), left=none, right=none,
+                        missing_left=np.zeros(1, bool), leaf=np.ones(1, bool),
+                        value=np.zeros(1), roots=none, tree_class=none,
+                        baseline=np.array([logit]), depth=0)
     return JoinGate(forest, threshold)
 
 
@@ -119,7 +121,7 @@ def test_bad_gate_checkpoints_are_refused_naming_the_file(tmp_path: Path):
     with pytest.raises(CheckpointError, match="junk.pt"):
         load_join_gate(tmp_path / "junk.pt")
     gate = _constant_gate(0.5)
-    state = {k: __import__("torch").as_tensor(np.asarray(v)) for k, v in gate.forest.to_arrays().items()}
+    state = {k: torch.as_tensor(np.asarray(v)) for k, v in gate.forest.to_arrays().items()}
     save_checkpoint(tmp_path / "other.pt", Checkpoint("join-gate", {"features": ["gap_px"]}, state),
                     half=False)
     with pytest.raises(CheckpointError, match="other.pt: config: features"):

@@ -205,7 +205,9 @@ def test_a_pairs_reading_in_centimetres():
     lines = describe_pair(d, c, "cup", "book")
     assert lines[0] == "closest points 0.2 cm apart"
     assert lines[1] == "cup's underside comes within 0.3 cm of book, book's within 9.0 cm of cup"
-    assert lines[2] == "where they come closest cup is +5.0 cm higher than book"
+    assert lines[2] == "where they come closest cup is 5.0 cm higher than book"
+    assert lines[3] == ("cup's lowest point is 0.1 cm above book's top, "
+                        "book's lowest 9.0 cm below cup's top")
     assert "80% of cup's, 30% of book's" in lines[4] and "+6.0 cm" in lines[4]
     assert lines[-1] == "points from the objects' masks"
     far = d.copy()
