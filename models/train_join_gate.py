@@ -46,6 +46,10 @@ def majority_instance(instances: np.ndarray, mask: np.ndarray) -> int:
 
 def scene_examples(scene, cfg: SegmentConfig, merge_net) -> tuple[np.ndarray, np.ndarray]:
     """One scene's candidate rows and their labels."""
+    instances = scene.instances()
+    if instances is None:  # the labels of the joins come from the instance masks
+        raise ValueError(f"{scene.root}: images.instances: an instance mask (generated "
+                         "scenes have one) to label the candidate joins")
     cut = segments_before_join(scene.rgb(), scene.depth_m(), scene.camera, cfg, merge_net)
     if cut is None:
         return np.zeros((0, len(JOIN_FEATURES))), np.zeros(0, bool)
@@ -53,7 +57,7 @@ def scene_examples(scene, cfg: SegmentConfig, merge_net) -> tuple[np.ndarray, np
     candidates = occluder_join_candidates(labels, p.depth, p.rgb, cfg, common_front=False)
     if not candidates:
         return np.zeros((0, len(JOIN_FEATURES))), np.zeros(0, bool)
-    instances = scene.instances()[p.window]
+    instances = instances[p.window]
     owner = {s: majority_instance(instances, labels == s)
              for s in {c.a for c in candidates} | {c.b for c in candidates}}
     same = np.array([owner[c.a] == owner[c.b] > 0 for c in candidates])

@@ -159,3 +159,17 @@ def test_a_bad_gate_for_the_pipeline_is_a_clear_error(tmp_path: Path):
     (tmp_path / "gate.pt").write_text("{}")
     with pytest.raises(CheckpointError, match="gate.pt"):
         Pipeline(relations="geometric", join_gate=tmp_path / "gate.pt")
+
+
+def test_scenes_without_an_instance_mask_cannot_label_joins(tmp_path: Path):
+    """The joins' labels come from the instance masks: a capture without one is refused
+    naming the scene, not a traceback."""
+    from annotator import load_scene
+    from scene_factory import make_box_scene
+    from models.train_join_gate import scene_examples
+
+    folder = make_box_scene(tmp_path, n_objects=3, scene_id="no-mask")
+    (folder / "instances.png").unlink()
+    scene = load_scene(folder)
+    with pytest.raises(ValueError, match="no-mask: images.instances"):
+        scene_examples(scene, SegmentConfig(), None)
