@@ -154,10 +154,13 @@ def status_markdown(labels: Labels, user: str) -> str:
 
 def suggestion_markdown(source: str, added: int, left_out: int) -> str:
     """What Suggest did, under the buttons."""
+    mine = "they contradict relations you confirmed, which stay as they are."
+    if not added:
+        return (f"Nothing new from {source}: " + (f"{left_out} suggestion(s) left out, {mine}"
+                                                  if left_out else "it agrees with your relations."))
     text = f"{added} relation(s) suggested by {source} (marked ?)."
     if left_out:
-        text += (f" {left_out} more left out: they contradict relations you confirmed, which "
-                 "stay as they are.")
+        text += f" {left_out} more left out: {mine}"
     return text + " Accept all (A) or fix them."
 
 

@@ -175,12 +175,17 @@ STAGES = ("features", "detection", "relations", "graph", "draw")
 
 
 def timings_line(timings_ms: dict[str, float]) -> str:
-    """``features 82 ms · detection 230 ms · … · total 340 ms``: the pipeline's stages in
-    their order, then the others (3D, diff, load), then the total."""
-    keys = [k for k in STAGES if k in timings_ms]
-    keys += [k for k in timings_ms if k not in STAGES and k != "total"]
-    keys += ["total"] if "total" in timings_ms else []
-    return " · ".join(f"{k} {timings_ms[k]:.0f} ms" for k in keys)
+    """``features 82 ms · … · graph 3 ms · model 320 ms · draw 9 ms · … · total 340 ms``:
+    the pipeline's stages in their order and its own total ("model"), then the app's stages
+    (drawing, 3D, diff, loading) and the total of both."""
+    parts = [(k, timings_ms[k]) for k in STAGES if k in timings_ms]
+    extra = [(k, v) for k, v in timings_ms.items() if k not in STAGES and k != "total"]
+    if "total" in timings_ms:
+        model = timings_ms["total"]
+        parts += [("model", model), *extra, ("total", model + sum(v for _, v in extra))]
+    else:
+        parts += extra
+    return " · ".join(f"{k} {v:.0f} ms" for k, v in parts)
 
 
 def draw_prediction_overlay(rgb: np.ndarray, pred: Prediction, order: dict[int, int],

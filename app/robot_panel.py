@@ -19,7 +19,7 @@ import numpy as np
 import pybullet as p
 import viser
 
-from annotator import Labels, Scene, Store
+from annotator import FormatError, Labels, Scene, Store
 from sim.arm import ArmConfig, ArmFrame, ArmRun, PickOutcome
 from sim.scene_world import PreviewUnavailable
 from sim.sequence import make_plan, start_run
@@ -144,6 +144,10 @@ class RobotController:
                     self._pb = p.connect(p.DIRECT)
                 self.run = start_run(self._pb, scene, labels, plan, self.config)
             except PreviewUnavailable as exc:
+                self._set_state("error", f"**Cannot preview this scene.** {exc}")
+                return False
+            except FormatError as exc:  # a bad scene file: expected, said in the panel
+                log.warning("robot preview of %r: %s", self.key, exc)
                 self._set_state("error", f"**Cannot preview this scene.** {exc}")
                 return False
             except Exception as exc:  # never a traceback in the browser

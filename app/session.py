@@ -139,6 +139,7 @@ class ClientSession:
         """Re-read the scene folder (new scenes written by the generator appear)."""
         with self._lock:
             self.editors.statuses.refresh()
+            self.workflow.progress.content = self.editors.statuses.progress_markdown()
             self._keys = self.editors.statuses.keys(self.workflow.filter.value)
             # Dropping the shown key makes the dropdown (and so the tab) switch to the first.
             self.scenes.set_keys(self._keys)

@@ -108,3 +108,15 @@ def test_grasp_drawn_in_2d_and_3d(scene_view):
     segs, colors = grasp_segments(with_grasp, scene.depth_m(), scene.camera, 1)
     assert segs.shape == (4, 2, 3) and np.all(colors == (255, 200, 0))
     assert np.isclose(np.linalg.norm(segs[0, 1] - segs[0, 0]) > 0, True)
+
+
+def test_what_suggest_did_in_words():
+    from app.annotate_view import suggestion_markdown
+
+    assert suggestion_markdown("the baseline", 2, 0) == (
+        "2 relation(s) suggested by the baseline (marked ?). Accept all (A) or fix them.")
+    assert "1 more left out: they contradict" in suggestion_markdown("the baseline", 2, 1)
+    assert suggestion_markdown("the baseline", 0, 0) == (
+        "Nothing new from the baseline: it agrees with your relations.")
+    assert "Nothing new" in suggestion_markdown("x", 0, 3) and "3 suggestion(s) left out" in \
+        suggestion_markdown("x", 0, 3)

@@ -482,10 +482,11 @@ def test_most_uncertain_first_shows_progress_and_cancel_stops_it(app, tab, monke
     assert assist.panel.uncertain.options[1].startswith(assist.ranking[0][0])
 
 
-def test_the_stages_line_keeps_the_pipeline_order_and_ends_with_the_total():
+def test_the_stages_line_keeps_the_pipeline_order_and_ends_with_the_whole_total():
     from app.model_view import timings_line
 
     line = timings_line({"load": 3.0, "total": 120.0, "relations": 9.0, "detection": 100.0,
                          "3d": 40.0, "features": 0.4})
-    assert line == ("features 0 ms · detection 100 ms · relations 9 ms · load 3 ms · 3d 40 ms"
-                    " · total 120 ms")
+    assert line == ("features 0 ms · detection 100 ms · relations 9 ms · model 120 ms · load 3 ms"
+                    " · 3d 40 ms · total 163 ms")
+    assert timings_line({"detection": 5.0, "draw": 2.0}) == "detection 5 ms · draw 2 ms"

@@ -140,6 +140,21 @@ def test_a_bad_scene_leaves_nothing_of_the_scene_before_it(tab):
     session.annotate.undo()  # the grasp on a-three goes again
 
 
+def test_rescan_updates_the_scene_counts(scenes, tab):
+    import shutil
+
+    _, session = tab
+    total = session.editors.statuses.progress()[1]
+    extra = make_box_scene(scenes, n_objects=3, scene_id="d-rescanned")
+    try:
+        session.rescan()
+        assert f"of {total + 1}**" in session.workflow.progress.content
+    finally:
+        shutil.rmtree(extra)
+        session.rescan()
+    assert f"of {total}**" in session.workflow.progress.content
+
+
 def test_cycle_message_names_the_cycle(tab):
     _, session = tab
     session.show("bad-cycle")
