@@ -59,7 +59,6 @@ def failures_markdown(failures: Sequence[SceneFailure]) -> list[str]:
     return lines
 
 
-
 def ia_by_count_figure(result: EvalResult) -> go.Figure:
     by = result.metrics["IA_by_count"]
     counts = {}

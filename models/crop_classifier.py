@@ -63,8 +63,8 @@ def _crop_transform(box: tuple[int, int, int, int], size: int, margin: float) ->
     return np.array([[s, 0, size / 2 - s * cx], [0, s, size / 2 - s * cy]], np.float64)
 
 
-def _world_points(valid: np.ndarray, depth_m: np.ndarray, camera: Camera,
-                  x0: int = 0, y0: int = 0) -> np.ndarray:
+def window_world_points(valid: np.ndarray, depth_m: np.ndarray, camera: Camera,
+                        x0: int = 0, y0: int = 0) -> np.ndarray:
     """(n, 3) world points of the ``valid`` pixels of an image window whose top-left pixel is
     (``x0``, ``y0``) — only those: a segment is a small part of the image."""
     rows, cols = np.nonzero(valid)
@@ -89,7 +89,7 @@ def segment_features(mask: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray,
     m, depth = mask[window], depth_m[window]
     valid = m & (depth > 0)
     z = height[window][valid]
-    world = _world_points(valid, depth, camera, x1, y1)
+    world = window_world_points(valid, depth, camera, x1, y1)
     b = gravity_aligned_box(world) if len(world) >= 4 else None
     if b is not None:
         long_side, short_side = sorted(b.extents[:2])[::-1]

@@ -254,7 +254,7 @@ class GraspEnsemble(GraspPredictor):
         test-time views or its default ones."""
         if any(not spec or spec == ENSEMBLE for spec in specs):
             raise CheckpointError(f"{MEMBER_SEPARATOR.join(specs)}: an ensemble's members are "
-                             "checkpoints or the names grconvnet / ggcnn")
+                                  "checkpoints or the names grconvnet / ggcnn")
         return cls([GraspPredictor.load(spec, views=views) for spec in specs], **kwargs)
 
     @property

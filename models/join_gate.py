@@ -21,9 +21,10 @@ import cv2
 import numpy as np
 import torch
 
-from annotator import Camera, transform_points
+from annotator import Camera
 
 from .checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from .crop_classifier import window_world_points
 from .depth_segments import JoinCandidate, Pieces
 from .flat_forest import FlatForest
 
@@ -55,14 +56,9 @@ class Footprint:
 
 def footprint(mask: np.ndarray, p: Pieces, camera: Camera) -> Footprint:
     """``mask`` on ``p``'s window; its pixels without a depth reading are left out."""
-    rows, cols = np.nonzero(mask & (p.depth > 0))
-    z = p.depth[rows, cols]
-    K = camera.K
-    x0, y0 = p.origin
-    points = np.stack([(cols + x0 - K[0, 2]) / K[0, 0] * z,
-                       (rows + y0 - K[1, 2]) / K[1, 1] * z, z], axis=1)
-    xy = transform_points(camera.T_world_camera, points)[:, :2].astype(np.float32)
-    height = p.height[rows, cols]
+    seen = mask & (p.depth > 0)
+    xy = window_world_points(seen, p.depth, camera, *p.origin)[:, :2].astype(np.float32)
+    height = p.height[seen]
     mean_rgb = p.rgb[mask].reshape(-1, 3).mean(axis=0) if mask.any() else np.zeros(3)
     if len(xy) < 3:
         return Footprint(int(mask.sum()), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, xy, mean_rgb)

@@ -125,6 +125,19 @@ def test_scene_view_in_chromium(server_url: str, tmp_path: Path):
         shutil.copyfile(shot, target)
 
 
+def open_app(browser, url: str, ready: str, width: int = 1280, height: int = 800):
+    """A new page on the app at ``url``, once ``ready`` is shown, with the software-WebGL
+    notice closed (on a busy machine it may linger; it only covers a corner)."""
+    page = browser.new_page(viewport={"width": width, "height": height})
+    page.goto(url)
+    page.get_by_text(ready).wait_for(timeout=30_000)
+    try:
+        _dismiss_webgl_notice(page)
+    except Exception:
+        pass
+    return page
+
+
 def _dismiss_webgl_notice(page) -> None:
     """viser warns about software WebGL (expected headless); close it for a clean shot."""
     notice = page.locator("#webgl-software-rendering")

@@ -17,7 +17,7 @@ from annotator import Relation, load_labels
 from app.picking import project_viewer
 from app.server import StackLensApp
 from scene_factory import make_box_scene
-from test_browser import CHROMIUM, CHROMIUM_ARGS, _dismiss_webgl_notice
+from test_browser import CHROMIUM, CHROMIUM_ARGS, open_app
 
 pytestmark = [
     pytest.mark.browser,
@@ -56,13 +56,7 @@ def test_relation_by_two_clicks_changes_the_order(app: StackLensApp, tmp_path: P
     with sync_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
-            page.goto(app.url)
-            page.get_by_text("Manipulation order:").wait_for(timeout=30_000)
-            try:
-                _dismiss_webgl_notice(page)
-            except Exception:  # a busy machine: the notice may linger; it covers no target
-                pass
+            page = open_app(browser, app.url, "Manipulation order:")
             session = app.wait_for_session(timeout=30)
             order_before = session.scenes.order.content
             assert order_before.index("block (#4)") > order_before.index("box (#1)")
@@ -111,13 +105,7 @@ def test_suggest_keeps_the_relations_the_labeller_confirmed(app: StackLensApp, t
     with sync_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
-            page.goto(app.url)
-            page.get_by_text("Manipulation order:").wait_for(timeout=30_000)
-            try:
-                _dismiss_webgl_notice(page)
-            except Exception:  # a busy machine: the notice may linger; it covers no target
-                pass
+            page = open_app(browser, app.url, "Manipulation order:")
             page.get_by_role("tab", name="Annotate").click()
             page.get_by_text("Click an object, then the object it rests on.").wait_for(
                 timeout=10_000)

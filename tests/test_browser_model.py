@@ -18,7 +18,7 @@ import pytest
 
 import sample_scenes
 from app.server import StackLensApp
-from test_browser import CHROMIUM, CHROMIUM_ARGS, _dismiss_webgl_notice
+from test_browser import CHROMIUM, CHROMIUM_ARGS, open_app
 
 pytestmark = [
     pytest.mark.browser,
@@ -57,14 +57,8 @@ def test_run_model_then_evaluate_in_chromium(app: StackLensApp, tmp_path: Path):
     with sync_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1280, "height": 800})
-            page.goto(app.url)
-            page.get_by_text("Next ▶").wait_for(timeout=30_000)
+            page = open_app(browser, app.url, "Next ▶")
             session = app.wait_for_session(timeout=30)
-            try:
-                _dismiss_webgl_notice(page)
-            except sync_api.TimeoutError:
-                pass  # a busy machine: the notice only covers a corner of the screenshot
 
             click(page.get_by_role("tab", name="Model"))
             click(page.get_by_role("button", name="Run model"))
@@ -188,13 +182,7 @@ def test_models_folder_offers_only_what_the_model_tab_runs_in_chromium(tmp_path:
         with sync_api.sync_playwright() as pw:
             browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             try:
-                page = browser.new_page(viewport={"width": 1280, "height": 800})
-                page.goto(app.url)
-                page.get_by_text("Next ▶").wait_for(timeout=30_000)
-                try:
-                    _dismiss_webgl_notice(page)
-                except sync_api.TimeoutError:
-                    pass
+                page = open_app(browser, app.url, "Next ▶")
                 click(page.get_by_role("tab", name="Model"))
                 click(page.get_by_role("combobox", name="Relation head"))
                 page.get_by_role("option", name="my-trees.pt", exact=True).wait_for(timeout=30_000)
