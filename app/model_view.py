@@ -171,13 +171,14 @@ def tree_markdown(pred: Prediction, target: int | None = None,
     return "\n".join(lines)
 
 
-STAGES = ("features", "detection", "relations", "graph", "draw")
+# the stages models.Pipeline times inside its own "total", in its order; the app adds the rest
+STAGES = ("features", "detection", "relations", "graph", "grasps", "shape")
 
 
 def timings_line(timings_ms: dict[str, float]) -> str:
     """``features 82 ms · … · graph 3 ms · model 320 ms · draw 9 ms · … · total 340 ms``:
     the pipeline's stages in their order and its own total ("model"), then the app's stages
-    (drawing, 3D, diff, loading) and the total of both."""
+    (drawing, 3D layers, diff, loading) and the total of both."""
     parts = [(k, timings_ms[k]) for k in STAGES if k in timings_ms]
     extra = [(k, v) for k, v in timings_ms.items() if k not in STAGES and k != "total"]
     if "total" in timings_ms:

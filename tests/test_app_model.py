@@ -490,3 +490,6 @@ def test_the_stages_line_keeps_the_pipeline_order_and_ends_with_the_whole_total(
     assert line == ("features 0 ms · detection 100 ms · relations 9 ms · model 120 ms · load 3 ms"
                     " · 3d 40 ms · total 163 ms")
     assert timings_line({"detection": 5.0, "draw": 2.0}) == "detection 5 ms · draw 2 ms"
+    # drawing is the app's, outside the pipeline's total: it is added to the whole
+    assert timings_line({"graph": 1.0, "total": 10.0, "draw": 4.0}) == (
+        "graph 1 ms · model 10 ms · draw 4 ms · total 14 ms")
