@@ -1,5 +1,5 @@
 """The arm preview in the 3D view: the Panda (viser's ViserUrdf of the same URDF PyBullet
-simulates), the scene's objects as meshes and the bin, moved to each ``ArmFrame``.
+simulates), the scene's objects as meshes, the table and the bin, moved to each ``ArmFrame``.
 
 Joints are mapped by URDF name: the frame carries PyBullet's joint positions by name and
 ``ViserUrdf`` wants one value per actuated joint (7 arm joints and ``panda_finger_joint1``,
@@ -19,6 +19,7 @@ from sim.panda import PANDA_DIR, panda_urdf
 
 ROOT = "/robot"
 FAILURE_COLOR = (230, 40, 40)
+TABLE_COLOR = (140, 115, 90)  # the simulated table's colour (sim.world.reset_world)
 
 
 @lru_cache(maxsize=4)
@@ -45,6 +46,11 @@ class RobotView:
         urdf = load_panda(run.panda.stroke_m)
         self.urdf = ViserUrdf(target, urdf, root_node_name=f"{ROOT}/base/panda")
         self.joint_names = self.urdf.get_actuated_joint_names()
+        # the table under the objects: the demo shows what they rest on and what falls off
+        centre, half = run.table_part()
+        self._nodes.append(self.scene.add_box(
+            f"{ROOT}/table", color=TABLE_COLOR, dimensions=tuple(2 * half),
+            position=tuple(centre)))
         for k, (centre, half) in enumerate(run.bin_parts()):
             self._nodes.append(self.scene.add_box(
                 f"{ROOT}/bin/{k}", color=(80, 90, 105), dimensions=tuple(2 * half),

@@ -285,11 +285,15 @@ class ArmRun:
 
     def bin_parts(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """(centre, half extents) of the bin's boxes, for drawing."""
-        out = []
-        for b in self._bin_bodies:
-            lo, hi = (np.asarray(v) for v in p.getAABB(b, physicsClientId=self.client))
-            out.append(((lo + hi) / 2, (hi - lo) / 2))
-        return out
+        return [self._box_of(b) for b in self._bin_bodies]
+
+    def table_part(self) -> tuple[np.ndarray, np.ndarray]:
+        """(centre, half extents) of the table slab, for drawing."""
+        return self._box_of(self.world.table)
+
+    def _box_of(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = (np.asarray(v) for v in p.getAABB(body, physicsClientId=self.client))
+        return (lo + hi) / 2, (hi - lo) / 2
 
     def in_bin(self, body: int) -> bool:
         pos = np.asarray(p.getBasePositionAndOrientation(body, physicsClientId=self.client)[0])

@@ -62,7 +62,9 @@ def test_reset_draws_the_arm_and_the_objects(tab):
     probe.sync(session.client)
     names = {m.fields.get("name") for m in probe.messages()[start:]}
     assert any(n and n.startswith("/robot/base/panda") for n in names)  # the URDF's links
-    assert {"/robot/objects/1", "/robot/objects/2"} <= names
+    assert {"/robot/objects/1", "/robot/objects/2", "/robot/table"} <= names
+    table = next(m for m in probe.messages()[start:] if m.fields.get("name") == "/robot/table")
+    assert table.fields["props"]["dimensions"] == pytest.approx((0.8, 0.8, 0.05))
     assert session.layers.node("points").visible is False  # captured points hidden meanwhile
 
 
