@@ -101,9 +101,10 @@ def _color_edges(color) -> np.ndarray:
 
 
 def pair_text(pair: PairDiff, labels: Labels, objects: tuple[PredictedObject, ...]) -> str:
-    """``cup #2 rests on box #1`` in label names where the object is labelled."""
+    """``cup #2 rests on box #1``: the labels' names, and the predicted objects' own (by the
+    labels' number where matched, ``model_view.PredictedObject.name``)."""
     label_names = {o.id: f"{o.category} #{o.id}" for o in labels.objects}
-    det_names = {o.id: f"{o.category} (det #{o.id})" for o in objects}
+    det_names = {o.id: o.name for o in objects}
 
     def edge(rel, names):
         return f"{names.get(rel.child, rel.child)} rests on {names.get(rel.parent, rel.parent)}"
@@ -142,11 +143,8 @@ def diff_markdown(diff: SceneDiff, labels: Labels, objects: tuple[PredictedObjec
     if diff.order_steps:
         names = {o.id: f"{o.category} #{o.id}" for o in labels.objects}
         det_names = {o.id: o.name for o in objects}
-        # Matched detections are named by their labelled object's number here, which differs
-        # from the detection number the predicted order above uses: say so.
-        lines.append("\n**Order, step by step** (predicted · labelled, both by the labels' "
-                     "numbers; ✓ same, ≈ another safe pick, ✗ something labelled still rests "
-                     "on it)")
+        lines.append("\n**Order, step by step** (predicted · labelled; ✓ same, ≈ another "
+                     "safe pick, ✗ something labelled still rests on it)")
         for s in diff.order_steps:
             mark = "✓" if s.same else ("≈" if s.allowed else "✗")
             got = names.get(s.predicted, det_names.get(s.detection, "?")) \

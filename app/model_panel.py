@@ -30,7 +30,7 @@ from models.pipeline import SCORE_THRESHOLD, Prediction
 
 from .image_views import placeholder_image
 from .model_view import (PredictedObject, PredictionView, build_prediction_view,
-                         predicted_objects, timings_line)
+                         numbered_by_labels, predicted_objects, timings_line)
 from .diff_view import DiffView, build_diff_view
 from .editors import EditorRegistry
 from .scene_cache import SceneCache
@@ -212,6 +212,7 @@ class ModelTab:
             t = time.perf_counter()
             diff = diff_prediction(labels, pred, "gt" if gt else "detected") \
                 if labels.objects else None
+            objects = numbered_by_labels(objects, diff.label_of if diff is not None else None)
             pred.timings_ms["diff"] = (time.perf_counter() - t) * 1e3
         except FormatError as exc:
             return self._fail("Cannot read the scene", str(exc))
@@ -270,7 +271,8 @@ class ModelTab:
             view = self.cache.get(r.key)
             diff = diff_prediction(labels, r.prediction, "gt" if r.gt_boxes else "detected") \
                 if labels.objects else None
-            self.result = replace(r, labels=labels, scene_view=view, diff=diff)
+            objects = numbered_by_labels(r.objects, diff.label_of if diff is not None else None)
+            self.result = replace(r, labels=labels, scene_view=view, diff=diff, objects=objects)
             self._show_result()
 
     # -- following the labels ----------------------------------------------------------------

@@ -7,7 +7,7 @@ to viser, so every figure the tab shows is unit-tested.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -28,15 +28,31 @@ ABOVE_TABLE_M = 0.004  # depth points lower than this belong to the table
 @dataclass(frozen=True)
 class PredictedObject:
     index: int  # row in the prediction's arrays
-    id: int
+    id: int  # the prediction's object id (the detection's number)
     category: str
     score: float
     box: Box3D | None
     centroid: np.ndarray | None
+    # against labels: the labelled object it matches (None: unmatched, or no labels)
+    label: int | None = None
+    labelled: bool = False  # the scene has labels to match against
 
     @property
     def name(self) -> str:
-        return f"{self.category} #{self.id}"
+        """By the labels' number where it matches a labelled object, so that the tab and the
+        Annotate tab name one object alike; an unmatched detection by its own number."""
+        if self.label is not None:
+            return f"{self.category} #{self.label}"
+        return f"{self.category} (det #{self.id})" if self.labelled else f"{self.category} #{self.id}"
+
+
+def numbered_by_labels(objects: tuple[PredictedObject, ...], label_of: dict[int, int] | None
+                       ) -> tuple[PredictedObject, ...]:
+    """``objects`` named by the labelled objects they match (``label_of``: detection id →
+    label id, ``models.diff.SceneDiff.label_of``; None: no labels, own numbers)."""
+    if label_of is None:
+        return tuple(replace(o, label=None, labelled=False) for o in objects)
+    return tuple(replace(o, label=label_of.get(o.id), labelled=True) for o in objects)
 
 
 @dataclass(frozen=True)
@@ -134,29 +150,29 @@ def build_prediction_view(pred: Prediction, objects: tuple[PredictedObject, ...]
         labels=labels,
         overlay=resize_to_width(draw_prediction_overlay(rgb, pred, order_index, on_path),
                                 PANEL_IMAGE_WIDTH),
-        order_line=order_line(pred),
-        tree_markdown=tree_markdown(pred, target, sequence),
+        order_line=order_line(pred, objects),
+        tree_markdown=tree_markdown(pred, objects, target, sequence),
         timings_line=timings_line(pred.timings_ms),
         sequence=sequence,
     )
 
 
-def names(pred: Prediction) -> dict[int, str]:
-    return {oid: f"{cat} #{oid}" for oid, cat in zip(pred.object_ids, pred.categories)}
+def names(objects: tuple[PredictedObject, ...]) -> dict[int, str]:
+    return {o.id: o.name for o in objects}
 
 
-def order_line(pred: Prediction) -> str:
+def order_line(pred: Prediction, objects: tuple[PredictedObject, ...]) -> str:
     """``Predicted order: 1. cup #2 → 2. box #1`` (leaves first)."""
     if not pred.order:
         return "Predicted order: no objects found"
-    n = names(pred)
+    n = names(objects)
     return "Predicted order: " + " → ".join(f"{k}. {n[i]}" for k, i in enumerate(pred.order, 1))
 
 
-def tree_markdown(pred: Prediction, target: int | None = None,
-                  sequence: tuple[int, ...] = ()) -> str:
+def tree_markdown(pred: Prediction, objects: tuple[PredictedObject, ...],
+                  target: int | None = None, sequence: tuple[int, ...] = ()) -> str:
     """The predicted relations (child rests on parent) and, for a target, its sequence."""
-    n = names(pred)
+    n = names(objects)
     lines = ["**Predicted tree**"]
     rels = pred.graph.relations
     lines += [f"- {n[r.child]} rests on {n[r.parent]}" for r in rels] or ["- no relations"]

@@ -20,7 +20,7 @@ found is not listed as a pair: the error is the object's, listed in ``missed_obj
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -92,6 +92,7 @@ class SceneDiff:
     errors_by_cause: dict[str, int]  # wrong pairs by cause
     correct: bool  # the whole tree right, as IA counts an image
     verdict: str
+    label_of: dict[int, int] = field(default_factory=dict)  # matched detection id → label id
 
     def errors(self) -> dict[str, int]:
         """Error counts by kind (the per-scene ``errors`` of ``eval --per-scene``)."""
@@ -205,8 +206,9 @@ def diff_prediction(labels: Labels, pred: Prediction, boxes: str = "detected") -
     by_cause = Counter(p.cause for p in pairs if p.cause)
     errors_by_cause = {c: by_cause.get(c, 0) for c in CAUSES}
     correct = score_image_relations(pred.pair_labels, match, R).correct
+    label_of = {det_ids[d]: gt_ids[int(g)] for d, g in enumerate(match) if g >= 0}
     return SceneDiff(tuple(pairs), tuple(unmatched), tuple(missed), tuple(steps), counts,
-                     errors_by_cause, correct, _verdict(counts, correct))
+                     errors_by_cause, correct, _verdict(counts, correct), label_of)
 
 
 def _order_steps(labels: Labels, pred: Prediction, match: np.ndarray) -> list[OrderStep]:

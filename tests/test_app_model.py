@@ -493,3 +493,17 @@ def test_the_stages_line_keeps_the_pipeline_order_and_ends_with_the_whole_total(
     # drawing is the app's, outside the pipeline's total: it is added to the whole
     assert timings_line({"graph": 1.0, "total": 10.0, "draw": 4.0}) == (
         "graph 1 ms · model 10 ms · draw 4 ms · total 14 ms")
+
+
+def test_predicted_objects_take_the_labels_numbers_where_they_match():
+    """One numbering in the Model tab: a matched detection is named by its labelled object's
+    number (as in the Annotate tab and the diff), an unmatched one by its own, marked."""
+    from app.model_view import PredictedObject, names, numbered_by_labels
+
+    objects = (PredictedObject(0, 1, "can", 0.9, None, None),
+               PredictedObject(1, 2, "box", 0.8, None, None))
+    assert [o.name for o in objects] == ["can #1", "box #2"]  # no labels: own numbers
+    named = numbered_by_labels(objects, {1: 5})
+    assert names(named) == {1: "can #5", 2: "box (det #2)"}
+    assert [o.id for o in named] == [1, 2]  # ids stay the prediction's
+    assert numbered_by_labels(named, None) == objects  # the labels went away

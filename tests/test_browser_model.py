@@ -66,10 +66,15 @@ def test_run_model_then_evaluate_in_chromium(app: StackLensApp, tmp_path: Path):
             page.get_by_text("Stages:").first.wait_for(timeout=10_000)
             body = page.locator("body").inner_text()
             assert "Predicted order: 1." in body and "Traceback" not in body
-            # The order above numbers detections; the labelled scene's step list says that it
-            # names them by the labels' numbers instead.
-            assert "Order, step by step (predicted · labelled, both by the labels' numbers" in body
-            assert session.model.result is not None and session.model.result.key == SCENES[0]
+            # One numbering: the predicted order names each detection that matches a labelled
+            # object by the labels' number, as the step list and the Annotate tab do.
+            assert "Order, step by step (predicted · labelled;" in body
+            result = session.model.result
+            assert result is not None and result.key == SCENES[0]
+            matched = [o for o in result.objects if o.label is not None]
+            assert matched and all(o.name == f"{o.category} #{o.label}" for o in matched)
+            order_text = page.get_by_text("Predicted order:").first.inner_text()
+            assert all(o.name in order_text for o in matched), order_text
             time.sleep(2.5)  # let software WebGL draw the prediction
             page.screenshot(path=str(tmp_path / "model.png"))
 

@@ -71,6 +71,7 @@ def test_missed_object_wrong_class_and_spurious_detection():
     assert missed[3].detection is None
     unmatched = {u.detection: u for u in d.unmatched_detections}
     assert unmatched[2].covers == 2 and unmatched[3].covers is None
+    assert d.label_of == {1: 1}  # only det 1 matches a labelled object
     causes = {(p.objects, p.kind, p.cause) for p in d.pairs}
     assert causes == {((1, 2), "missing", "wrong_class"), ((2, 3), "missing", "wrong_class"),
                       ((1, None), "redundant", "wrong_class"),
@@ -105,6 +106,7 @@ def test_gt_boxes_match_by_id_and_reversed_order_is_flagged():
     d = diff_prediction(LABELS, pred, boxes="gt")  # categories ignored with GT boxes
     assert kinds(d) == {((1, 2), "reversed"), ((2, 3), "correct"), ((1, 3), "correct")}
     assert not d.correct and d.missed_objects == ()
+    assert d.label_of == {1: 1, 2: 2, 3: 3}
     # predicted order 3, 1, 2: picking 1 while 2 still rests on it is not allowed
     assert [(s.predicted, s.labelled, s.allowed) for s in d.order_steps] == \
         [(3, 3, True), (1, 2, False), (2, 1, True)]
