@@ -208,9 +208,11 @@ def _train_trees(args: argparse.Namespace) -> int:
     try:
         report = train_relation_trees(args.data, args.out, config, seed=args.seed,
                                       command=_command_line(), objects_path=objects,
-                                      merge=args.merge or "bundled")
-    except CheckpointError as exc:  # --objects is not a crop classifier
-        print(f"stacklens train relations --arch trees: --objects: {exc}", file=sys.stderr)
+                                      merge=args.merge or "bundled",
+                                      join_gate=None if args.join_gate in (None, "none")
+                                      else args.join_gate)
+    except CheckpointError as exc:  # --objects or --join-gate is not the right checkpoint
+        print(f"stacklens train relations --arch trees: {exc}", file=sys.stderr)
         return 2
     except ValueError as exc:  # no related pairs in the data
         print(f"stacklens train relations: {exc}", file=sys.stderr)
@@ -706,6 +708,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="classifier: the learned merge step whose segments are the examples "
                         "(default: the rule merge); join-gate: the merge whose segments step 5 "
                         "joins (default: the bundled one)")
+    p.add_argument("--join-gate", default=None, metavar="CKPT|bundled|none",
+                   help="relations --arch trees: the gate of the segments' step 5 for the rows "
+                        "of the depth segments (default: none, every candidate joined)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--limit-minutes", type=float, default=None,

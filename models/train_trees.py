@@ -31,7 +31,7 @@ from .relations.trees import (ROW_DIM, SCENE_CONTEXT_DIM, SECOND_PREFIX, TreeEns
                              scene_context, scene_table)
 from .train import TrainReport, as_folders
 
-from .loading import TREES_KIND, load_named_merge_net, load_object_model
+from .loading import TREES_KIND, load_named_join_gate, load_named_merge_net, load_object_model
 
 
 @dataclass
@@ -130,8 +130,9 @@ def scene_rows(store: Store, key: str, near_dm: float | None, segments=None) -> 
     table = depth_geometry_table(scene, boxes, [o.instance for o in labels.objects], depth_m=depth)
     parts = [_labelled_rows(table, boxes, R, size, near_dm, [o.category for o in labels.objects])]
     if segments is not None:
-        classifier, merge_net = segments
-        objects = classify_segments(classifier, scene.rgb(), depth, scene, merge_net=merge_net)
+        classifier, merge_net, join_gate = segments
+        objects = classify_segments(classifier, scene.rgb(), depth, scene, merge_net=merge_net,
+                                    join_gate=join_gate)
         match = match_detections(objects.boxes, np.zeros(len(objects.boxes)), boxes,
                                  np.zeros(len(boxes)))
         ok = np.flatnonzero(match >= 0)
@@ -235,13 +236,17 @@ def load_segments(objects_path: Path, merge: Path | str | None = "bundled"):
 
 def train_relation_trees(data: Path | list[Path], out: Path, config: TreeConfig = TreeConfig(),
                          seed: int = 0, command: str = "", progress: bool = True,
-                         objects_path: Path | None = None, merge: Path | str | None = "bundled"
-                         ) -> TrainReport:
+                         objects_path: Path | None = None, merge: Path | str | None = "bundled",
+                         join_gate: Path | str | None = None) -> TrainReport:
     """Fit and save the trees. ``objects_path``: a crop classifier whose depth segments (cut
-    with the ``merge`` step) add rows with the masks the pipeline will give; None: labelled
-    objects only."""
+    with the ``merge`` step and step 5's ``join_gate``, None: the ungated join) add rows with
+    the masks the pipeline will give; None: labelled objects only."""
     t0 = time.time()
-    segments = load_segments(objects_path, merge) if objects_path is not None else None
+    segments = None
+    if objects_path is not None:
+        classifier, merge_net = load_segments(objects_path, merge)
+        gate = load_named_join_gate(join_gate) if merge_net is not None else None
+        segments = (classifier, merge_net, gate)
     collected, n_scenes = collect_rows(data, config.near_dm, progress, segments)
     rows, vocabulary = with_categories(collected, config.read_categories)
     targets = collected.targets
@@ -255,6 +260,7 @@ def train_relation_trees(data: Path | list[Path], out: Path, config: TreeConfig 
         "data_folders": [str(d) for d in as_folders(data)], "n_scenes": n_scenes,
         "n_pairs": int(len(rows)), "pairs_by_label": counts, "n_trees": int(len(trees.roots)),
         "rows_from": "labelled objects" + (" and depth segments" if segments else ""),
+        "join_gate": None if segments is None or segments[2] is None else str(join_gate),
         **({} if second is None else {"second_pass_loss_out_of_fold": round(second_loss, 5)})},
         vocabulary, second)
     return TrainReport(Path(out), config.max_iter, seconds,

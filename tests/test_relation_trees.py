@@ -166,7 +166,8 @@ def test_corrupt_trees_checkpoint_names_the_file(tmp_path, trained, capsys):
 
 def test_segment_rows_add_the_masks_the_pipeline_gives(trained):
     """With the bundled segments, each scene adds rows of its matched depth segments."""
-    from models.loading import bundled, load_named_merge_net, load_object_model
+    from models.loading import (bundled, load_named_join_gate, load_named_merge_net,
+                                load_object_model)
     from models.train_trees import scene_rows
 
     data, _ = trained
@@ -176,7 +177,8 @@ def test_segment_rows_add_the_masks_the_pipeline_gives(trained):
 
     gt = PairRows.concat(scene_rows(store, key, 1.0))
     classifier, _ = load_object_model(bundled("classifier"))
-    parts = scene_rows(store, key, 1.0, (classifier, load_named_merge_net("bundled")))
+    parts = scene_rows(store, key, 1.0, (classifier, load_named_merge_net("bundled"),
+                                         load_named_join_gate("bundled")))
     assert len(parts) == 2  # the labelled objects, then the matched segments
     seg = PairRows.concat(parts)
     assert set(seg.group.tolist()) == {0, 1} and (seg.size[seg.group == 0] == len(
@@ -192,6 +194,27 @@ def test_segment_rows_add_the_masks_the_pipeline_gives(trained):
     assert set(seg.categories.reshape(-1)) <= set(classifier.config.categories)
     # the converse of a segment pair's label is the label of the converse pair
     assert (labels == FATHER).sum() == (labels == CHILD).sum()
+
+
+def test_trees_fitted_on_gated_segments_name_the_gate(trained, tmp_path, capsys):
+    """``--join-gate``: the segments' rows are cut with step 5's gate, as the pipeline cuts
+    them, and the checkpoint says which; a file that is not a gate is refused by name."""
+    from app.cli import main
+    from models.loading import bundled, load_relation_trees
+
+    data, _ = trained
+    out = tmp_path / "gated.pt"
+    assert main(["train", "relations", "--arch", "trees", "--data", str(data), "--out", str(out),
+                 "--objects", "bundled", "--join-gate", "bundled", "--trees", "5",
+                 "--leaves", "7"]) == 0
+    _, _, meta = load_relation_trees(out)
+    assert meta["rows_from"] == "labelled objects and depth segments"
+    assert meta["join_gate"] == "bundled"
+    wrong = bundled("merge")
+    assert main(["train", "relations", "--arch", "trees", "--data", str(data), "--out",
+                 str(tmp_path / "no.pt"), "--objects", "bundled", "--join-gate", str(wrong),
+                 "--trees", "5"]) == 2
+    assert str(wrong) in capsys.readouterr().err and not (tmp_path / "no.pt").exists()
 
 
 def test_a_pairs_reading_in_centimetres():
