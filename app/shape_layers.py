@@ -26,6 +26,9 @@ LAYER_LABELS = {"partial": "Partial-view voxels", "completed": "Completed voxels
 GRIPPER_LINE_M = 0.002  # drawn line thickness
 ALL = 0  # object selection: every object
 VOXEL_FILL = 0.9  # cubes slightly smaller than a voxel, so neighbours stay distinguishable
+# grasp-area cubes larger than a voxel: the area lies on the completed shape's surface, and
+# cubes of the same size were hidden inside it when both layers were on
+AREA_FILL = 1.3
 _CUBE = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
 _IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -53,7 +56,7 @@ def probability_colors(prob: np.ndarray, low: tuple[int, int, int],
 
 
 # colour ramps, low → high probability
-RAMPS = {"completed": ((255, 236, 150), (225, 60, 20)), "areas": ((120, 255, 160), (0, 150, 60))}
+RAMPS = {"completed": ((255, 236, 150), (225, 60, 20)), "areas": ((90, 225, 50), (0, 130, 0))}
 
 
 def layer_instances(objects: tuple[ObjectShapeView, ...], layer: str, object_id: int = ALL
@@ -69,7 +72,8 @@ def layer_instances(objects: tuple[ObjectShapeView, ...], layer: str, object_id:
         if vox is None or not len(vox.centers):
             continue
         pos.append(vox.centers)
-        scale.append(np.full(len(vox.centers), vox.pitch * VOXEL_FILL, np.float32))
+        fill = AREA_FILL if layer == "areas" else VOXEL_FILL
+        scale.append(np.full(len(vox.centers), vox.pitch * fill, np.float32))
         if layer == "partial":
             color.append(np.tile(np.array(object_color(obj.object_id), np.uint8), (len(vox.centers), 1)))
         else:

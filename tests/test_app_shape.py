@@ -172,3 +172,17 @@ def test_grasp_layers_draw_grippers_and_rectangles(tab):
     session.shape.set_source("prediction")
     session.shape.set_layer("rectangles", False)
     assert not session.shape.grasp_image.visible
+
+
+def test_grasp_area_cubes_stand_out_of_the_completed_shape():
+    """The area lies on the completed voxels' surface: its cubes are drawn larger than a voxel,
+    the completed ones smaller, so that the area shows with both layers on."""
+    from app.shape_layers import layer_instances
+    from app.shape_view import ObjectShapeView, Voxels
+
+    cube = np.zeros((1, 3), np.float32)
+    obj = ObjectShapeView(1, completed=Voxels(cube, np.ones(1, np.float32), 0.01),
+                          area=Voxels(cube, np.ones(1, np.float32), 0.01))
+    _, completed, _ = layer_instances((obj,), "completed")
+    _, area, colors = layer_instances((obj,), "areas")
+    assert completed[0] < 0.01 < area[0] and colors.shape == (1, 3)

@@ -38,9 +38,11 @@ def server_url(tmp_path: Path):
         yield url
 
 
-def _shape_layers_screenshot(server_url: str, shot: Path, layer: str) -> str:
-    """Open the "3D shape" folder, switch on ``layer`` and the PCA axes, wait for the per-object
-    notes, hide the point cloud and take a screenshot; the page's text."""
+def _shape_layers_screenshot(server_url: str, shot: Path, *layers: str,
+                             then: tuple[str, Path] | None = None) -> str:
+    """Open the "3D shape" folder, switch on ``layers`` and the PCA axes, wait for the
+    per-object notes, hide the point cloud and take a screenshot; ``then`` (layer, path):
+    switch that layer on too and take a second one. The page's text."""
     sync_api = pytest.importorskip("playwright.sync_api")
     with sync_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
@@ -50,8 +52,8 @@ def _shape_layers_screenshot(server_url: str, shot: Path, layer: str) -> str:
             page.get_by_text("Manipulation order:").wait_for(timeout=60_000)
             _dismiss_webgl_notice(page)
             page.get_by_text("3D shape").first.click()
-            _tick(page, layer)
-            _tick(page, "PCA axes")
+            for layer in (*layers, "PCA axes"):
+                _tick(page, layer)
             # the notes arrive when the worker has computed the scene's 3D views
             page.wait_for_function("() => /lateral|ill-defined/.test(document.body.innerText)",
                                    timeout=240_000)
@@ -63,6 +65,10 @@ def _shape_layers_screenshot(server_url: str, shot: Path, layer: str) -> str:
                 pass
             time.sleep(3)
             page.screenshot(path=str(shot))
+            if then is not None:
+                _tick(page, then[0])
+                time.sleep(3)
+                page.screenshot(path=str(then[1]))
             return page.locator("body").inner_text()
         finally:
             browser.close()
@@ -124,13 +130,20 @@ def test_completed_voxels_and_axes_in_chromium(server_url: str, tmp_path: Path):
 
 
 def test_predicted_grasp_areas_in_chromium(server_url: str, tmp_path: Path):
-    """Switch on the grasp areas (bundled areas net on the completed shapes) and the PCA axes;
-    the highlighted contact voxels are drawn. ``STACKLENS_AREAS_SCREENSHOT=docs/areas.png``
-    keeps the screenshot."""
-    shot = tmp_path / "areas.png"
-    body = _shape_layers_screenshot(server_url, shot, "Grasp areas")
+    """Switch on the completed voxels, the grasp areas (bundled areas net on the completed
+    shapes) and the PCA axes: the green contact voxels show on the completed shapes.
+    ``STACKLENS_AREAS_SCREENSHOT=docs/areas.png`` keeps the screenshot."""
+    before, shot = tmp_path / "completed.png", tmp_path / "areas.png"
+    body = _shape_layers_screenshot(server_url, before, "Completed voxels",
+                                    then=("Grasp areas", shot))
     assert "Traceback" not in body and "no grasp area predicted" not in body
     _check_voxels_drawn(shot, "STACKLENS_AREAS_SCREENSHOT")
+
+    def green(path: Path) -> np.ndarray:  # the areas' ramp; the completed one is yellow to red
+        rgb = np.asarray(Image.open(path).convert("RGB"))[100:700, 325:890].astype(int)
+        return (rgb[..., 1] > rgb[..., 0] + 40) & (rgb[..., 1] > rgb[..., 2] + 40)
+
+    assert (green(shot) & ~green(before)).sum() > 100  # the areas show on the completed shapes
 
 
 def test_grasp_rectangles_and_grippers_in_chromium(server_url: str, tmp_path: Path):
