@@ -39,6 +39,8 @@ ROOT = "/annotate"
 NONE = "(none)"
 STATUS_ACTIONS = ("Labeled", "Reviewed", "Return")
 DIFF_COLORS = {"missing": (40, 200, 60), "extra": (230, 40, 40), "reversed": (250, 140, 0)}
+STALE_CHECK = ("Checked before your later edits: press Check with physics again for the labels "
+               "as they are now.")
 
 
 GEOMETRIC_SOURCE = "geometric baseline"
@@ -65,6 +67,7 @@ class AnnotatePanel:
         self.proposal: Segment | None = None
         self.last_error: str | None = None
         self.physics_text = ""
+        self._note: tuple[str, int, bool] | None = None  # (text, labels version, keep)
         self._grasp_contacts: list[np.ndarray] = []
         self._base: SceneViewData | None = None
         self._view: SceneViewData | None = None
@@ -183,6 +186,7 @@ class AnnotatePanel:
             self._grasp_contacts = []
             self.physics_text = ""
             self.physics.content = ""
+            self._note = None
             self._clear_node("diff")
             self._clear_node("proposal")
             self.proposal_actions.visible = False
@@ -225,6 +229,7 @@ class AnnotatePanel:
             self.prompt.content = ""
             self.physics_text = ""
             self.physics.content = ""
+            self._note = None
             self._hide_external()
             self.undo_button.disabled = self.redo_button.disabled = True
 
@@ -246,6 +251,7 @@ class AnnotatePanel:
             if version == self.drawn_version and not force:
                 return
             self.drawn_version = version
+            self._age_note(version)
             if any(o.instance is not None and o.id not in {v.id for v in self._base.objects}
                    for o in labels.objects):
                 try:  # a new object's mask is on disk: rebuild its geometry once
@@ -469,8 +475,10 @@ class AnnotatePanel:
                 return labels
 
             editor.apply(f"suggest {len(relations)} relation(s) ({source})", edit)
-            self.physics.content = suggestion_markdown(source, counts["added"],
-                                                       counts["left_out"])
+            with self._lock:
+                if self.key == key:
+                    self._show_note(suggestion_markdown(source, counts["added"],
+                                                        counts["left_out"]), editor.version)
         return self._background("Suggesting relations…", work, wait)
 
     def accept_suggestions(self) -> None:
@@ -485,16 +493,32 @@ class AnnotatePanel:
 
         def work() -> None:
             scene, _ = self.cache.store.load(key)
-            labels = editor.labels
+            version, labels = editor.snapshot()
             diff = diff_relations(labels.relations, physics_relations(scene, labels))
             with self._lock:
                 if self.key != key:
                     self.physics.content = ""
                     return
                 self.physics_text = diff_markdown(labels, diff)
-                self.physics.content = self.physics_text
+                self._show_note(self.physics_text, version, keep=True)
                 self._draw_diff(diff)
         return self._background("Running the removal test…", work, wait)
+
+    def _show_note(self, text: str, version: int, keep: bool = False) -> None:
+        """Show the result of Suggest or of the physics check, made on the labels of
+        ``version``. After a later edit a suggestion note goes away; a physics list (``keep``)
+        stays as the labeller's checklist, marked as made before the edits."""
+        self._note = (text, version, keep)
+        self.physics.content = text
+        if self.editor is not None:
+            self._age_note(self.editor.version)
+
+    def _age_note(self, version: int) -> None:
+        if self._note is None or version <= self._note[1]:
+            return
+        text, _, keep = self._note
+        self._note = None
+        self.physics.content = (f"*{STALE_CHECK}*\n\n{text}" if keep else "")
 
     def _draw_diff(self, diff) -> None:
         self._clear_node("diff")

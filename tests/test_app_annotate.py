@@ -236,6 +236,7 @@ def test_suggest_accept_and_check_with_physics(tmp_path: Path):
         assert mine <= set(after) and Relation(first.child, first.parent) not in after
         assert "left out" in p.physics.content and "contradict" in p.physics.content
         p.editor.undo()
+        assert p.physics.content == ""  # the suggestion's note went with a later change
         p.editor.undo()  # back to the accepted suggestion
         assert set(p.editor.labels.relations) == set(confirmed)
         # make one label wrong, the physics check finds it
@@ -244,6 +245,10 @@ def test_suggest_accept_and_check_with_physics(tmp_path: Path):
         p.flip_selected()
         p.check_physics(wait=True)
         assert "disagree" in p.physics_text and "reversed" in p.physics_text
+        assert p.physics.content == p.physics_text
+        p.flip_selected()  # fixed: the list stays as a checklist, marked as made before it
+        assert p.physics.content.startswith("*Checked before your later edits")
+        assert p.physics_text in p.physics.content
         # a grasp by hand: two clicks on the selected object's points
         obj = truth.objects[0].id
         p.select_object(obj)
