@@ -25,6 +25,7 @@ from sim.scene_world import PreviewUnavailable
 from sim.sequence import make_plan, start_run
 
 from .robot_view import RobotView
+from .text_views import escape_markdown
 
 log = logging.getLogger(__name__)
 
@@ -94,6 +95,7 @@ class RobotController:
         self._replanner = replanner
         self._chooser = None
         self.key: str | None = None
+        self._unavailable: str | None = None  # why the shown scene cannot be shown
         self.state = "idle"
         self.message = ""
         self.run: ArmRun | None = None
@@ -110,12 +112,15 @@ class RobotController:
         self._wire()
 
     # -- commands ------------------------------------------------------------------------------
-    def set_scene(self, key: str | None) -> None:
-        """The tab shows another scene: drop the run (the preview is rebuilt on Play)."""
+    def set_scene(self, key: str | None, unavailable: str | None = None) -> None:
+        """The tab shows another scene: drop the run (the preview is rebuilt on Play).
+        ``unavailable``: why the app cannot show this scene; Play then says so instead of
+        previewing what scene.json alone describes."""
         self._halt()
         with self._lock:
             self._discard()
             self.key = key
+            self._unavailable = unavailable
             self._set_state("idle", "Press **▶ Play** to watch the Panda clear this scene.")
         self._show_scene_layers(True)
 
@@ -135,6 +140,10 @@ class RobotController:
             if self.key is None:
                 self._set_state("error", "No scene is shown.")
                 return False
+            if self._unavailable is not None:
+                self._set_state("error", f"**Cannot preview this scene.** "
+                                         f"{escape_markdown(self._unavailable)}")
+                return False
             try:
                 scene, labels = self.store.load(self.key)
                 order = self._order(scene, labels)
@@ -144,11 +153,13 @@ class RobotController:
                     self._pb = p.connect(p.DIRECT)
                 self.run = start_run(self._pb, scene, labels, plan, self.config)
             except PreviewUnavailable as exc:
-                self._set_state("error", f"**Cannot preview this scene.** {exc}")
+                self._set_state("error", f"**Cannot preview this scene.** "
+                                         f"{escape_markdown(str(exc))}")
                 return False
             except FormatError as exc:  # a bad scene file: expected, said in the panel
                 log.warning("robot preview of %r: %s", self.key, exc)
-                self._set_state("error", f"**Cannot preview this scene.** {exc}")
+                self._set_state("error", f"**Cannot preview this scene.** "
+                                         f"{escape_markdown(str(exc))}")
                 return False
             except Exception as exc:  # never a traceback in the browser
                 log.exception("robot preview of %r failed", self.key)

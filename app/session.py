@@ -248,7 +248,7 @@ class ClientSession:
             self.shape.clear()
             self.scenes.show_error(key, message)
             self.images.show_blank("cannot load scene")
-        self.robot.set_scene(key)  # ▶ Play then says why this scene cannot be previewed
+        self.robot.set_scene(key, message)  # ▶ Play then says why it cannot be previewed
         self.model.scene_shown(key)
         self.client.add_notification("Cannot show scene", message, color="red",
                                      auto_close_seconds=15.0)

@@ -107,6 +107,11 @@ def test_bad_scene_notifies_and_the_server_keeps_serving(app, tab, how):
     assert "Traceback" not in note.fields["props"]["body"]
     _wait_for_markdown(probe, "Cannot show scene", start)
     assert session.layers.view is None  # the previous scene's nodes are gone
+    # the arm preview refuses it too, naming the file (a missing rgb.png once let it run
+    # from scene.json alone, under a scene the app said it could not show)
+    assert not session.robot.reset()
+    assert "Cannot preview this scene" in session.robot.message
+    assert expected_file in session.robot.message
     # …and the server still serves: the same tab can show a good scene, the page loads.
     assert session.show("a-three")
     assert _alive(app)
