@@ -105,6 +105,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.what == "join-gate":
         return _train_join_gate(args)
     if args.what == "classifier":
+        from models.loading import join_gate_path
         from models.train_classifier import train_classifier
 
         reports = [train_classifier(args.data, args.out, epochs=args.epochs, seed=args.seed,
@@ -112,6 +113,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
                                     balance=args.balance, jitter=args.jitter,
                                     merge=None if args.merge in (None, "none") else
                                     Path(args.merge), init=args.init, crop_px=args.crop_px,
+                                    join_gate=join_gate_path(args.join_gate),
                                     **({"lr": args.lr} if args.lr is not None else {}))]
     elif args.what == "merge":
         from models.train_merge import train_merge
@@ -709,8 +711,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: the rule merge); join-gate: the merge whose segments step 5 "
                         "joins (default: the bundled one)")
     p.add_argument("--join-gate", default=None, metavar="CKPT|bundled|none",
-                   help="relations --arch trees: the gate of the segments' step 5 for the rows "
-                        "of the depth segments (default: none, every candidate joined)")
+                   help="classifier, relations --arch trees: the gate of the segments' step 5 "
+                        "for the examples / rows of the depth segments (default: none, every "
+                        "candidate joined)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--limit-minutes", type=float, default=None,

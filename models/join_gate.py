@@ -14,6 +14,7 @@ a join goes ahead unless the gate's chance that the two are one object is below
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -111,6 +112,15 @@ class JoinGate:
         if self.forest.values_read > len(JOIN_FEATURES):
             raise ValueError(f"join gate: the trees read {self.forest.values_read} values, a "
                              f"candidate has {len(JOIN_FEATURES)}")
+
+    def digest(self) -> str:
+        """SHA-1 of the trees and the threshold: equal digests, the same joins (a cache key for
+        examples cut with this gate)."""
+        h = hashlib.sha1(repr(self.threshold).encode())
+        for name, value in sorted(self.forest.to_arrays().items()):
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(np.asarray(value)).tobytes())
+        return h.hexdigest()
 
     def p_same(self, rows: np.ndarray) -> np.ndarray:
         return 1.0 / (1.0 + np.exp(-self.forest.raw_scores(rows)[:, 0]))

@@ -29,6 +29,7 @@ from .crop_classifier import (ClassifierConfig, CropExample, as_tensors, build_c
                               scene_examples)
 from .data import scan_categories
 from .depth_segments import segment_objects
+from .join_gate import load_join_gate
 from .loading import load_named_merge_net
 from .train import (TrainReport, _finish, _resume, _save_final, _save_state, _time_is_up,
                     as_folders, seed_everything)
@@ -68,18 +69,22 @@ def segment_labels(segments: np.ndarray, instances: np.ndarray | None,
     return out
 
 
-def _cache_path(data: Path, config: ClassifierConfig, merge_digest: str = "") -> Path:
+def _cache_path(data: Path, config: ClassifierConfig, merge_digest: str = "",
+                gate_digest: str = "") -> Path:
     parts = [config.crop_px, config.margin, config.categories, config.segments.to_dict()]
     parts += [merge_digest] if merge_digest else []  # the rule merge keeps its old caches
+    parts += [{"join_gate": gate_digest}] if gate_digest else []  # so does the ungated join
     key = json.dumps(parts, sort_keys=True).encode()
     return Path(data) / f".crop-examples-{hashlib.sha1(key).hexdigest()[:10]}.npz"
 
 
 def build_examples(data: Path, config: ClassifierConfig, true_masks: bool = True,
-                   merge_net=None) -> ExampleSet:
+                   merge_net=None, join_gate=None) -> ExampleSet:
     """Examples of every scene in ``data`` (cached), from the segments that ``merge_net``
-    (``models.segment_merge``; None: the rule) merges."""
-    cache = _cache_path(data, config, merge_net_digest(merge_net))
+    (``models.segment_merge``; None: the rule) merges and step 5 joins with ``join_gate``
+    (``models.join_gate.JoinGate``; None: every candidate)."""
+    cache = _cache_path(data, config, merge_net_digest(merge_net),
+                        join_gate.digest() if join_gate is not None else "")
     if cache.exists():
         z = np.load(cache)
         return ExampleSet(z["images"], z["features"], z["labels"], z["from_segments"])
@@ -93,7 +98,8 @@ def build_examples(data: Path, config: ClassifierConfig, true_masks: bool = True
         rgb, depth, instances = scene.rgb(), scene.depth_m(), scene.instances()
         classes = {o.instance: index.get(o.category, 0) for o in lab.objects
                    if o.instance is not None}
-        segments = segment_objects(rgb, depth, scene.camera, config.segments, merge_net)
+        segments = segment_objects(rgb, depth, scene.camera, config.segments, merge_net,
+                                   join_gate)
         examples += scene_examples(segments, rgb, depth, scene.camera, config)
         labels += segment_labels(segments, instances, classes).tolist()
         from_segments += [True] * int(segments.max())
@@ -162,14 +168,16 @@ def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed:
                      limit_minutes: float | None = None, categories: list[str] | None = None,
                      balance: float = 0.0, jitter: float = 0.0,
                      merge: Path | None = None, init: Path | None = None,
-                     crop_px: int | None = None) -> TrainReport:
+                     crop_px: int | None = None, join_gate: Path | None = None) -> TrainReport:
     """AdamW with warm-up and cosine decay, label smoothing 0.05, class weights
     ``class_weights(..., balance)``, augmentation ``_augment(..., jitter)``. ``data``: one
     folder or several (each keeps its own example cache). ``merge``: a learned merge
     checkpoint whose segments the examples are (None: the rule merge's). ``init``: start from
     this classifier checkpoint's weights, with its categories and settings (fine-tuning).
     ``crop_px``: the crops' side in pixels (default 64, or the init's); the trunk ends in a
-    global average pool, so an init trained at another size can be fine-tuned at this one."""
+    global average pool, so an init trained at another size can be fine-tuned at this one.
+    ``join_gate``: the gate of the segments' step 5 (None: every candidate joined, as before
+    the gate; it needs the learned ``merge``)."""
     rank, size = distributed.world()
     gen = seed_everything(seed)
     folders = as_folders(data)
@@ -184,7 +192,12 @@ def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed:
             raise ValueError(f"crop_px: expected at least 16 pixels, got {crop_px}")
         config.crop_px = int(crop_px)
     merge_net = load_named_merge_net(merge)
-    examples = concatenate([build_examples(d, config, merge_net=merge_net) for d in folders])
+    if join_gate is not None and merge_net is None:
+        raise ValueError("join_gate: the gate judges the learned merge's segments; give "
+                         "merge too")
+    gate = load_join_gate(join_gate) if join_gate is not None else None
+    examples = concatenate([build_examples(d, config, merge_net=merge_net, join_gate=gate)
+                            for d in folders])
     dev = distributed.device()
     model = build_crop_classifier(config)
     if init_ckpt is not None:
@@ -233,7 +246,8 @@ def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed:
                         extra={"examples": len(examples), "balance": balance,
                                "jitter": jitter, "merge": str(merge) if merge else "rule",
                                "init": str(init) if init else None, "crop_px": config.crop_px,
-                               "merge_digest": merge_net_digest(merge_net)})
+                               "merge_digest": merge_net_digest(merge_net),
+                               "join_gate": str(join_gate) if join_gate else None})
         if _time_is_up(t0, limit_minutes):
             if rank == 0:
                 print(f"stopping after epoch {epoch + 1}: time limit of {limit_minutes} min "

@@ -134,6 +134,11 @@ def test_train_classifier_passes_init_and_lr(monkeypatch, tmp_path: Path):
     assert main(base) == 0
     assert seen[0]["init"] == init and seen[0]["lr"] == 5e-4
     assert seen[1]["init"] is None and "lr" not in seen[1]
+    # --join-gate: the examples' segments cut with step 5's gate (default: none)
+    from models.loading import bundled
+
+    assert main(base + ["--join-gate", "bundled"]) == 0
+    assert seen[1]["join_gate"] is None and seen[2]["join_gate"] == bundled("join-gate")
 
 
 def test_train_join_gate_needs_false_joins_and_eval_can_turn_the_gate_off(tmp_path: Path,

@@ -244,6 +244,28 @@ def test_fine_tuning_at_another_crop_size(tiny_classifier, tmp_path):
         train_classifier(data, tmp_path / "bad.pt", epochs=1, crop_px=4)
 
 
+def test_examples_cut_with_the_join_gate_have_their_own_cache(tiny_classifier, tmp_path):
+    """``train classifier --join-gate``: the examples are the segments step 5 joins with the
+    gate, cached apart from the ungated ones (a key of the gate's trees); a gate without the
+    learned merge it judges is refused."""
+    from models.join_gate import load_join_gate
+    from models.loading import bundled, load_named_merge_net
+    from models.train_classifier import _cache_path, merge_net_digest
+
+    data, ckpt = tiny_classifier
+    _, config = load_object_model(ckpt)
+    gate = load_join_gate(bundled("join-gate"))
+    assert gate.digest() == load_join_gate(bundled("join-gate")).digest()
+    merge = load_named_merge_net("bundled")
+    plain = build_examples(data, config, merge_net=merge)
+    gated = build_examples(data, config, merge_net=merge, join_gate=gate)
+    assert len(gated.labels) == len(plain.labels)  # the tiny scenes have nothing to join
+    paths = {_cache_path(data, config, merge_net_digest(merge), d) for d in ("", gate.digest())}
+    assert len(paths) == 2 and all(p.exists() for p in paths)
+    with pytest.raises(ValueError, match="join_gate: the gate judges the learned merge"):
+        train_classifier(data, tmp_path / "bad.pt", epochs=1, join_gate=bundled("join-gate"))
+
+
 def test_pipeline_runs_on_a_classifier_checkpoint(tiny_classifier):
     from models.pipeline import Pipeline
 
