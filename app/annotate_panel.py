@@ -655,8 +655,8 @@ class AnnotatePanel:
     # -- internals ------------------------------------------------------------------------------
     def _apply(self, description: str, fn) -> None:
         self._editor().apply(description, fn)
-        with self._lock:
-            self.last_error = None
+        # the edit's own event has usually redrawn already, so the prompt is reset here
+        self._forget_error()
         self.redraw()
 
     def _refresh(self) -> None:

@@ -77,6 +77,12 @@ def test_click_child_then_parent_updates_order_and_other_tab(app: StackLensApp):
         assert a.annotate.last_error is None
         a.annotate.delete_selected()
         assert Relation(3, 4) not in load_labels(folder).relations
+        # a refusal, then an edit that goes through (Clear relations): the warning goes too
+        a.annotate.select_object(a.annotate.editor.labels.relations[0].child)
+        a.annotate._guard(a.annotate.flip_selected)  # an object is selected, no relation
+        assert "⚠ select a relation first" in a.annotate.prompt.content
+        a.annotate._guard(a.annotate.clear_selected)  # as the UI calls it
+        assert "⚠" not in a.annotate.prompt.content and a.annotate.last_error is None
     finally:
         probe_a.close(), probe_b.close()
 
