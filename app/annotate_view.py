@@ -19,7 +19,7 @@ from annotator.edits import object_name, unrelated_objects
 from .palette import Color
 from .scene_view import (CLEARANCE, ObjectView, SceneViewData, arrow_style, box_line_segments,
                          relation_arrows)
-from .text_views import order_markdown
+from .text_views import order_markdown, with_label_counts
 
 DIM: Color = (185, 185, 185)
 HIGHLIGHT: Color = (255, 200, 0)
@@ -64,7 +64,8 @@ def relabel_view(view: SceneViewData, labels: Labels) -> SceneViewData:
     return replace(view, objects=objects, box_segments=segments, box_colors=segment_colors,
                    arrows=arrows, arrow_colors=arrow_colors,
                    arrow_style=arrow_style(arrows, view.size),
-                   order_markdown=order_markdown(labels, graph))
+                   order_markdown=order_markdown(labels, graph),
+                   info_markdown=with_label_counts(view.info_markdown, labels))
 
 
 def _camera_of(view: SceneViewData) -> Camera:

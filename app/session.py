@@ -226,6 +226,7 @@ class ClientSession:
 
     # -- internals ---------------------------------------------------------------------------
     def _labels_changed(self, view) -> None:
+        self.scenes.info.content = view.info_markdown  # its counts and status
         self.scenes.order.content = view.order_markdown
         self.workflow.progress.content = self.editors.statuses.progress_markdown()
 

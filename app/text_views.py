@@ -1,6 +1,8 @@
 """Text shown for a scene: its info card, object labels and the manipulation order."""
 from __future__ import annotations
 
+import re
+
 from annotator import Labels, RelationGraph, Scene
 
 
@@ -20,12 +22,24 @@ def order_markdown(labels: Labels, graph: RelationGraph) -> str:
     return f"**Manipulation order:** {steps}\n\n**Graspable now:** {leaves}"
 
 
+def label_counts_line(labels: Labels) -> str:
+    return (f"objects: {len(labels.objects)} · relations: {len(labels.relations)}"
+            f" · status: {labels.status}")
+
+
+_COUNTS_LINE = re.compile(r"^objects: \d+ · relations: \d+ · status: .*?(?=  $|$)", re.M)
+
+
+def with_label_counts(info_markdown: str, labels: Labels) -> str:
+    """``scene_info_markdown``'s text with the counts of ``labels`` (after an edit)."""
+    return _COUNTS_LINE.sub(lambda _: label_counts_line(labels), info_markdown, count=1)
+
+
 def scene_info_markdown(key: str, scene: Scene, labels: Labels) -> str:
     lines = [
         f"**Scene** `{scene.id}`" + ("" if key == scene.id else f" (folder `{key}`)"),
         f"source: {scene.source} · {scene.camera.width}×{scene.camera.height} px",
-        f"objects: {len(labels.objects)} · relations: {len(labels.relations)}"
-        f" · status: {labels.status}",
+        label_counts_line(labels),
     ]
     if not scene.has_depth:
         lines.append(f"**No depth:** this {scene.source} scene is RGB only, so the 3D view has "

@@ -53,6 +53,9 @@ def test_click_child_then_parent_updates_order_and_other_tab(app: StackLensApp):
         labels = load_labels(folder)
         assert Relation(4, 3) in labels.relations and labels.updated_by == "ana"
         assert "block (#4)" in a.scenes.order.content.split("→")[0]
+        # the Scenes card's counts follow the edit too
+        n = len(load_labels(folder).relations)
+        assert f"relations: {n} · status:" in a.scenes.info.content
         _wait(lambda: b.annotate.drawn_version == a.annotate.editor.version)
         assert "block #4** rests on #3" in b.annotate.objects.content
         # a cycle is refused with the objects named, nothing saved

@@ -45,6 +45,14 @@ def test_scene_info_card():
         assert part in text
     assert "folder" not in text
     assert "folder `other`" in scene_info_markdown("other", scene, labels)
+    # after an edit only the counts line changes (the depth note below it stays)
+    from app.text_views import with_label_counts
+
+    edited = Labels(objects=(BOOK,), relations=(), status="labeled")
+    rgb_only = Scene(id="s-1", root=Path("/x"), camera=camera, source="vmrd")
+    before = scene_info_markdown("s-1", rgb_only, labels)
+    after = with_label_counts(before, edited)
+    assert after == scene_info_markdown("s-1", rgb_only, edited) != before
 
 
 def test_error_card_escapes_markdown():
