@@ -9,6 +9,7 @@ import numpy as np
 from annotator import Labels
 
 from .palette import object_color
+from .text_views import object_label
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 
@@ -26,7 +27,7 @@ def draw_overlay(rgb: np.ndarray, labels: Labels, order: Mapping[int, int]) -> n
         x1, y1, x2, y2 = obj.bbox
         cv2.rectangle(out, (x1, y1), (x2 - 1, y2 - 1), color, thickness, cv2.LINE_AA)
         k = order.get(obj.id)
-        tag = f"{k} {obj.category}" if k is not None else obj.category
+        tag = object_label(obj.category, obj.id, k)  # "2. cup #3", as in 3D and the texts
         (tw, th), base = cv2.getTextSize(tag, FONT, font_scale, thickness)
         ty = y1 - 2 if y1 - th - base - 2 >= 0 else min(y1 + th + base + 2, h - 1)
         tx = min(max(x1, 0), max(w - tw - 4, 0))

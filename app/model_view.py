@@ -148,8 +148,8 @@ def build_prediction_view(pred: Prediction, objects: tuple[PredictedObject, ...]
         arrow_colors=np.asarray(arrow_colors, np.uint8).reshape(-1, 3),
         arrow_style=arrow_style(arrows_a, size),
         labels=labels,
-        overlay=resize_to_width(draw_prediction_overlay(rgb, pred, order_index, on_path),
-                                PANEL_IMAGE_WIDTH),
+        overlay=resize_to_width(draw_prediction_overlay(rgb, pred, order_index, on_path,
+                                                        names(objects)), PANEL_IMAGE_WIDTH),
         order_line=order_line(pred, objects),
         tree_markdown=tree_markdown(pred, objects, target, sequence),
         timings_line=timings_line(pred.timings_ms),
@@ -206,8 +206,10 @@ def timings_line(timings_ms: dict[str, float]) -> str:
 
 
 def draw_prediction_overlay(rgb: np.ndarray, pred: Prediction, order: dict[int, int],
-                            highlight: set[int]) -> np.ndarray:
-    """``rgb`` with each predicted box, its order number, category and score."""
+                            highlight: set[int], names: dict[int, str] | None = None
+                            ) -> np.ndarray:
+    """``rgb`` with each predicted box, its order number, name and score (``names``: the
+    objects' names in the tab's texts, ``PredictedObject.name``; default ``category #id``)."""
     out = np.ascontiguousarray(rgb, dtype=np.uint8).copy()
     h, w = out.shape[:2]
     scale = max(w, h) / 640.0
@@ -216,7 +218,8 @@ def draw_prediction_overlay(rgb: np.ndarray, pred: Prediction, order: dict[int, 
         color = HIGHLIGHT if oid in highlight else PREDICTED if not highlight else DIMMED
         x1, y1, x2, y2 = (int(round(float(v))) for v in box)
         cv2.rectangle(out, (x1, y1), (x2 - 1, y2 - 1), color, thickness, cv2.LINE_AA)
-        tag = f"{order.get(oid, '?')} {cat} {score:.2f}"
+        name = (names or {}).get(oid, f"{cat} #{oid}")
+        tag = f"{order.get(oid, '?')}. {name} {score:.2f}"
         (tw, th), base = cv2.getTextSize(tag, FONT, 0.5 * scale, thickness)
         ty = y1 - 2 if y1 - th - base - 2 >= 0 else min(y1 + th + base + 2, h - 1)
         tx = min(max(x1, 0), max(w - tw - 4, 0))
