@@ -144,7 +144,8 @@ def diff_markdown(diff: SceneDiff, labels: Labels, objects: tuple[PredictedObjec
         names = {o.id: f"{o.category} #{o.id}" for o in labels.objects}
         det_names = {o.id: o.name for o in objects}
         lines.append("\n**Order, step by step** (predicted · labelled; ✓ same, ≈ another "
-                     "safe pick, ✗ something labelled still rests on it)")
+                     "safe pick, ✗ something labelled still rests on it, or no labelled "
+                     "object)")
         for s in diff.order_steps:
             mark = "✓" if s.same else ("≈" if s.allowed else "✗")
             got = names.get(s.predicted, det_names.get(s.detection, "?")) \

@@ -245,5 +245,7 @@ def _verdict(counts: dict[str, int], correct: bool) -> str:
         parts.append(_plural(counts["missed_objects"], "missed object"))
     if counts["unmatched_detections"]:
         parts.append(_plural(counts["unmatched_detections"], "unmatched detection"))
-    head = ", ".join(parts) if parts else f"all {_plural(counts['correct'], 'pair')} right"
+    n = counts["correct"]
+    head = ", ".join(parts) if parts else ("the one pair right" if n == 1 else
+                                           f"all {_plural(n, 'pair')} right")
     return f"{head} — image {'right' if correct else 'wrong'}"

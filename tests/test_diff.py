@@ -142,3 +142,12 @@ def _factory_boxes(n: int):
     from scene_factory import stacked_boxes
 
     return stacked_boxes(n)[0]
+
+
+def test_the_verdict_of_a_single_right_pair_reads_as_english():
+    from models.diff import _verdict
+
+    counts = {"correct": 1, "missing": 0, "reversed": 0, "redundant": 0, "missed_objects": 0,
+              "unmatched_detections": 0}
+    assert _verdict(counts, True) == "the one pair right — image right"
+    assert _verdict(dict(counts, correct=2), True) == "all 2 pairs right — image right"
