@@ -120,6 +120,7 @@ class ModelTab:
         self.target: int | None = None
         self._lock = threading.RLock()  # guards the fields above and the tab's /model nodes
         self._nodes: list[viser.SceneNodeHandle] = []
+        self._under_preview = False  # the Robot tab's arm preview is drawn
         self._tickets = itertools.count(1)
         self._latest = 0
         self._followed: str | None = None  # the scene whose editor this tab listens to
@@ -318,7 +319,7 @@ class ModelTab:
         scene = self.client.scene
         with self.client.atomic():
             self._remove_nodes()
-            visible = self.panel.show.value
+            visible = self.panel.show.value and not self._under_preview
             nodes = self._nodes
             nodes.append(scene.add_frame(ROOT, show_axes=False, visible=visible))
             mode = self.panel.mode.value
@@ -410,7 +411,14 @@ class ModelTab:
     def _set_visible(self, visible: bool) -> None:
         with self._lock:
             if self._nodes:
-                self._nodes[0].visible = visible
+                self._nodes[0].visible = visible and not self._under_preview
+
+    def set_arm_preview(self, shown: bool) -> None:
+        """The Robot tab's preview is drawn (or gone): the prediction's boxes and labels would
+        float where the arm has moved objects away, so they hide while it is shown."""
+        with self._lock:
+            self._under_preview = shown
+        self._set_visible(bool(self.panel.show.value))
 
     def _target_from_name(self, name: str) -> None:
         with self._lock:

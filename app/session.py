@@ -238,6 +238,7 @@ class ClientSession:
                 node = self.layers.node(layer)
                 if node is not None:
                     node.visible = visible and getattr(self.layers.state, layer)
+        self.model.set_arm_preview(not visible)  # the prediction's boxes too
 
     def _show_error(self, key: str, message: str) -> None:
         """Scene ``key`` cannot be loaded: say why, and leave nothing of the scene shown before

@@ -66,6 +66,7 @@ def test_reset_draws_the_arm_and_the_objects(tab):
     table = next(m for m in probe.messages()[start:] if m.fields.get("name") == "/robot/table")
     assert table.fields["props"]["dimensions"] == pytest.approx((0.8, 0.8, 0.05))
     assert session.layers.node("points").visible is False  # captured points hidden meanwhile
+    assert session.model._under_preview  # and the Model tab's prediction, if one is drawn
 
 
 def test_step_runs_one_pick_then_pauses(tab):
@@ -186,3 +187,22 @@ def test_replanned_order_looks_again_before_each_pick(tab):
         assert robot.panel.steps.content.count("looked again") == 2
         robot.set_scene("b-boxes")  # depth points only: the camera cannot look again
         assert not robot.reset() and "generated scene" in robot.panel.status.content
+
+
+def test_the_models_prediction_hides_while_the_arm_preview_is_shown(tab):
+    """The Model tab's boxes and labels would float where the arm took objects away."""
+    _, session = tab
+    session.show("a-generated")
+    model = session.model
+    model.panel.detector.value = "GT boxes"
+    model.panel.relations.value = "geometric"
+    assert model.run().result(timeout=120) is not None
+    root = model._nodes[0]
+    assert root.visible
+    assert session.robot.reset()
+    assert not model._nodes[0].visible
+    model.panel.show.value = True  # ticking "Show" during the preview keeps it hidden
+    model._set_visible(True)
+    assert not model._nodes[0].visible
+    session.robot.set_scene("a-generated")  # the preview goes: the prediction comes back
+    assert model._nodes and model._nodes[0].visible
