@@ -33,7 +33,10 @@ class DiffView:
     arrow_style: ArrowStyle
     box_segments: np.ndarray  # missed objects and unmatched detections
     box_colors: np.ndarray
-    labels: tuple[tuple[str, np.ndarray], ...]
+    # (text, world position, anchor): missed objects' marks above-left of the point and
+    # unmatched detections' below-left, so neither covers the other nor the scene's own label
+    # (drawn to the right of the same point)
+    labels: tuple[tuple[str, np.ndarray, str], ...]
     markdown: str
     verdict: str
 
@@ -57,13 +60,14 @@ def build_diff_view(diff: SceneDiff, labels: Labels, objects: tuple[PredictedObj
         if o is not None and o.box is not None:
             segments.append(_edges(o.box, 0.012 * size))
             seg_colors.append(_color_edges(MISSED_OBJECT))
-            marks.append((f"missed {m.category} #{m.object_id}", o.centroid))
+            marks.append((f"missed {m.category} #{m.object_id}", o.centroid, "bottom-right"))
     for u in diff.unmatched_detections:
         o = predicted.get(u.detection)
         if o is not None and o.box is not None:
             segments.append(_edges(o.box, 0.012 * size))
             seg_colors.append(_color_edges(UNMATCHED_DETECTION))
-            marks.append((f"unmatched {u.category} (det #{u.detection})", o.centroid))
+            marks.append((f"unmatched {u.category} (det #{u.detection})", o.centroid,
+                          "top-right"))
     arrows_a = np.asarray(arrows, np.float32).reshape(-1, 2, 3)
     return DiffView(
         arrows=arrows_a,

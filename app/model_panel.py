@@ -365,9 +365,9 @@ class ModelTab:
             nodes.append(scene.add_line_segments(f"{ROOT}/diff/boxes", diff.box_segments,
                                                  diff.box_colors, thickness=4.0,
                                                  thickness_units="screen"))
-        for k, (text, position) in enumerate(diff.labels):
+        for k, (text, position, anchor) in enumerate(diff.labels):
             nodes.append(scene.add_label(f"{ROOT}/diff/labels/{k}", text, position=position,
-                                         anchor="top-left", font_screen_scale=0.8))
+                                         anchor=anchor, font_screen_scale=0.8))
 
     def set_mode(self, mode: str) -> None:
         """Show the prediction or its diff against the labels in 3D."""

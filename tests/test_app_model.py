@@ -507,3 +507,34 @@ def test_predicted_objects_take_the_labels_numbers_where_they_match():
     assert names(named) == {1: "can #5", 2: "box (det #2)"}
     assert [o.id for o in named] == [1, 2]  # ids stay the prediction's
     assert numbered_by_labels(named, None) == objects  # the labels went away
+
+
+def test_diff_marks_sit_apart_from_the_scenes_own_labels(tmp_path: Path):
+    """A misnamed detection is both a missed object and an unmatched detection at one spot:
+    their marks are anchored on opposite sides, away from the scene label to the right."""
+    import numpy as np
+
+    from annotator import RelationGraph, Store
+    from app.diff_view import build_diff_view
+    from app.model_view import numbered_by_labels, predicted_objects
+    from app.scene_view import build_scene_view
+    from models.diff import diff_prediction
+    from models.pipeline import Prediction, _height_tie_break
+
+    make_box_scene(tmp_path, n_objects=3, scene_id="x")
+    scene, labels = Store(tmp_path).load("x")
+    view = build_scene_view("x", scene, labels)
+    boxes = np.array([o.bbox for o in labels.objects], dtype=np.float64)
+    ids = [1, 2, 3]
+    graph = RelationGraph(ids, [], _height_tie_break(ids, boxes))
+    R = graph.pair_labels()
+    categories = ["ball"] + [o.category for o in labels.objects[1:]]  # the first misnamed
+    pred = Prediction(boxes, np.ones(3), categories, ids, np.eye(3)[np.clip(R - 1, 0, 2)], R,
+                      graph, graph.manipulation_order())
+    diff = diff_prediction(labels, pred)
+    objects = numbered_by_labels(predicted_objects(pred, view, scene.depth_m(), scene.camera,
+                                                   False), diff.label_of)
+    marks = build_diff_view(diff, labels, objects, view, scene.camera).labels
+    anchors = {text.split()[0]: anchor for text, _, anchor in marks}
+    assert anchors == {"missed": "bottom-right", "unmatched": "top-right"}
+    assert objects[0].name == "ball (det #1)" and objects[1].label == labels.objects[1].id
