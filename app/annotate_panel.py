@@ -399,15 +399,33 @@ class AnnotatePanel:
 
     def delete_selected(self) -> None:
         rel = self._selected_relation()
+        what = self._relation_name(*rel)
         self._apply("delete relation", lambda l: edits.remove_relation(l, *rel))
+        self._tell_removed(f"Deleted: {what}.")
 
     def clear_selected(self) -> None:
         obj = self._selected_object()
+        name = self._object_name(obj)
         self._apply(f"clear relations of #{obj}", lambda l: edits.clear_relations(l, obj))
+        self._tell_removed(f"Cleared the relations of {name}.")
 
     def delete_selected_object(self) -> None:
         obj = self._selected_object()
+        name = self._object_name(obj)
         self._apply(f"delete object #{obj}", lambda l: edits.delete_object(l, obj))
+        self._tell_removed(f"Deleted {name} and its relations.")
+
+    def _object_name(self, obj: int) -> str:
+        return f"{self._editor().labels.object(obj).category} #{obj}"
+
+    def _relation_name(self, child: int, parent: int) -> str:
+        return f"{self._object_name(child)} rests on {self._object_name(parent)}"
+
+    def _tell_removed(self, message: str) -> None:
+        """A removal said out loud: its keys also work while another tab is open, where the
+        selection it acts on is not shown."""
+        self.client.add_notification("Annotate", f"{message} Undo (Ctrl+Z) brings it back.",
+                                     auto_close_seconds=6.0)
 
     def set_category(self, category: str) -> None:
         obj = self.selection.object

@@ -78,8 +78,15 @@ def test_click_child_then_parent_updates_order_and_other_tab(app: StackLensApp):
         assert a.annotate.selection.relation == (3, 4)
         assert "selected" in a.annotate.prompt.content and "⚠" not in a.annotate.prompt.content
         assert a.annotate.last_error is None
+        start = len(probe_a.messages())
         a.annotate.delete_selected()
         assert Relation(3, 4) not in load_labels(folder).relations
+        # said out loud (its X key also works from another tab, where nothing shows the
+        # selection), with the way back
+        note = probe_a.wait_for(lambda m: m.type == "NotificationShowMessage", start=start)
+        names = {o.id: f"{o.category} #{o.id}" for o in load_labels(folder).objects}
+        assert note.fields["props"]["body"] == (f"Deleted: {names[3]} rests on {names[4]}. "
+                                                "Undo (Ctrl+Z) brings it back.")
         # a refusal, then an edit that goes through (Clear relations): the warning goes too
         a.annotate.select_object(a.annotate.editor.labels.relations[0].child)
         a.annotate._guard(a.annotate.flip_selected)  # an object is selected, no relation
