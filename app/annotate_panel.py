@@ -283,10 +283,11 @@ class AnnotatePanel:
 
     def _update_texts(self, labels) -> None:
         sel = self.selection
-        names = [NONE] + [f"#{o.id} {o.category}" for o in labels.objects]
+        names = [NONE] + [_object_name(o.category, o.id) for o in labels.objects]
         self.object_dropdown.options = names
         self.object_dropdown.value = _dropdown_name(labels, sel.object)
-        self.parent_dropdown.options = [NONE] + [f"#{o.id} {o.category}" for o in labels.objects
+        self.parent_dropdown.options = [NONE] + [_object_name(o.category, o.id)
+                                                 for o in labels.objects
                                                  if o.id != sel.object]
         self.parent_dropdown.value = NONE
         self.category.value = labels.object(sel.object).category if sel.object else ""
@@ -764,13 +765,19 @@ class AnnotatePanel:
         self.client.scene.add_frame(f"{ROOT}/{name}", show_axes=False).remove()
 
 
+def _object_name(category: str, obj: int) -> str:
+    """``box #3``, as the object is named everywhere else."""
+    return f"{category} #{obj}"
+
+
 def _dropdown_id(value: str) -> int | None:
-    if value == NONE or not value.startswith("#"):
+    head, sep, number = value.rpartition(" #")
+    if value == NONE or not sep or not number.isdigit():
         return None
-    return int(value[1:].split()[0])
+    return int(number)
 
 
 def _dropdown_name(labels, obj: int | None) -> str:
     if obj is None or obj not in labels.object_ids:
         return NONE
-    return f"#{obj} {labels.object(obj).category}"
+    return _object_name(labels.object(obj).category, obj)

@@ -112,6 +112,26 @@ def test_one_child_on_two_parents_by_shift_click(app: StackLensApp):
         probe.close()
 
 
+def test_the_object_lists_name_objects_as_everywhere_and_pick_them(app: StackLensApp):
+    """*Object* and *Rests on* list "box #3"; a pick from the browser selects / relates."""
+    from app.annotate_panel import _dropdown_id
+
+    assert _dropdown_id("box #3") == 3 and _dropdown_id("toy car #12") == 12
+    assert _dropdown_id("(none)") is None and _dropdown_id("box") is None
+    probe, tab = _tab(app)
+    try:
+        p = tab.annotate
+        labels = p.editor.labels
+        first, second = labels.objects[0], labels.objects[1]
+        name = f"{first.category} #{first.id}"
+        assert name in p.object_dropdown.options
+        probe.send_gui_value(p.object_dropdown._impl.uuid, name)  # (3D shape also has one)
+        _wait(lambda: p.selection.object == first.id)
+        assert f"{second.category} #{second.id}" in p.parent_dropdown.options
+    finally:
+        probe.close()
+
+
 def test_status_category_and_external_change(app: StackLensApp):
     probe, tab = _tab(app)
     try:
