@@ -16,7 +16,7 @@ import viser
 from annotator import FormatError, Store
 from models.catalog import find_models
 
-from .annotate_panel import AnnotatePanel
+from .annotate_panel import ROOT as ANNOTATE_ROOT, AnnotatePanel
 from .browsing import neighbours, step_key
 from .editors import EditorRegistry
 from .images_panel import ImagesPanel
@@ -31,6 +31,7 @@ from .scene_layers import LayerState, SceneLayers
 from .scene_view import Framing, FrustumView, same_viewpoint
 from .robot_panel import RobotController, RobotPanel
 from .scenes_panel import NEXT, RESCAN, ScenesPanel
+from .shape_layers import ROOT as SHAPE_ROOT
 from .shape_panel import ShapePanel
 from .workflow import ALL
 from .workflow_panel import WorkflowPanel
@@ -87,6 +88,10 @@ class ClientSession:
         with annotate_tab:
             self.annotate = AnnotatePanel(client, self.editors, cache, self.layers, self.images,
                                           on_view=self._labels_changed)
+        # roots of the Annotate tab's click targets and grasps and of the 3D-shape layers, so
+        # that the arm preview can hide each subtree at once (their nodes go under these)
+        self._preview_hides = [client.scene.add_frame(root, show_axes=False)
+                               for root in (ANNOTATE_ROOT, SHAPE_ROOT)]
         self.robot = RobotController(client, store, robot_panel, self._show_scene_for_robot,
                                      shared_order_predictor(),
                                      predict_grasps=shared_grasp_predictor(),
@@ -232,13 +237,16 @@ class ClientSession:
 
     def _show_scene_for_robot(self, visible: bool) -> None:
         """The arm preview draws the objects itself: the captured points, boxes and arrows
-        would stand still while the objects move, so they hide while it is shown."""
+        would stand still while the objects move, so they hide while it is shown; so do the
+        Annotate tab's click targets, the 3D-shape layers and the model's prediction."""
         with self._lock:
             for layer in ("points", "boxes", "labels", "arrows"):
                 node = self.layers.node(layer)
                 if node is not None:
                     node.visible = visible and getattr(self.layers.state, layer)
-        self.model.set_arm_preview(not visible)  # the prediction's boxes too
+            for root in self._preview_hides:
+                root.visible = visible
+        self.model.set_arm_preview(not visible)
 
     def _show_error(self, key: str, message: str) -> None:
         """Scene ``key`` cannot be loaded: say why, and leave nothing of the scene shown before

@@ -67,6 +67,9 @@ def test_reset_draws_the_arm_and_the_objects(tab):
     assert table.fields["props"]["dimensions"] == pytest.approx((0.8, 0.8, 0.05))
     assert session.layers.node("points").visible is False  # captured points hidden meanwhile
     assert session.model._under_preview  # and the Model tab's prediction, if one is drawn
+    # the Annotate tab's click targets and the 3D-shape layers, by their roots
+    assert [(r.name, r.visible) for r in session._preview_hides] == [("/annotate", False),
+                                                                      ("/shape", False)]
 
 
 def test_step_runs_one_pick_then_pauses(tab):
@@ -206,3 +209,4 @@ def test_the_models_prediction_hides_while_the_arm_preview_is_shown(tab):
     assert not model._nodes[0].visible
     session.robot.set_scene("a-generated")  # the preview goes: the prediction comes back
     assert model._nodes and model._nodes[0].visible
+    assert all(r.visible for r in session._preview_hides)
