@@ -283,11 +283,10 @@ class AnnotatePanel:
 
     def _update_texts(self, labels) -> None:
         sel = self.selection
-        names = [NONE] + [_object_name(o.category, o.id) for o in labels.objects]
+        names = [NONE] + [object_name(labels, o.id) for o in labels.objects]
         self.object_dropdown.options = names
         self.object_dropdown.value = _dropdown_name(labels, sel.object)
-        self.parent_dropdown.options = [NONE] + [_object_name(o.category, o.id)
-                                                 for o in labels.objects
+        self.parent_dropdown.options = [NONE] + [object_name(labels, o.id) for o in labels.objects
                                                  if o.id != sel.object]
         self.parent_dropdown.value = NONE
         self.category.value = labels.object(sel.object).category if sel.object else ""
@@ -399,28 +398,23 @@ class AnnotatePanel:
         self.redraw(force=True)
 
     def delete_selected(self) -> None:
-        rel = self._selected_relation()
-        what = self._relation_name(*rel)
+        child, parent = rel = self._selected_relation()
+        labels = self._editor().labels
+        what = f"{object_name(labels, child)} rests on {object_name(labels, parent)}"
         self._apply("delete relation", lambda l: edits.remove_relation(l, *rel))
         self._tell_removed(f"Deleted: {what}.")
 
     def clear_selected(self) -> None:
         obj = self._selected_object()
-        name = self._object_name(obj)
+        name = object_name(self._editor().labels, obj)
         self._apply(f"clear relations of #{obj}", lambda l: edits.clear_relations(l, obj))
         self._tell_removed(f"Cleared the relations of {name}.")
 
     def delete_selected_object(self) -> None:
         obj = self._selected_object()
-        name = self._object_name(obj)
+        name = object_name(self._editor().labels, obj)
         self._apply(f"delete object #{obj}", lambda l: edits.delete_object(l, obj))
         self._tell_removed(f"Deleted {name} and its relations.")
-
-    def _object_name(self, obj: int) -> str:
-        return f"{self._editor().labels.object(obj).category} #{obj}"
-
-    def _relation_name(self, child: int, parent: int) -> str:
-        return f"{self._object_name(child)} rests on {self._object_name(parent)}"
 
     def _tell_removed(self, message: str) -> None:
         """A removal said out loud: its keys also work while another tab is open, where the
@@ -765,11 +759,6 @@ class AnnotatePanel:
         self.client.scene.add_frame(f"{ROOT}/{name}", show_axes=False).remove()
 
 
-def _object_name(category: str, obj: int) -> str:
-    """``box #3``, as the object is named everywhere else."""
-    return f"{category} #{obj}"
-
-
 def _dropdown_id(value: str) -> int | None:
     head, sep, number = value.rpartition(" #")
     if value == NONE or not sep or not number.isdigit():
@@ -780,4 +769,4 @@ def _dropdown_id(value: str) -> int | None:
 def _dropdown_name(labels, obj: int | None) -> str:
     if obj is None or obj not in labels.object_ids:
         return NONE
-    return _object_name(labels.object(obj).category, obj)
+    return object_name(labels, obj)

@@ -210,9 +210,7 @@ def _train_trees(args: argparse.Namespace) -> int:
     try:
         report = train_relation_trees(args.data, args.out, config, seed=args.seed,
                                       command=_command_line(), objects_path=objects,
-                                      merge=args.merge or "bundled",
-                                      join_gate=None if args.join_gate in (None, "none")
-                                      else args.join_gate)
+                                      merge=args.merge or "bundled", join_gate=args.join_gate)
     except CheckpointError as exc:  # --objects or --join-gate is not the right checkpoint
         print(f"stacklens train relations --arch trees: {exc}", file=sys.stderr)
         return 2

@@ -66,8 +66,7 @@ def build_diff_view(diff: SceneDiff, labels: Labels, objects: tuple[PredictedObj
         if o is not None and o.box is not None:
             segments.append(_edges(o.box, 0.012 * size))
             seg_colors.append(_color_edges(UNMATCHED_DETECTION))
-            marks.append((f"unmatched {u.category} (det #{u.detection})", o.centroid,
-                          "top-right"))
+            marks.append((f"unmatched {o.name}", o.centroid, "top-right"))
     arrows_a = np.asarray(arrows, np.float32).reshape(-1, 2, 3)
     return DiffView(
         arrows=arrows_a,

@@ -213,7 +213,7 @@ class ModelTab:
             t = time.perf_counter()
             diff = diff_prediction(labels, pred, "gt" if gt else "detected") \
                 if labels.objects else None
-            objects = numbered_by_labels(objects, diff.label_of if diff is not None else None)
+            objects = numbered_by_labels(objects, diff)
             pred.timings_ms["diff"] = (time.perf_counter() - t) * 1e3
         except FormatError as exc:
             return self._fail("Cannot read the scene", str(exc))
@@ -272,8 +272,8 @@ class ModelTab:
             view = self.cache.get(r.key)
             diff = diff_prediction(labels, r.prediction, "gt" if r.gt_boxes else "detected") \
                 if labels.objects else None
-            objects = numbered_by_labels(r.objects, diff.label_of if diff is not None else None)
-            self.result = replace(r, labels=labels, scene_view=view, diff=diff, objects=objects)
+            self.result = replace(r, labels=labels, scene_view=view, diff=diff,
+                                  objects=numbered_by_labels(r.objects, diff))
             self._show_result()
 
     # -- following the labels ----------------------------------------------------------------

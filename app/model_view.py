@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from annotator import Box3D, Camera, centroid, depth_to_points_world, gravity_aligned_box
+from models.diff import SceneDiff
 from models.pipeline import Prediction
 
 from .image_views import FONT, resize_to_width
@@ -43,16 +44,18 @@ class PredictedObject:
         Annotate tab name one object alike; an unmatched detection by its own number."""
         if self.label is not None:
             return f"{self.category} #{self.label}"
-        return f"{self.category} (det #{self.id})" if self.labelled else f"{self.category} #{self.id}"
+        if self.labelled:
+            return f"{self.category} (det #{self.id})"
+        return f"{self.category} #{self.id}"
 
 
-def numbered_by_labels(objects: tuple[PredictedObject, ...], label_of: dict[int, int] | None
+def numbered_by_labels(objects: tuple[PredictedObject, ...], diff: SceneDiff | None
                        ) -> tuple[PredictedObject, ...]:
-    """``objects`` named by the labelled objects they match (``label_of``: detection id →
-    label id, ``models.diff.SceneDiff.label_of``; None: no labels, own numbers)."""
-    if label_of is None:
+    """``objects`` named by the labelled objects they match in ``diff`` (None: the scene has
+    no labels, so their own numbers)."""
+    if diff is None:
         return tuple(replace(o, label=None, labelled=False) for o in objects)
-    return tuple(replace(o, label=label_of.get(o.id), labelled=True) for o in objects)
+    return tuple(replace(o, label=diff.label_of.get(o.id), labelled=True) for o in objects)
 
 
 @dataclass(frozen=True)
@@ -206,20 +209,18 @@ def timings_line(timings_ms: dict[str, float]) -> str:
 
 
 def draw_prediction_overlay(rgb: np.ndarray, pred: Prediction, order: dict[int, int],
-                            highlight: set[int], names: dict[int, str] | None = None
-                            ) -> np.ndarray:
-    """``rgb`` with each predicted box, its order number, name and score (``names``: the
-    objects' names in the tab's texts, ``PredictedObject.name``; default ``category #id``)."""
+                            highlight: set[int], names: dict[int, str]) -> np.ndarray:
+    """``rgb`` with each predicted box, its order number, name (``names``: the objects' names
+    in the tab's texts, ``PredictedObject.name``) and score."""
     out = np.ascontiguousarray(rgb, dtype=np.uint8).copy()
     h, w = out.shape[:2]
     scale = max(w, h) / 640.0
     thickness = max(1, round(2 * scale))
-    for oid, cat, score, box in zip(pred.object_ids, pred.categories, pred.scores, pred.boxes):
+    for oid, score, box in zip(pred.object_ids, pred.scores, pred.boxes):
         color = HIGHLIGHT if oid in highlight else PREDICTED if not highlight else DIMMED
         x1, y1, x2, y2 = (int(round(float(v))) for v in box)
         cv2.rectangle(out, (x1, y1), (x2 - 1, y2 - 1), color, thickness, cv2.LINE_AA)
-        name = (names or {}).get(oid, f"{cat} #{oid}")
-        tag = f"{order.get(oid, '?')}. {name} {score:.2f}"
+        tag = f"{order.get(oid, '?')}. {names[oid]} {score:.2f}"
         (tw, th), base = cv2.getTextSize(tag, FONT, 0.5 * scale, thickness)
         ty = y1 - 2 if y1 - th - base - 2 >= 0 else min(y1 + th + base + 2, h - 1)
         tx = min(max(x1, 0), max(w - tw - 4, 0))

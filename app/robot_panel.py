@@ -141,9 +141,7 @@ class RobotController:
                 self._set_state("error", "No scene is shown.")
                 return False
             if self._unavailable is not None:
-                self._set_state("error", f"**Cannot preview this scene.** "
-                                         f"{escape_markdown(self._unavailable)}")
-                return False
+                return self._cannot_preview(self._unavailable)
             try:
                 scene, labels = self.store.load(self.key)
                 order = self._order(scene, labels)
@@ -153,19 +151,13 @@ class RobotController:
                     self._pb = p.connect(p.DIRECT)
                 self.run = start_run(self._pb, scene, labels, plan, self.config)
             except PreviewUnavailable as exc:
-                self._set_state("error", f"**Cannot preview this scene.** "
-                                         f"{escape_markdown(str(exc))}")
-                return False
+                return self._cannot_preview(str(exc))
             except FormatError as exc:  # a bad scene file: expected, said in the panel
                 log.warning("robot preview of %r: %s", self.key, exc)
-                self._set_state("error", f"**Cannot preview this scene.** "
-                                         f"{escape_markdown(str(exc))}")
-                return False
+                return self._cannot_preview(str(exc))
             except Exception as exc:  # never a traceback in the browser
                 log.exception("robot preview of %r failed", self.key)
-                self._set_state("error", f"**Cannot preview this scene.** "
-                                         f"{type(exc).__name__}: {exc}")
-                return False
+                return self._cannot_preview(f"{type(exc).__name__}: {exc}")
             self._frames = self.run.frames()
             first = next(self._frames)
             self.recording = [first]
@@ -360,6 +352,11 @@ class RobotController:
             camera.look_at = tuple(target + np.array([0.0, 0.0, 0.1]))
         except (ValueError, AssertionError):
             log.warning("could not frame the camera of client %s", self.client.client_id)
+
+    def _cannot_preview(self, reason: str) -> bool:
+        """Say why the shown scene cannot be previewed; False, for ``reset``."""
+        self._set_state("error", f"**Cannot preview this scene.** {escape_markdown(reason)}")
+        return False
 
     def _set_state(self, state: str, message: str) -> None:
         self.state, self.message = state, message

@@ -68,6 +68,17 @@ def load_named_join_gate(gate: Path | str | None):
     return load_join_gate(path)
 
 
+def load_join_gate_for(gate: Path | str | None, merge_net):
+    """The gate named as for ``join_gate_path``, for training on segments cut with
+    ``merge_net``; refused without the learned merge, whose segments it judges."""
+    if join_gate_path(gate) is None:
+        return None
+    if merge_net is None:
+        raise ValueError("join_gate: the gate judges the learned merge's segments; give "
+                         "merge too")
+    return load_named_join_gate(gate)
+
+
 def bundled_object_model() -> Path:
     """The bundled depth segments + crop classifier when there is one, else the bundled
     segmenter when there is one, else the bundled box detector."""

@@ -29,8 +29,7 @@ from .crop_classifier import (ClassifierConfig, CropExample, as_tensors, build_c
                               scene_examples)
 from .data import scan_categories
 from .depth_segments import segment_objects
-from .join_gate import load_join_gate
-from .loading import load_named_merge_net
+from .loading import load_join_gate_for, load_named_merge_net
 from .train import (TrainReport, _finish, _resume, _save_final, _save_state, _time_is_up,
                     as_folders, seed_everything)
 
@@ -192,10 +191,7 @@ def train_classifier(data: Path | list[Path], out: Path, epochs: int = 30, seed:
             raise ValueError(f"crop_px: expected at least 16 pixels, got {crop_px}")
         config.crop_px = int(crop_px)
     merge_net = load_named_merge_net(merge)
-    if join_gate is not None and merge_net is None:
-        raise ValueError("join_gate: the gate judges the learned merge's segments; give "
-                         "merge too")
-    gate = load_join_gate(join_gate) if join_gate is not None else None
+    gate = load_join_gate_for(join_gate, merge_net)
     examples = concatenate([build_examples(d, config, merge_net=merge_net, join_gate=gate)
                             for d in folders])
     dev = distributed.device()

@@ -31,7 +31,7 @@ from .relations.trees import (ROW_DIM, SCENE_CONTEXT_DIM, SECOND_PREFIX, TreeEns
                              scene_context, scene_table)
 from .train import TrainReport, as_folders
 
-from .loading import TREES_KIND, load_named_join_gate, load_named_merge_net, load_object_model
+from .loading import TREES_KIND, load_join_gate_for, load_named_merge_net, load_object_model
 
 
 @dataclass
@@ -245,8 +245,7 @@ def train_relation_trees(data: Path | list[Path], out: Path, config: TreeConfig 
     segments = None
     if objects_path is not None:
         classifier, merge_net = load_segments(objects_path, merge)
-        gate = load_named_join_gate(join_gate) if merge_net is not None else None
-        segments = (classifier, merge_net, gate)
+        segments = (classifier, merge_net, load_join_gate_for(join_gate, merge_net))
     collected, n_scenes = collect_rows(data, config.near_dm, progress, segments)
     rows, vocabulary = with_categories(collected, config.read_categories)
     targets = collected.targets

@@ -503,7 +503,9 @@ def test_predicted_objects_take_the_labels_numbers_where_they_match():
     objects = (PredictedObject(0, 1, "can", 0.9, None, None),
                PredictedObject(1, 2, "box", 0.8, None, None))
     assert [o.name for o in objects] == ["can #1", "box #2"]  # no labels: own numbers
-    named = numbered_by_labels(objects, {1: 5})
+    from types import SimpleNamespace
+
+    named = numbered_by_labels(objects, SimpleNamespace(label_of={1: 5}))  # a SceneDiff's
     assert names(named) == {1: "can #5", 2: "box (det #2)"}
     assert [o.id for o in named] == [1, 2]  # ids stay the prediction's
     assert numbered_by_labels(named, None) == objects  # the labels went away
@@ -533,7 +535,7 @@ def test_diff_marks_sit_apart_from_the_scenes_own_labels(tmp_path: Path):
                       graph, graph.manipulation_order())
     diff = diff_prediction(labels, pred)
     objects = numbered_by_labels(predicted_objects(pred, view, scene.depth_m(), scene.camera,
-                                                   False), diff.label_of)
+                                                   False), diff)
     marks = build_diff_view(diff, labels, objects, view, scene.camera).labels
     anchors = {text.split()[0]: anchor for text, _, anchor in marks}
     assert anchors == {"missed": "bottom-right", "unmatched": "top-right"}
